@@ -399,6 +399,51 @@ class Path:
         arclen = float(self._cum[j] + t * math.sqrt(float(self._len2[j])))
         return PathPoint(j, t, proj, signed, float(self._tangent[j]), arclen)
 
+    def nearest_many(self, positions: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised global :meth:`nearest` for many positions (no search window).
+
+        Parameters
+        ----------
+        positions : array_like (m, 2)
+            Positions in m (rows with NaN give NaN outputs and segment −1).
+
+        Returns
+        -------
+        distance : numpy.ndarray (m,)
+            Signed ``E_d``, m.
+        segment : numpy.ndarray (m,) of int
+            Nearest segment (ties: the later one).
+        arclength : numpy.ndarray (m,)
+            Arclength of each projection, m.
+        """
+        p = np.asarray(positions, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ConfigError(f"positions must have shape (m, 2), got {p.shape}")
+        m = p.shape[0]
+        dist = np.full(m, np.nan)
+        seg_idx = np.full(m, -1, dtype=np.int64)
+        arc = np.full(m, np.nan)
+        ok = np.all(np.isfinite(p), axis=1)
+        rows = np.flatnonzero(ok)
+        k = self._seg.shape[0]
+        chunk = max(1, 2_000_000 // max(k, 1))
+        for start in range(0, rows.size, chunk):
+            r = rows[start : start + chunk]
+            rel = p[r, None, :] - self.points[None, :-1, :]  # (c, k, 2)
+            frac = np.einsum("ckj,kj->ck", rel, self._seg) / self._len2
+            np.clip(frac, 0.0, 1.0, out=frac)
+            diff = rel - frac[..., None] * self._seg
+            d2 = np.einsum("ckj,ckj->ck", diff, diff)
+            j = k - 1 - np.argmin(d2[:, ::-1], axis=1)
+            ar = np.arange(r.size)
+            t = frac[ar, j]
+            cross = self._seg[j, 0] * rel[ar, j, 1] - self._seg[j, 1] * rel[ar, j, 0]
+            dd = np.sqrt(d2[ar, j])
+            dist[r] = np.where(cross >= 0.0, dd, -dd)
+            seg_idx[r] = j
+            arc[r] = self._cum[j] + t * np.sqrt(self._len2[j])
+        return dist, seg_idx, arc
+
     def __repr__(self) -> str:
         return f"Path({self.n_points} points, length {self.length * 1e6:.1f} um)"
 

@@ -292,7 +292,8 @@ class TrajectoryRecord:
     current_peak : numpy.ndarray (n,)
         Largest ``|I|`` over all coils and samples of the period, A.
     distance_error : numpy.ndarray (n,)
-        Signed ``E_d`` of the true position, m (``nan`` without a path).
+        Signed ``E_d`` of the true position to the globally nearest segment, m (``nan``
+        without a path).
     yaw_error : numpy.ndarray (n,)
         ``E_θ = wrap(true_motion_heading − path tangent)``, rad (``nan`` without a path).
     distance_error_measured : numpy.ndarray (n,)
@@ -752,7 +753,10 @@ def simulate(
     meas_status = np.zeros(n_max, dtype=np.int8)
     termination = "duration"
     t0 = float(state.t)
-    hint = None
+    finished = False
+    e_meas = math.nan
+    # before the first frame: head along the first segment
+    theta_r = float(path.tangent_angles[0]) if path is not None else 0.0
     wall0 = time.perf_counter()
     next_progress = 1.0
     n = 0
@@ -761,15 +765,13 @@ def simulate(
     for i in range(n_max):
         t = t0 + i * t_ctrl
         code = camera.capture(t, state) if camera.due(i * t_ctrl) else MEAS_STATUS["held"]
-        finished = False
         if follower is not None:
-            if math.isfinite(camera.x):
-                g = follower((camera.x, camera.y))
-                theta_r = g.desired_heading
-                cols["distance_error_measured"][i] = g.distance
-                finished = g.finished
-            else:  # no frame yet: head along the first segment
-                theta_r = float(path.tangent_angles[0])  # type: ignore[union-attr]
+            if code == MEAS_STATUS["ok"] or code == MEAS_STATUS["predicted"]:
+                if math.isfinite(camera.x):  # new measured position: new guidance
+                    g = follower((camera.x, camera.y))
+                    theta_r, e_meas, finished = g.desired_heading, g.distance, g.finished
+            # otherwise the last guidance is held with the held measurement
+            cols["distance_error_measured"][i] = e_meas
         else:
             theta_r = float(schedule(t - t0))
         u = controller(t, theta_r, camera.heading)
@@ -805,12 +807,6 @@ def simulate(
         flags["in_dish"][i] = bool(state.in_dish)
         flags["stuck"][i] = bool(state.stuck)
         meas_status[i] = code
-        if path is not None:
-            pp = path.nearest((float(state.x), float(state.y)), hint=hint, window=follower.window)  # type: ignore[union-attr]
-            hint = pp.arclength
-            cols["distance_error"][i] = pp.distance
-            cols["arclength"][i] = pp.arclength
-            cols["yaw_error"][i] = pp.tangent  # converted to an error below
         n = i + 1
         if not bool(state.in_dish):
             termination = "left_dish"
@@ -829,8 +825,13 @@ def simulate(
         data["t"], data["x"], data["y"], cfg.heading_window, estimator="ls"
     )
     if path is not None:
+        # true errors, vectorised after the run (global nearest segment)
+        e_d, seg, arc = path.nearest_many(np.column_stack([data["x"], data["y"]]))
+        data["distance_error"] = e_d
+        data["arclength"] = arc
+        tangent = np.where(seg >= 0, path.tangent_angles[np.maximum(seg, 0)], np.nan)
         data["yaw_error"] = np.asarray(
-            wrap_angle(data["true_motion_heading"] - data["yaw_error"]), dtype=float
+            wrap_angle(data["true_motion_heading"] - tangent), dtype=float
         ).reshape(-1)
     meta = {
         "config": asdict(cfg),
