@@ -446,14 +446,21 @@ class TrajectoryRecord:
 # ------------------------------------------------------------------------------------------------
 # Heading estimation
 # ------------------------------------------------------------------------------------------------
-def _ls_heading(ts: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> float:
-    tc = ts - ts.mean()
-    den = float(tc @ tc)
-    if den <= 0.0:
-        return math.nan
-    vx = float(tc @ (xs - xs.mean()))
-    vy = float(tc @ (ys - ys.mean()))
-    if vx == 0.0 and vy == 0.0:
+def _ls_heading(ts: Any, xs: Any, ys: Any) -> float:
+    """Direction of the least-squares velocity through (t, x, y) samples (sequences), rad."""
+    n = len(ts)
+    tm = sum(ts) / n
+    xm = sum(xs) / n
+    ym = sum(ys) / n
+    den = 0.0
+    vx = 0.0
+    vy = 0.0
+    for ti, xi, yi in zip(ts, xs, ys, strict=True):
+        dt = ti - tm
+        den += dt * dt
+        vx += dt * (xi - xm)
+        vy += dt * (yi - ym)
+    if den <= 0.0 or (vx == 0.0 and vy == 0.0):
         return math.nan
     return math.atan2(vy, vx)
 
@@ -480,17 +487,48 @@ def motion_headings(
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
+    if estimator not in ("ls", "two_point"):
+        raise ConfigError(f"estimator must be 'ls' or 'two_point', got {estimator!r}")
     out = np.full(t.shape, np.nan)
     ok = np.isfinite(x) & np.isfinite(y)
+    n = t.shape[0]
+    if n < 2:
+        return out
+    dts = np.diff(t)
+    uniform = estimator == "ls" and np.allclose(dts, dts[0], rtol=1e-9, atol=1e-12)
     lo = np.searchsorted(t, t - window - 1e-9, side="left")
-    for i in range(t.shape[0]):
+    if uniform:
+        # fixed-length windows: vectorised weighted least squares (weights 0 for NaN samples)
+        w = int(np.max(np.arange(n) - lo)) + 1
+        pad = w - 1
+        tp = np.concatenate([np.full(pad, t[0]), t])
+        xp = np.concatenate([np.zeros(pad), np.where(ok, x, 0.0)])
+        yp = np.concatenate([np.zeros(pad), np.where(ok, y, 0.0)])
+        mp = np.concatenate([np.zeros(pad), ok.astype(float)])
+        # exclude padding and samples older than the window
+        idx = np.arange(n)[:, None] + np.arange(w)[None, :]  # rows of padded indices
+        valid = (idx - pad) >= lo[:, None]
+        m = mp[idx] * valid
+        tw = tp[idx] - t[:, None]
+        s0 = m.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tm = (m * tw).sum(axis=1) / s0
+            xm = (m * xp[idx]).sum(axis=1) / s0
+            ym = (m * yp[idx]).sum(axis=1) / s0
+            dt = (tw - tm[:, None]) * m
+            vx = (dt * (xp[idx] - xm[:, None])).sum(axis=1)
+            vy = (dt * (yp[idx] - ym[:, None])).sum(axis=1)
+        good = (s0 >= 2) & ((vx != 0) | (vy != 0))
+        out[good] = np.arctan2(vy[good], vx[good])
+        return out
+    for i in range(n):
         sel = slice(lo[i], i + 1)
-        m = ok[sel]
-        if np.count_nonzero(m) < 2:
+        mm = ok[sel]
+        if np.count_nonzero(mm) < 2:
             continue
-        ts, xs, ys = t[sel][m], x[sel][m], y[sel][m]
+        ts, xs, ys = t[sel][mm], x[sel][mm], y[sel][mm]
         if estimator == "ls":
-            out[i] = _ls_heading(ts, xs, ys)
+            out[i] = _ls_heading(list(ts), list(xs), list(ys))
         else:
             out[i] = math.atan2(ys[-1] - ys[0], xs[-1] - xs[0])
     return out
@@ -581,7 +619,7 @@ class _Camera:
             self.ys.popleft()
         if len(self.times) >= 2:
             if cfg.heading_estimator == "ls":
-                h = _ls_heading(np.array(self.times), np.array(self.xs), np.array(self.ys))
+                h = _ls_heading(self.times, self.xs, self.ys)
             else:
                 h = math.atan2(self.ys[-1] - self.ys[0], self.xs[-1] - self.xs[0])
             if math.isfinite(h):
@@ -602,6 +640,21 @@ def _fast_in_plane_field(angle: float, freq: float, mag: float, t: np.ndarray) -
     out[:, 1] = -mag * math.cos(angle) * s
     out[:, 2] = mag * np.cos(th)
     return out
+
+
+def _allocate(
+    allocator: Any, pinv_t: np.ndarray, imax: np.ndarray, bmax2: float, B: np.ndarray
+) -> np.ndarray:
+    """Currents for a batch of fields: the allocator's least-norm currents when no limit binds.
+
+    When every least-norm current is inside its box and every ``|B|`` within the field limit,
+    the least-norm solution is the allocation (that is the allocator's own single-sample fast
+    path); otherwise the batch goes to ``allocator(B)`` (QP, scaling or the raise policy).
+    """
+    currents = B @ pinv_t
+    if np.all(np.abs(currents) <= imax) and float(np.max(np.einsum("ij,ij->i", B, B))) <= bmax2:
+        return currents
+    return np.asarray(allocator(B))
 
 
 def _nominal_speed(robot: Any, frequency: float, field: float | None = None) -> float:
@@ -704,6 +757,9 @@ def simulate(
 
             coils = EightCoilSystem()
     allocator = Allocator(coils, policy=cfg.allocation_policy)
+    pinv_t = np.ascontiguousarray(np.asarray(allocator.pinv, dtype=float).T)  # (3, 8)
+    imax = np.asarray(coils.max_current, dtype=float) * (1.0 + 1e-12)
+    bmax2 = float(coils.max_field) ** 2
     speed = (
         cfg.speed
         if cfg.speed is not None
@@ -729,12 +785,13 @@ def simulate(
         center = np.array([float(state.x), float(state.y)])
     if cfg.vision and path is not None:
         half = 0.5 * np.array([cfg.camera_width, cfg.camera_height]) * cfg.um_per_px * 1e-6
-        span = np.max(np.abs(path.points - center), axis=0)
+        # the whole body (half a length either side of the path) must stay in view
+        span = np.max(np.abs(path.points - center), axis=0) + 0.75 * body_length
         if np.any(span > half):
             raise ConfigError(
-                f"the path extends {span.max() * 1e6:.0f} um from the camera centre but the "
-                f"field of view is only ±{half[0] * 1e6:.0f} x ±{half[1] * 1e6:.0f} um; "
-                "raise um_per_px or the frame size"
+                f"the robot on this path reaches {span.max() * 1e6:.0f} um from the camera "
+                f"centre but the field of view is only ±{half[0] * 1e6:.0f} x "
+                f"±{half[1] * 1e6:.0f} um; raise um_per_px or the frame size"
             )
     camera = _Camera(cfg, plant, center)
     controller.reset()
@@ -786,7 +843,7 @@ def simulate(
             )
         else:
             B = _fast_in_plane_field(u, cfg.field_frequency, cfg.field_magnitude, t + offsets)
-        currents = np.asarray(allocator(B))
+        currents = _allocate(allocator, pinv_t, imax, bmax2, B)
         # record the state at t (before this period)
         cols["t"][i] = t
         cols["x"][i] = state.x
