@@ -174,7 +174,7 @@ class Disturbances:
     coil_axis_sigma: float = 3.0 * _DEG
     coil_position_sigma: float = 0.5e-3
     field_noise: float = 0.1e-3
-    wall_rolling: RobotTable = (("TS", 0.04), ("HS", 0.018))
+    wall_rolling: RobotTable = (("TS", 0.05), ("HS", 0.018))
     wall_rolling_default: float = 0.03
     rolling_spread: float = 0.1
     floor_anisotropy: float = 0.5
@@ -182,7 +182,7 @@ class Disturbances:
     floor_texture_angle: float | None = None
     magnetisation_tilt: float = 6.0 * _DEG
     spintop_diffusion: float = 0.05
-    flow_speed: float = 8e-6
+    flow_speed: float = 9e-6
     flow_angle: float | None = None
     drift_sigma: float = 2e-6
     drift_tau: float = 5.0
@@ -406,7 +406,7 @@ class PlantEvent:
     y: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PlantTrace:
     """Samples of the plant state over one :meth:`Plant.simulate` call (arrays, SI units).
 
