@@ -136,6 +136,8 @@ class Allocator:
         self._bl = np.concatenate([-self._imax, np.zeros(3)])
         self._sense = np.concatenate([np.zeros(m), 5 * np.ones(3)]).astype(np.intc)
         self._fallback: Any = None
+        self._imax_full = system.max_current.copy()
+        self._bmax2 = system.max_field**2
 
     # -- reach ---------------------------------------------------------------------------------
     def reach(self, directions: ArrayLike) -> np.ndarray:
@@ -164,10 +166,9 @@ class Allocator:
 
     # -- solving -------------------------------------------------------------------------------
     def _qp(self, b: np.ndarray) -> np.ndarray:
-        bu = self._bu.copy()
-        bl = self._bl.copy()
+        bu, bl = self._bu, self._bl  # reused buffers: an Allocator is not thread-safe
         bu[-3:] = b * _MT
-        bl[-3:] = b * _MT
+        bl[-3:] = bu[-3:]
         x, _, flag, _ = daqp.solve(
             self._H, self._f, self._A, bu, bl, self._sense, primal_tol=1e-11, dual_tol=1e-12
         )
@@ -236,14 +237,17 @@ class Allocator:
         """Currents (A) for ``B`` (T): (3,) -> (8,), (n, 3) -> (n, 8)."""
         arr = np.asarray(B, dtype=float)
         if arr.shape == (3,):
-            # fast single-sample path
-            if not np.isfinite(arr).all():
-                raise ConfigError("B contains NaN or Inf; give finite fields in T")
-            Ih = self._P @ arr
-            if np.all(np.abs(Ih) <= self._imax) and (arr @ arr) <= self.system.max_field**2:
-                out = np.zeros(8)
-                out[self._healthy] = Ih
+            # fast single-sample path; NaN/Inf fail these comparisons and reach solve()'s checks
+            out = self.pinv @ arr
+            nb2 = arr @ arr
+            if (np.abs(out) <= self._imax_full).all() and nb2 <= self._bmax2:
                 return out
+            if nb2 <= self._bmax2 and np.isfinite(nb2):
+                # inside the reachable zonotope iff |n_f · B| <= h_f for every facet
+                if (np.abs(self._normals @ arr) <= self._offsets * (1.0 + _BOX_RTOL)).all():
+                    out = np.zeros(8)  # within reach, a limit binds: the dense QP
+                    out[self._healthy] = self._qp(arr)
+                    return out
             return self.solve(arr).currents[0]
         return self.solve(arr).currents
 
@@ -263,8 +267,8 @@ class Allocator:
             )
         where = f"request {k} of {n} ({count} beyond reach)" if n > 1 else "the request"
         return OutOfReachError(
-            f"{where} |B| = {nb * 1e3:.4g} mT is beyond reach: {limit} allow at most "
-            f"{reach * 1e3:.4g} mT in this direction. Lower the magnitude, or use "
+            f"{where} |B| = {nb * 1e3:.4g} mT is beyond reach: at most {reach * 1e3:.4g} mT is "
+            f"reachable in this direction, bound by {limit}. Lower the magnitude, or use "
             "policy='scale' or 'least_squares'.",
             reachable=reach,
             requested=nb,
