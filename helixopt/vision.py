@@ -361,7 +361,13 @@ class MicroscopeRenderer:
         if impurities is not None:
             imp = self._impurity_array("impurities", impurities)
             self._draw_discs(mask, imp[:, 0], imp[:, 1], imp[:, 2], imp[:, 3], center)
+        if robot and attached is not None:
+            att = self._impurity_array("attached", attached)
+            ax = x + att[:, 0] * ch - att[:, 1] * sh
+            ay = y + att[:, 0] * sh + att[:, 1] * ch
+            self._draw_discs(mask, ax, ay, att[:, 2], att[:, 3], center)
         if robot:
+            # the robot is drawn last: where it overlaps an impurity, its own absorption shows
             # body frame -> world: rotate by the wobble cone about the lateral/depth axes, then
             # by the heading about z; keep x, y (orthographic projection along z).
             s, lat, dep = _helix_body_points(g, phase)
@@ -385,11 +391,6 @@ class MicroscopeRenderer:
             thick = max(1, int(round(2.0 * g["wire_radius"] / s_px)))
             level = int(round(255 * self.contrast))
             cv2.polylines(mask, [pts], False, level, thick, cv2.LINE_AA, 4)
-            if attached is not None:
-                att = self._impurity_array("attached", attached)
-                ax = x + att[:, 0] * ch - att[:, 1] * sh
-                ay = y + att[:, 0] * sh + att[:, 1] * ch
-                self._draw_discs(mask, ax, ay, att[:, 2], att[:, 3], center)
 
         if self.blur > 0:
             mask = cv2.GaussianBlur(mask, (0, 0), self.blur)
@@ -757,9 +758,13 @@ class RobotTracker:
         as foreground; a frame with no pixel this dark is reported ``"empty"``.
     smoothing : float, optional
         Bandwidth (Hz) of a constant-velocity Kalman smoother applied to position and heading.
-        None (default) reports the raw barycentre. A bandwidth below the (aliased) rotation
-        frequency attenuates the rotation-phase false displacement by about
-        ``(bandwidth / f)²``; constant velocity is followed without lag.
+        None (default) reports the raw barycentre. The steady-state filter is second order
+        (ζ = 1/√2, ω_n = 2π·bandwidth) with gain ``|H(f)| ≈ √2·bandwidth/f`` for
+        ``f ≫ bandwidth``, so the rotation-phase false displacement (at the rotation frequency
+        and its double, *aliased by the frame rate*: 28 Hz at 30 fps looks like 2 Hz) is
+        attenuated by that factor; constant velocity is followed without lag, a turn of
+        curvature κ with a lag of about ``v² κ / ω_n²``. The filter also provides the
+        velocity for the prediction while the robot is lost (at 2 Hz when smoothing is off).
     measurement_noise : float
         Standard deviation (m) of a raw barycentre for the filter (default 1.5 µm, about the
         rotation-phase false displacement of the TS).
@@ -887,6 +892,8 @@ class RobotTracker:
         self._wire_px = thick
         self._half_px = half
         self._half_extent_px = float(np.mean(exts))  # half the silhouette's length, px
+        self._noise_area = max(12.0, 0.01 * self._area0)  # smallest blob that is not noise
+        self._template_shape = (self._area0, self._elong0, self._sol0)
 
     @staticmethod
     def _shape(contour: Any) -> tuple[float, float, float]:
@@ -920,6 +927,10 @@ class RobotTracker:
         r_h = self.heading_noise**2
         self._fh = _CV1D(_q_for_bandwidth(bw, r_h, dt), r_h)
         self._live = False
+        self._blobs = 0
+        self._area0, self._elong0, self._sol0 = self._template_shape
+        self._calib: list[tuple[float, float, float]] = []
+        self._calibrated = not self.adapt
         self._heading: float | None = None
         self._resolved = False
         self._disagree = 0
@@ -1036,8 +1047,13 @@ class RobotTracker:
         u0, v0, _, _ = roi
         out = []
         amin = 0.15 * self._area0
+        self._blobs = 0
         for c in cs:
+            if len(c) < 3:
+                continue
             a, e, so = self._shape(c)
+            if a >= self._noise_area:
+                self._blobs += 1
             if a < amin:
                 continue
             x, y, bw_, bh = cv2.boundingRect(c)
@@ -1056,7 +1072,7 @@ class RobotTracker:
             s_area = 1.0 if 0.25 <= ra <= 1.3 else math.exp(-0.5 * (math.log(ra / 0.6) / 0.4) ** 2)
             s_shape = 1.0
         else:
-            s_area = math.exp(-0.5 * (math.log(ra) / 0.4) ** 2)
+            s_area = math.exp(-0.5 * (math.log(ra) / (0.4 if self._calibrated else 0.6)) ** 2)
             s_el = math.exp(-0.5 * (math.log(c.elong / self._elong0) / 0.35) ** 2)
             s_so = math.exp(-0.5 * ((c.solidity - self._sol0) / 0.2) ** 2)
             s_shape = s_el * s_so
@@ -1128,6 +1144,24 @@ class RobotTracker:
         cv_ = mo["m01"] / mo["m00"] + y0 + roi[1]
         ang = 0.5 * math.atan2(2 * mo["mu11"], mo["mu20"] - mo["mu02"])
         return cu, cv_, ang
+
+    def _calibrate(self, c: _Candidate) -> None:
+        """Learn the silhouette's area and shape from the first five clean detections.
+
+        The template's area depends on where the threshold cuts the blurred edge, which the
+        geometry alone cannot tell; the median of five detections whose elongation and
+        solidity match the template (and whose area is within a factor 2) fixes it.
+        """
+        a0, e0, s0 = self._template_shape
+        s_el = math.exp(-0.5 * (math.log(c.elong / e0) / 0.35) ** 2)
+        s_so = math.exp(-0.5 * ((c.solidity - s0) / 0.2) ** 2)
+        if s_el * s_so < 0.5 or not 0.5 < c.area / a0 < 2.0:
+            return
+        self._calib.append((c.area, c.elong, c.solidity))
+        if len(self._calib) >= 5:
+            arr = np.median(np.array(self._calib), axis=0)
+            self._area0, self._elong0, self._sol0 = (float(q) for q in arr)
+            self._calibrated = True
 
     def _edge_centre(
         self,
@@ -1215,12 +1249,16 @@ class RobotTracker:
             else:
                 pred_px = self._to_pixel(self._fx.x, self._fy.x, shape)
 
-        # illumination
+        if int(gray.max()) < 8:  # a dark (dropped) frame: nothing to see
+            return self._not_found(t, k, empty=True)
+
+        # illumination: re-estimated periodically, and once more when nothing is found
+        old_bg = self._bg
+        refreshed = False
         if self._bg is None or self._bg.shape != shape or self._bg_age >= self.background_every:
-            if int(gray.max()) < 8:  # a dark frame: nothing to see, keep the old background
-                return self._not_found(t, k, empty=True)
             self._bg = self._background(gray)
             self._bg_age = 0
+            refreshed = True
         self._bg_age += 1
 
         h, w = shape
@@ -1235,28 +1273,70 @@ class RobotTracker:
             if u1 - u0 >= 8 and v1 - v0 >= 8 and (u1 - u0) * (v1 - v0) < 0.8 * w * h:
                 rois = [(u0, v0, u1, v1), full]
 
-        any_foreground = False
+        foreground = False
+        for _attempt in range(2):
+            found, foreground, refreshed = self._search(gray, rois, pred_px, shape, refreshed)
+            if found is not None:
+                return self._found(*found, t, k, shape)
+            if refreshed:
+                break
+            self._bg = self._background(gray)
+            self._bg_age = 1
+            refreshed = True
+        if old_bg is not None and old_bg.shape == shape:
+            # nothing found with a background from this frame: it may be blank or uniform,
+            # so keep the previous illumination estimate for the frames to come
+            self._bg = old_bg
+        return self._not_found(t, k, empty=not foreground)
+
+    def _search(
+        self,
+        gray: NDArray[np.uint8],
+        rois: list[tuple[int, int, int, int]],
+        pred_px: tuple[float, float] | None,
+        shape: tuple[int, int],
+        refreshed: bool,
+    ) -> tuple[tuple | None, bool, bool]:
+        """Look for the robot in the windows ``rois`` (the last is the whole frame)."""
+        import cv2
+
+        assert self._bg is not None
+        h, w = shape
+        full = rois[-1]
+        foreground = False
         for roi in rois:
             dark = self._darkness(gray, self._bg, roi)
             bw = self._binary(gray, dark, roi)
+            if bw is not None and not refreshed:
+                a_roi = (roi[2] - roi[0]) * (roi[3] - roi[1])
+                if cv2.countNonZero(bw) > 0.5 * a_roi:
+                    # mostly "dark": the illumination changed (or a uniform frame); re-estimate
+                    self._bg = self._background(gray)
+                    self._bg_age = 1
+                    refreshed = True
+                    dark = self._darkness(gray, self._bg, roi)
+                    bw = self._binary(gray, dark, roi)
             if bw is None:
                 continue
             cands = self._candidates(bw, roi, shape)
+            foreground = foreground or self._blobs > 0
             if not cands:
                 continue
-            any_foreground = True
-            pred_roi = None if pred_px is None else (pred_px[0], pred_px[1])
             extra = []
             for c in cands:
-                if c.area > 1.12 * self._area0 and (
-                    pred_roi is None
-                    or math.hypot(c.cu - pred_roi[0], c.cv - pred_roi[1]) * self._s
-                    < self.gate + 0.5 * self.geometry["length"]
+                if (
+                    self._calibrated
+                    and c.area > 1.12 * self._area0
+                    and (
+                        pred_px is None
+                        or math.hypot(c.cu - pred_px[0], c.cv - pred_px[1]) * self._s
+                        < self.gate + 0.5 * self.geometry["length"]
+                    )
                 ):
                     extra.extend(self._split(c, dark, bw, roi, shape))
             cands.extend(extra)
             for c in cands:
-                c.score = self._score(c, pred_roi)
+                c.score = self._score(c, pred_px)
             best = max(cands, key=lambda c: c.score)
             if best.score < self.min_score:
                 continue
@@ -1271,8 +1351,8 @@ class RobotTracker:
                 )
                 if touches_roi:
                     continue  # the window cut the blob: look at the whole frame
-            return self._found(best, dark, roi, t, k, shape)
-        return self._not_found(t, k, empty=not any_foreground)
+            return (best, dark, roi), foreground, refreshed
+        return None, foreground, refreshed
 
     def _found(
         self,
@@ -1296,19 +1376,23 @@ class RobotTracker:
                 cu, cv_ = self._edge_centre(c, roi, shape, cu, cv_, ang_ref, pred)
         x, y = self._to_world(cu, cv_, shape)
         axis = -ang_img  # rows grow downwards: flip to the world's y-up convention
-        if c.split:
+        ra = c.area / self._area0
+        if c.split or (self._calibrated and not c.edge and ra > 1.08):
+            # separated from an impurity, or merged with one too small to cut off
             status = "occluded"
             conf = 0.6 * c.score
         elif c.edge:
             status = "edge"
-            conf = 0.5 * min(1.0, c.area / self._area0) * c.score
+            conf = 0.5 * min(1.0, ra) * c.score
         else:
             status = "ok"
             conf = c.score
-            if self.adapt and 0.88 < c.area / self._area0 < 1.12:
-                self._area0 += 0.05 * (c.area - self._area0)
-                self._elong0 += 0.05 * (c.elong - self._elong0)
-                self._sol0 += 0.05 * (c.solidity - self._sol0)
+            if not self._calibrated:
+                self._calibrate(c)
+            elif self.adapt and 0.92 < ra < 1.08:
+                self._area0 += 0.02 * (c.area - self._area0)
+                self._elong0 += 0.02 * (c.elong - self._elong0)
+                self._sol0 += 0.02 * (c.solidity - self._sol0)
         conf = float(min(1.0, max(0.0, conf)))
 
         # head/tail sign: continuity first, then the direction of motion
