@@ -24,6 +24,9 @@ Karimi & Bonvin (2011): with ε(θ) = M u − C(θ)(1 − M) y = δ(θ) u (noise
 δ(θ) = M − C(θ)(1 − M) G, the closed-loop sensitivity is S = (1 − M)/(1 − δ); for a stable
 plant and ‖δ‖∞ < 1 the loop is stable. δ̂(θ) is an FIR of length ℓ fitted by least squares
 from u to ε (affine in θ), and |δ̂(e^{jω_k}, θ)| ≤ δ_N < 1 is imposed on a frequency grid.
+The estimate is consistent for open-loop data (noise uncorrelated with u) as N → ∞; with
+finite data 1 − δ_N is the margin left for its error, so the certificate is a data-based
+estimate, not a worst-case bound.
 
 Examples
 --------
@@ -41,9 +44,11 @@ The published pyvrft example (P = 0.5/(z − 0.9), M = 0.6/(z − 0.4)): the ide
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 import control
@@ -472,7 +477,8 @@ class VRFTResult:
     reference_model: control.TransferFunction
     names: tuple[str, ...]
 
-    def __iter__(self):  # unpack like (theta, controller)
+    def __iter__(self) -> Iterator[Any]:
+        """Unpack like a tuple: ``theta, controller = vrft(...)``."""
         return iter((self.theta, self.controller))
 
 
@@ -1144,10 +1150,12 @@ def vrft(
         bind_f = cert_kw["grid"][cert_kw["delta_on_grid"] >= stab.delta_n - 1e3 * tol]
     else:
         bind_f = np.zeros(0)
+    for key in ("grid", "delta_on_grid"):
+        cert_kw[key] = _readonly(cert_kw[key])
     cert = VRFTCertificate(
         delta_n=None if stab is None else stab.delta_n,
         binding=binding,
-        binding_freqs=bind_f,
+        binding_freqs=_readonly(bind_f),
         cost=cost,
         n_samples=n,
         delay=filt.delay,
@@ -1158,9 +1166,7 @@ def vrft(
     )
     info = dict(report.info)
     info.update(compressed=True, n_samples=n, n_params=p, regressor_filter_delay=filt.delay)
-    import dataclasses
-
-    report = dataclasses.replace(report, info=info)
+    report = dataclasses.replace(report, info=MappingProxyType(info))
     return VRFTResult(
         theta=theta,
         controller=basis.controller(theta, dt),
@@ -1169,6 +1175,12 @@ def vrft(
         reference_model=M,
         names=basis.names,
     )
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float, copy=True)
+    a.setflags(write=False)
+    return a
 
 
 def _bound_vector(v: Any, p: int, name: str, default: float) -> np.ndarray:

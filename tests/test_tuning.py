@@ -344,5 +344,30 @@ def test_bad_inputs_raise_typed_errors(rng: np.random.Generator) -> None:
         vrft(u, y, M, pid, stabilty=0.5)  # misspelt keyword
 
 
+def test_more_typed_errors_and_options(rng: np.random.Generator) -> None:
+    u = rng.normal(size=400)
+    y = simulate(P, u)
+    pid = ExtendedPID(1)
+    with pytest.raises(TimebaseError, match="continuous"):
+        vrft(u, y, M, [ct.tf([1.0], [1.0, 1.0])])
+    with pytest.raises(TimebaseError, match="prefilter"):
+        vrft(u, y, M, pid, prefilter=ct.tf([1.0], [1.0, -0.5], 0.1))
+    with pytest.raises(ConfigError, match="4 ℓ"):
+        vrft(u[:100], y[:100], M, pid, stability=Stability(0.5, fir_length=50))
+    with pytest.raises(ConfigError, match=r"\[0, π/dt\]"):
+        vrft(u, y, M, pid, stability=Stability(0.5, freqs=[0.1, 4.0]))
+    nmp = ct.tf([-0.5, 0.8], [1.0, -0.4], 1.0)  # zero at 1.6
+    with pytest.raises(ConfigError, match="M⁻¹ is unstable"):
+        vrft(u, y, nmp, pid, u_nl=lambda rv: 0.1 * rv)
+    # explicit grid in rad/s; the result unpacks like a tuple
+    grid = np.linspace(0.0, np.pi, 37)
+    theta, C = vrft(u, y, M, pid, stability=Stability(0.5, fir_length=30, freqs=grid))
+    res = vrft(u, y, M, pid, stability=Stability(0.5, fir_length=30, freqs=grid))
+    np.testing.assert_allclose(res.certificate.grid, grid)
+    np.testing.assert_allclose(theta, THETA_STAR, atol=1e-8)  # noise-free: δ = 0 at C*
+    assert C.dt == 1.0
+    assert not res.certificate.grid.flags.writeable
+
+
 def test_defaults_are_documented() -> None:
     assert DEFAULTS["fir_length"] == 100 and DEFAULTS["n_freq"] == 200
