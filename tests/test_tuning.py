@@ -127,6 +127,12 @@ def test_user_prefilter_transfer_function(rng: np.random.Generator) -> None:
     a = vrft(u, y, M, ExtendedPID(1), prefilter=L)
     b = vrft(u, y, M, ExtendedPID(1), prefilter="standard")
     np.testing.assert_allclose(a.theta, b.theta, atol=1e-8)
+    # a reference model with a zero (at -0.5): L = (1 - M) M must cancel it numerically
+    M2 = ct.tf([0.2, 0.1], [1.0, -0.9, 0.2], 1.0)
+    assert M2(1.0) == pytest.approx(1.0)
+    a = vrft(u, y, M2, ExtendedPID(2), prefilter=(1 - M2) * M2)
+    b = vrft(u, y, M2, ExtendedPID(2), prefilter="standard")
+    np.testing.assert_allclose(a.theta, b.theta, rtol=1e-6, atol=1e-8)
 
 
 # ---------------------------------------------------------------- peers: pyvrft, python-control

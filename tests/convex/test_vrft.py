@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.optimize
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from helixopt.convex.base import COMPARISON_TOL
 from helixopt.convex.vrft import VRFTProblem, compress_least_squares
@@ -75,6 +77,31 @@ def test_gain_box_matches_scipy_lsq_linear(rng: np.random.Generator) -> None:
     assert rep.ok
     np.testing.assert_allclose(rep.primal["theta"], peer, atol=1e-6)
     assert rep.max_residual <= TOL
+
+
+_BOX_PROBLEM = VRFTProblem(3, lower=[0, 1, 2], upper=[0, 1, 2])
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    lo=st.lists(st.floats(-2.0, 0.0), min_size=3, max_size=3),
+    width=st.lists(st.floats(0.0, 2.0), min_size=3, max_size=3),
+)
+def test_box_property_limits_hold_and_match_peer(seed: int, lo: list, width: list) -> None:
+    rng = np.random.default_rng(seed)
+    Phi, b = _data(rng, n=60)
+    lo_a = np.asarray(lo)
+    hi_a = lo_a + np.asarray(width)
+    rep = _BOX_PROBLEM.solve(**_lsq(Phi, b), theta_lower=lo_a, theta_upper=hi_a)
+    assert rep.ok
+    th = rep.primal["theta"]
+    assert np.all(th >= lo_a - 1e-7) and np.all(th <= hi_a + 1e-7)
+    peer = scipy.optimize.lsq_linear(Phi, b, bounds=(lo_a, hi_a + 1e-12), tol=1e-12).x
+    # objective values agree to the solver's relative accuracy (costs here are O(10))
+    cost, cost_peer = np.mean((b - Phi @ th) ** 2), np.mean((b - Phi @ peer) ** 2)
+    assert cost <= cost_peer * (1 + 1e-7)
+    np.testing.assert_allclose(th, peer, atol=1e-5)
 
 
 def test_stability_cones_hold_and_agree_with_scs(rng: np.random.Generator) -> None:
