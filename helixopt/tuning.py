@@ -1022,6 +1022,14 @@ def vrft(
         if (stab is not None and stab.fir_length)
         else min(DEFAULTS["fir_length"], n // 10)
     )
+    if stab is not None and basis.integrator:
+        dc = complex(M(1.0))
+        if abs(dc - 1.0) > 1e-6:
+            raise ConfigError(
+                f"the stability constraint with an integrating controller class needs a "
+                f"reference model with unit DC gain, M(1) = 1 (got {dc.real:.6g}): otherwise "
+                "δ = M − C(1 − M)G has a pole at z = 1 and no controller meets ‖δ‖∞ < 1"
+            )
     if stab is not None and n < 4 * ell:
         raise ConfigError(
             f"the stability constraint needs N >= 4 ℓ samples (ℓ = {ell}), got N = {n}; "

@@ -362,6 +362,8 @@ def test_more_typed_errors_and_options(rng: np.random.Generator) -> None:
         vrft(u[:100], y[:100], M, pid, stability=Stability(0.5, fir_length=50))
     with pytest.raises(ConfigError, match=r"\[0, π/dt\]"):
         vrft(u, y, M, pid, stability=Stability(0.5, freqs=[0.1, 4.0]))
+    with pytest.raises(ConfigError, match="unit DC gain"):
+        vrft(u, y, ct.tf([0.5], [1.0, -0.4], 1.0), pid, stability=0.5)
     nmp = ct.tf([-0.5, 0.8], [1.0, -0.4], 1.0)  # zero at 1.6
     with pytest.raises(ConfigError, match="M⁻¹ is unstable"):
         vrft(u, y, nmp, pid, u_nl=lambda rv: 0.1 * rv)
