@@ -163,6 +163,12 @@ class PID(HeadingController):
         Time constant of the first-order filter on the derivative, s (0: raw difference).
     integral_limit : float, optional
         Anti-windup: the integral term ``ki ∫e`` is kept within ± this many rad.
+    output_limit : float or None, optional
+        The correction ``u − θ_r`` is kept within ± this many rad (default 1.2 rad ≈ 69°), and
+        the integral is frozen while it would push further into the limit. A field axis turned
+        more than 90° from the robot's axis makes a helical robot reverse instead of turn, so a
+        correction near or beyond 90° destabilises the loop; the paper's largest open-loop miss
+        is 57.6°.
     feedforward : bool, optional
         Add the reference ``θ_r`` to the output (default). With ``False`` the PID output alone is
         the command.
@@ -178,13 +184,14 @@ class PID(HeadingController):
 
     def __init__(
         self,
-        kp: float = 0.6,
-        ki: float = 0.8,
+        kp: float = 0.3,
+        ki: float = 3.0,
         kd: float = 0.0,
         *,
         dt: float = 0.01,
         derivative_tau: float = 0.05,
-        integral_limit: float = math.pi / 2,
+        integral_limit: float = 1.0,
+        output_limit: float | None = 1.2,
         feedforward: bool = True,
     ) -> None:
         super().__init__(dt)
@@ -196,6 +203,9 @@ class PID(HeadingController):
             raise ConfigError(f"derivative_tau must be >= 0 s, got {derivative_tau!r}")
         self.derivative_tau = tau
         self.integral_limit = _positive(integral_limit, "integral_limit")
+        self.output_limit = (
+            None if output_limit is None else _positive(output_limit, "output_limit")
+        )
         self.feedforward = bool(feedforward)
         self._reset()
 
@@ -208,7 +218,7 @@ class PID(HeadingController):
     def _step(self, ref: float, err: float | None) -> float:
         if err is not None:
             lim = self.integral_limit
-            self._integral = min(max(self._integral + self.ki * err * self.dt, -lim), lim)
+            integral = min(max(self._integral + self.ki * err * self.dt, -lim), lim)
             if self._e_prev is None:
                 self._d = 0.0
             else:
@@ -217,7 +227,15 @@ class PID(HeadingController):
                     self.derivative_tau + self.dt
                 )
             self._e_prev = err
-            self._u_fb = self.kp * err + self._integral + self._d
+            u_fb = self.kp * err + integral + self._d
+            olim = self.output_limit
+            if olim is not None and abs(u_fb) > olim:
+                # saturated: clamp, and integrate only if that moves the output off the limit
+                if (integral - self._integral) * u_fb > 0:
+                    integral = self._integral
+                u_fb = math.copysign(olim, u_fb)
+            self._integral = integral
+            self._u_fb = u_fb
         else:
             self._e_prev = None
         base = ref if self.feedforward else 0.0
@@ -428,8 +446,10 @@ class D2OIC(HeadingController):
         Control period, s.
     table_size : int or None, optional
         Passed to :class:`SVRFeedforward`.
-    feedback_limit : float, optional
-        Passed to :class:`LinearController` as ``limit`` (rad).
+    feedback_limit : float or None, optional
+        Passed to :class:`LinearController` as ``limit`` (rad): the feedback correction is kept
+        within ± this value (default 1.2 rad ≈ 69°; see :class:`PID` ``output_limit`` for why),
+        with the limited value remembered (anti-windup). ``None``: purely linear.
     """
 
     name = "D2-OIC"
@@ -441,7 +461,7 @@ class D2OIC(HeadingController):
         *,
         dt: float = 0.01,
         table_size: int | None = 4096,
-        feedback_limit: float | None = None,
+        feedback_limit: float | None = 1.2,
     ) -> None:
         super().__init__(dt)
         if isinstance(inverse_map, SVRFeedforward):

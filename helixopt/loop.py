@@ -115,9 +115,13 @@ class LoopConfig:
     stop_when_finished : bool
         End the run when the path is finished.
     camera_width, camera_height : int
-        Frame size, px (vision on).
+        Frame size, px (vision on). Default 320 × 240.
     um_per_px : float
-        Image scale, µm per pixel (vision on).
+        Image scale, µm per pixel (vision on). Default 1.0 µm/px — the coarse end of the
+        paper's 0.3–1 µm/px; the field of view (320 × 240 µm) equals the renderer's default
+        640 × 480 px at 0.5 µm/px, the tracker's barycentre error in closed loop was the same
+        (median ≈ 1.5 µm, set by the rotation-phase false displacement) and a frame costs about
+        half as much (``benchmarks/loop.py``).
     camera_center : tuple of float or None
         World point at the image centre, m; ``None``: the path's bounding-box centre (or the
         start position without a path).
@@ -129,6 +133,10 @@ class LoopConfig:
     exact_field : bool
         Call :func:`helixopt.coils.rotating_field` every period (``True``) instead of the
         equivalent inlined formula for in-plane axes (tested equal to 1e-15 T).
+    fast_allocation : bool
+        Use the least-norm currents directly when no current or field limit binds (what the
+        allocator returns in that case) and call the allocator only otherwise; ``False`` calls
+        :class:`helixopt.realtime.Allocator` for every batch.
     seed : int
         Seed of the measurement noise (the plant and renderer have their own seeds).
     """
@@ -148,13 +156,14 @@ class LoopConfig:
     speed: float | None = None
     finish_tolerance: float = 1e-6
     stop_when_finished: bool = True
-    camera_width: int = 640
-    camera_height: int = 480
-    um_per_px: float = 0.5
+    camera_width: int = 320
+    camera_height: int = 240
+    um_per_px: float = 1.0
     camera_center: tuple[float, float] | None = None
     accept_predicted: bool = False
     tracker_smoothing: float | None = None
     exact_field: bool = False
+    fast_allocation: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -843,7 +852,10 @@ def simulate(
             )
         else:
             B = _fast_in_plane_field(u, cfg.field_frequency, cfg.field_magnitude, t + offsets)
-        currents = _allocate(allocator, pinv_t, imax, bmax2, B)
+        if cfg.fast_allocation:
+            currents = _allocate(allocator, pinv_t, imax, bmax2, B)
+        else:
+            currents = np.asarray(allocator(B))
         # record the state at t (before this period)
         cols["t"][i] = t
         cols["x"][i] = state.x

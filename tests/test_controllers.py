@@ -76,7 +76,9 @@ def test_pid_wraps_the_error_across_pi() -> None:
 
 def test_pid_feedback_equals_its_transfer_function_in_python_control() -> None:
     kp, ki, kd, tau = 0.7, 1.5, 0.02, 0.05
-    pid = PID(kp=kp, ki=ki, kd=kd, dt=DT, derivative_tau=tau, integral_limit=100.0)
+    pid = PID(
+        kp=kp, ki=ki, kd=kd, dt=DT, derivative_tau=tau, integral_limit=100.0, output_limit=None
+    )
     rng = np.random.default_rng(0)
     e = 0.3 * rng.standard_normal(200)
     fb = []
@@ -92,7 +94,7 @@ def test_pid_feedback_equals_its_transfer_function_in_python_control() -> None:
     delta0 = kd * e[0] / (tau + DT)
     decay = delta0 * (tau / (tau + DT)) ** np.arange(200)
     np.testing.assert_allclose(np.array(fb), ref - decay, atol=1e-12)
-    pid0 = PID(kp=kp, ki=ki, kd=0.0, dt=DT, integral_limit=100.0)
+    pid0 = PID(kp=kp, ki=ki, kd=0.0, dt=DT, integral_limit=100.0, output_limit=None)
     fb0 = []
     for i, ei in enumerate(e):
         pid0(i * DT, 0.0, -ei)
@@ -143,6 +145,25 @@ def test_linear_controller_limit_is_anti_windup() -> None:
     assert lc.step(-1.0) == pytest.approx(0.4)
 
 
+def test_pid_output_limit_and_conditional_integration() -> None:
+    pid = PID(kp=0.5, ki=10.0, dt=DT, output_limit=0.6, integral_limit=5.0)
+    for i in range(100):  # a large persistent error: the correction saturates at the limit
+        u = pid(i * DT, 0.0, -2.0)
+    assert u == pytest.approx(0.6)
+    # the integral froze at the limit instead of winding up towards 5 rad ...
+    assert pid._integral < 0.6
+    # ... so the correction leaves the limit as soon as the error reverses
+    u = pid(1.0, 0.0, 0.5)
+    assert u < 0.6 - 0.25
+
+
+def test_d2oic_default_feedback_limit() -> None:
+    d2 = D2OIC(lambda a: a, control.tf([1.0, 0.0], [1, -1], DT), dt=DT)
+    for i in range(50):
+        u = d2(i * DT, 0.0, -1.0)
+    assert u == pytest.approx(1.2)  # u_nl = 0, u_lin limited to 1.2 rad
+
+
 def test_svr_feedforward_table_matches_the_map() -> None:
     m = InverseMapStandIn()
     exact = SVRFeedforward(m, dt=DT, table_size=None)
@@ -168,7 +189,7 @@ def test_svr_feedforward_cancels_a_known_bias() -> None:
 def test_d2oic_equals_the_sum_of_its_parts() -> None:
     m = InverseMapStandIn()
     fb = control.tf([0.35, -0.25], [1, -1], DT)
-    d2 = D2OIC(m, fb, dt=DT, table_size=None)
+    d2 = D2OIC(m, fb, dt=DT, table_size=None, feedback_limit=None)
     ff = SVRFeedforward(m, dt=DT, table_size=None)
     rng = np.random.default_rng(2)
     refs = wrap_angle(np.cumsum(0.05 * rng.standard_normal(150)) + 2.8)

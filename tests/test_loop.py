@@ -138,6 +138,18 @@ def test_motion_headings_on_known_motion() -> None:
     np.testing.assert_allclose(h[1:], -math.pi / 4, atol=1e-12)
     h2 = motion_headings(t, x, y, 0.2, estimator="two_point")
     np.testing.assert_allclose(h2[1:], -math.pi / 4, atol=1e-12)
+    # the vectorised uniform-grid path equals a per-sample least-squares fit (numpy.polyfit)
+    rng = np.random.default_rng(0)
+    t = np.arange(200) * 0.01
+    x = np.cumsum(rng.normal(size=200))
+    y = np.cumsum(rng.normal(size=200))
+    x[[5, 50, 51, 52]] = np.nan
+    h = motion_headings(t, x, y, 0.1)
+    for i in (3, 20, 53, 120, 199):
+        sel = (t >= t[i] - 0.1 - 1e-9) & (t <= t[i]) & np.isfinite(x)
+        vx = np.polyfit(t[sel], x[sel], 1)[0]
+        vy = np.polyfit(t[sel], y[sel], 1)[0]
+        assert h[i] == pytest.approx(math.atan2(vy, vx), abs=1e-9)
 
 
 # -- rates and record ---------------------------------------------------------------------------

@@ -1,0 +1,173 @@
+"""Benchmark: closed-loop simulated seconds per wall second, vision off and on (one core).
+
+The D²-OIC cascade (guidance → D²-OIC heading controller → rotating field → allocation →
+plant, camera at 30 fps) tracks a long straight line with the TS robot under the ``"bench"``
+plant. Timed side by side in one run:
+
+* vision off, the loop's fast paths (inlined in-plane rotating field, least-norm currents when
+  no limit binds) — target ≥ 100× real time;
+* vision off, the reference paths (``helixopt.coils.rotating_field`` and
+  ``helixopt.realtime.Allocator`` called every period) — the peer the fast paths must equal;
+* vision on, 320 × 240 px at 1 µm/px (the loop's default camera) and 640 × 480 px at
+  0.5 µm/px (the renderer's default; same field of view) — target ≥ 20× real time;
+* the components per simulated second: plant (100 ``apply_currents`` calls of 10 samples),
+  allocation (100 batches of 10), render + track (30 frames).
+
+Prints a table; the last line is one JSON object with the figures and ratios.
+
+Run::
+
+    /work/venv/bin/python benchmarks/loop.py
+    HELIXOPT_FAST=1 /work/venv/bin/python benchmarks/loop.py     # shorter runs
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+
+import control
+import numpy as np
+
+from helixopt.coils import in_plane_axis, rotating_field
+from helixopt.controllers import D2OIC
+from helixopt.guidance import Path
+from helixopt.loop import LoopConfig, simulate
+from helixopt.plant import Plant
+from helixopt.realtime import Allocator
+
+FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
+DURATION = 3.0 if FAST else 20.0
+UM = 1e-6
+
+
+class _Inverse:
+    """A smooth stand-in inverse map with ``.predict`` (the loop tabulates it once)."""
+
+    def predict(self, a):
+        a = np.asarray(a, dtype=float)
+        return a - 0.3 * np.sin(a + 0.4) - 0.1
+
+
+def _controller() -> D2OIC:
+    return D2OIC(_Inverse(), control.tf([0.3, -0.25], [1, -1], 0.01), dt=0.01)
+
+
+def _run(cfg: LoopConfig, duration: float, path: Path) -> tuple[float, float]:
+    start = (float(path.start[0]), float(path.start[1]), float(path.tangent_angles[0]))
+    plant = Plant("TS", "bench", seed=1, start=start)
+    t0 = time.perf_counter()
+    rec = simulate(plant, _controller(), duration, path=path, config=cfg)
+    wall = time.perf_counter() - t0
+    return rec.duration, wall
+
+
+def main() -> None:
+    long_line = Path.line((0, 0), (5e-3, 0), 101)  # never finished within the run
+    # a circle of radius 60 µm (≈ 9.8 s at ≈ 39 µm/s) stays in the 320 × 240 µm view
+    short_line = Path.arc((0, 0), 60 * UM, -np.pi / 2, 1.5 * np.pi, 200)
+    vision_duration = min(DURATION, 9.0)
+    # warm-up: numba compilation of the plant, OpenCV initialisation
+    _run(LoopConfig(), 0.5, long_line)
+    _run(LoopConfig(vision=True), 0.2, short_line)
+
+    rows = []
+    cases = [
+        ("vision off, fast paths", LoopConfig(), DURATION, long_line),
+        (
+            "vision off, reference paths",
+            LoopConfig(exact_field=True, fast_allocation=False),
+            DURATION,
+            long_line,
+        ),
+        (
+            "vision on, 640x480 @ 0.5 um/px",
+            LoopConfig(vision=True, camera_width=640, camera_height=480, um_per_px=0.5),
+            vision_duration,
+            short_line,
+        ),
+        (
+            "vision on, 320x240 @ 1.0 um/px (default)",
+            LoopConfig(vision=True),
+            vision_duration,
+            short_line,
+        ),
+    ]
+    figures: dict[str, float] = {}
+    for name, cfg, dur, path in cases:
+        sim, wall = min((_run(cfg, dur, path) for _ in range(2)), key=lambda r: r[1] / r[0])
+        rows.append((name, sim, wall, sim / wall))
+        figures[name] = sim / wall
+
+    # components per simulated second
+    plant = Plant("TS", "bench", seed=2)
+    alloc = Allocator(plant.coils)
+    _, B = rotating_field(in_plane_axis(0.3), 4.25, 10e-3, n=10, t0=0.0)
+    cur = alloc(B)
+    reps = 300
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        plant.apply_currents(cur, 1e-3)
+    plant_ms = (time.perf_counter() - t0) / reps * 100 * 1e3
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        alloc(B)
+    alloc_ms = (time.perf_counter() - t0) / reps * 100 * 1e3
+    pinv_t = alloc.pinv.T.copy()
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        c = B @ pinv_t
+        bool(np.all(np.abs(c) <= 8.0))
+    lsq_ms = (time.perf_counter() - t0) / reps * 100 * 1e3
+    from helixopt.vision import MicroscopeRenderer, RobotTracker
+
+    vis = {}
+    for w, h, s in ((640, 480, 0.5), (320, 240, 1.0)):
+        r, tr = MicroscopeRenderer(w, h, s), RobotTracker(s)
+        frames = 60
+        t0 = time.perf_counter()
+        for k in range(frames):
+            tr.update(r.render(k * 1e-6, 0.0, 0.0, 0.9 * k), t=k / 30)
+        vis[f"{w}x{h}"] = (time.perf_counter() - t0) / frames * 30 * 1e3
+
+    print(
+        f"closed loop, TS robot, bench plant, D2-OIC; {platform.processor() or platform.machine()}"
+    )
+    print(f"{'case':<42} {'sim s':>7} {'wall s':>8} {'x real time':>12}")
+    for name, sim, wall, rt in rows:
+        print(f"{name:<42} {sim:7.2f} {wall:8.3f} {rt:12.1f}")
+    print()
+    print("components, ms of wall time per simulated second")
+    print(f"  plant.apply_currents (100 x 10 samples)   {plant_ms:8.2f}")
+    print(f"  Allocator (100 batches of 10)             {alloc_ms:8.2f}")
+    print(f"  least-norm fast path (100 batches)        {lsq_ms:8.2f}")
+    for k, v in vis.items():
+        print(f"  render + track {k:<9} (30 frames)      {v:8.2f}")
+    off = figures["vision off, fast paths"]
+    ref = figures["vision off, reference paths"]
+    out = {
+        "benchmark": "loop",
+        "fast": FAST,
+        "realtime_factor_vision_off": round(off, 2),
+        "realtime_factor_vision_off_reference_paths": round(ref, 2),
+        "ratio_fast_vs_reference_paths": round(off / ref, 3),
+        "realtime_factor_vision_on_640x480": round(figures["vision on, 640x480 @ 0.5 um/px"], 2),
+        "realtime_factor_vision_on_320x240": round(
+            figures["vision on, 320x240 @ 1.0 um/px (default)"], 2
+        ),
+        "target_vision_off": 100.0,
+        "target_vision_on": 20.0,
+        "ms_per_sim_s_plant": round(plant_ms, 3),
+        "ms_per_sim_s_allocator": round(alloc_ms, 3),
+        "ms_per_sim_s_least_norm": round(lsq_ms, 3),
+        "ratio_allocator_vs_least_norm": round(alloc_ms / lsq_ms, 2),
+        "ms_per_sim_s_vision_640x480": round(vis["640x480"], 2),
+        "ms_per_sim_s_vision_320x240": round(vis["320x240"], 2),
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
