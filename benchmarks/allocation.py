@@ -72,6 +72,9 @@ def main() -> dict:
     # (c) real-time: batch and single calls
     batch_s = _best(lambda: alloc(B), repeat=5)
     I_rt = alloc(B)
+    alloc_daqp = Allocator(system, batch_method="daqp")
+    batch_daqp_s = _best(lambda: alloc_daqp(B), repeat=5)
+    dev_batch_methods = float(np.max(np.abs(alloc_daqp(B) - I_rt)))
 
     def singles() -> None:
         for b in B:
@@ -177,7 +180,13 @@ def main() -> dict:
         ("(a) cvxpy re-solve (CLARABEL)", cvxpy_s * 1e6, 1 / cvxpy_s, dev_cvxpy),
         ("(b) OSQP direct", osqp_s * 1e6, 1 / osqp_s, dev_osqp),
         ("(c) real-time, single calls", rt_single_us, n / single_s, 0.0),
-        ("(c) real-time, batch", batch_s / n * 1e6, n / batch_s, 0.0),
+        ("(c) real-time, batch (active set)", batch_s / n * 1e6, n / batch_s, 0.0),
+        (
+            "(c) real-time, batch (DAQP loop)",
+            batch_daqp_s / n * 1e6,
+            n / batch_daqp_s,
+            dev_batch_methods,
+        ),
         ("(d) pseudo-inverse, single", pinv_single_s / n * 1e6, n / pinv_single_s, float("nan")),
         ("(d) pseudo-inverse, batch", pinv_batch_s / n * 1e6, n / pinv_batch_s, float("nan")),
     ]
@@ -211,6 +220,8 @@ def main() -> dict:
         "realtime_single_saturated_us": single_sat_us,
         "realtime_batch_us": batch_s / n * 1e6,
         "realtime_batch_samples_per_s": n / batch_s,
+        "realtime_batch_daqp_loop_us": batch_daqp_s / n * 1e6,
+        "max_dev_batch_methods_A": dev_batch_methods,
         "pinv_single_us": pinv_single_s / n * 1e6,
         "pinv_batch_us": pinv_batch_s / n * 1e6,
         "max_dev_cvxpy_A": dev_cvxpy,

@@ -87,6 +87,10 @@ class Allocator:
         The point in m where the field is requested (default the centre).
     policy : {"raise", "scale", "least_squares"}, optional
         What to do with requests beyond reach (default ``"raise"``).
+    batch_method : {"active_set", "daqp"}, optional
+        How a batch's saturated samples are solved: a vectorised primal-dual active-set method
+        whose answers are KKT-verified (DAQP takes any sample it does not settle), or DAQP one
+        sample at a time. Single samples always use DAQP.
 
     Notes
     -----
@@ -95,8 +99,16 @@ class Allocator:
     """
 
     def __init__(
-        self, system: EightCoilSystem, p: ArrayLike | None = None, *, policy: str = "raise"
+        self,
+        system: EightCoilSystem,
+        p: ArrayLike | None = None,
+        *,
+        policy: str = "raise",
+        batch_method: str = "active_set",
     ) -> None:
+        if batch_method not in ("active_set", "daqp"):
+            raise ConfigError(f"batch_method must be 'active_set' or 'daqp', got {batch_method!r}")
+        self.batch_method = batch_method
         if not isinstance(system, EightCoilSystem):
             raise ConfigError(f"system must be an EightCoilSystem, got {type(system).__name__}")
         if policy not in POLICIES:
@@ -127,6 +139,7 @@ class Allocator:
         full[h] = P
         self.pinv = full
         self._normals, self._offsets = system.reach_facets(self.p)
+        self._scaled_normals = self._normals / self._offsets[:, None]
         # DAQP data (scaled to mT): simple bounds first, then 3 equality rows.
         m = len(self._healthy)
         self._H = np.diag(R).astype(float)
@@ -156,11 +169,11 @@ class Allocator:
         d = np.asarray(directions, dtype=float)
         single = d.ndim == 1
         d = np.atleast_2d(d)
-        nrm = np.linalg.norm(d, axis=1)
+        nrm = np.sqrt(np.einsum("ij,ij->i", d, d))
+        # the zonotope's gauge max_f |n_f · d| / h_f; the reach along d is |d| / gauge
+        gauge = np.max(np.abs(d @ self._scaled_normals.T), axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            u = d / nrm[:, None]
-            dots = np.abs(u @ self._normals.T)
-            rho = np.min(np.where(dots > 1e-15, self._offsets / dots, np.inf), axis=1)
+            rho = np.where(gauge > 0, nrm / gauge, np.inf)
         rho = np.where(nrm > 0, np.minimum(rho, self.system.max_field), np.inf)
         return rho[0] if single else rho
 
@@ -177,6 +190,73 @@ class Allocator:
                 f"DAQP failed (exit flag {flag}) on the saturated request B = {b.tolist()} T"
             )
         return np.asarray(x, dtype=float)
+
+    def _active_set(
+        self, b: np.ndarray, start: np.ndarray, max_iter: int = 20
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Vectorised primal-dual active-set method for a batch of saturated requests.
+
+        For a guess of the clamped coils (``I_k = ±I_max,k``) the free currents follow in closed
+        form, ``I_F = W_F G_Fᵀ (G_F W_F G_Fᵀ)⁻¹ (B - G_A I_A)`` with ``W = diag(1/(2R))``, and the
+        clamped coils' multipliers are ``μ_k = -(2 R_k I_k + g_kᵀ ν)``. The clamped set is then
+        updated by the primal-dual rule ``I_k + μ_k / (2 R_k) ≷ ±I_max,k`` (Hintermüller, Ito &
+        Kunisch 2002) until it repeats. A sample is accepted only when its final point satisfies
+        the KKT conditions (box within 1e-12 relative, multiplier signs) — then it is *the*
+        unique solution of the strictly convex QP; the rest are returned as not converged and
+        go to DAQP.
+
+        Returns
+        -------
+        currents : numpy.ndarray (n, m)
+        converged : numpy.ndarray of bool (n,)
+        """
+        G = self._A  # rows in mT/A, so M is O(1) and its determinant test is relative
+        b = b * _MT
+        imax = self._imax
+        two_r = 2.0 * np.diag(self._H)
+        n = b.shape[0]
+        upper = start > imax
+        lower = start < -imax
+        cur = start.copy()
+        done = np.zeros(n, dtype=bool)
+        ok = np.zeros(n, dtype=bool)
+        active = np.arange(n)
+        for _ in range(max_iter):
+            up, lo = upper[active], lower[active]
+            clamped = up | lo
+            free = ~clamped
+            fixed = np.where(up, imax, 0.0) - np.where(lo, imax, 0.0)
+            r = b[active] - fixed @ G.T
+            w = free / two_r
+            M = np.einsum("ik,nk,jk->nij", G, w, G)
+            det = np.linalg.det(M)
+            good = np.abs(det) > 1e-12
+            nu = np.zeros((len(active), 3))
+            if np.any(good):
+                nu[good] = -np.linalg.solve(M[good], r[good][..., None])[..., 0]
+            x = np.where(free, -w * (nu @ G), fixed)
+            mu = -(two_r * x + nu @ G)
+            mu = np.where(clamped, mu, 0.0)
+            trial = x + mu / two_r
+            new_up = trial > imax
+            new_lo = trial < -imax
+            same = np.all(new_up == up, axis=1) & np.all(new_lo == lo, axis=1) & good
+            tol = 1e-12 * imax
+            kkt = (
+                np.all(np.abs(x) <= imax + tol, axis=1)
+                & np.all(np.where(up, mu, 0.0) >= -1e-12, axis=1)
+                & np.all(np.where(lo, -mu, 0.0) >= -1e-12, axis=1)
+                & good
+            )
+            finished = same | ~good
+            cur[active] = x
+            ok[active[finished]] = kkt[finished]
+            done[active[finished]] = True
+            upper[active], lower[active] = new_up, new_lo
+            active = active[~finished]
+            if len(active) == 0:
+                break
+        return cur, ok & done
 
     def solve(self, B: ArrayLike, *, policy: str | None = None) -> AllocationResult:
         """Allocate a batch and report scale, saturation and reach.
@@ -203,13 +283,24 @@ class Allocator:
         policy = self.policy if policy is None else policy
         if policy not in POLICIES:
             raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
-        Bb = _check_fields(B)
+        return self._run(_check_fields(B), policy, full_reach=True)
+
+    def _run(self, Bb: np.ndarray, policy: str, *, full_reach: bool) -> AllocationResult:
         n = Bb.shape[0]
-        nb = np.linalg.norm(Bb, axis=1)
-        reach = self.reach(Bb)
-        out_of_reach = nb > reach * (1.0 + _BOX_RTOL)
+        nb = np.sqrt(np.einsum("ij,ij->i", Bb, Bb))
+        Ih = Bb @ self._P.T
+        over = np.any(np.abs(Ih) > self._imax * (1.0 + _BOX_RTOL), axis=1)
+        # least-norm within the box and |B| within the field limit: within reach, no limit binds
+        check = over | (nb > self.system.max_field)
+        if full_reach:
+            reach = self.reach(Bb)
+        else:
+            reach = np.full(n, np.nan)
+            reach[check] = self.reach(Bb[check])
+        out_of_reach = check & (nb > reach * (1.0 + _BOX_RTOL))
         scale = np.ones(n)
         target = Bb
+        sat = over
         if np.any(out_of_reach):
             k = int(np.flatnonzero(out_of_reach)[0])
             if policy == "raise":
@@ -217,12 +308,18 @@ class Allocator:
             if policy == "scale":
                 scale[out_of_reach] = reach[out_of_reach] / nb[out_of_reach] * (1 - SCALE_BACKOFF)
                 target = Bb * scale[:, None]
-        Ih = target @ self._P.T
-        sat = np.any(np.abs(Ih) > self._imax * (1.0 + _BOX_RTOL), axis=1)
-        if policy == "least_squares":
-            sat &= ~out_of_reach
-        for k in np.flatnonzero(sat):
-            Ih[k] = self._qp(target[k])
+                Ih[out_of_reach] = target[out_of_reach] @ self._P.T
+                sat = np.any(np.abs(Ih) > self._imax * (1.0 + _BOX_RTOL), axis=1)
+            else:  # least squares: those samples go to the cvxpy problem below
+                sat = over & ~out_of_reach
+        idx = np.flatnonzero(sat)
+        if len(idx):
+            if self.batch_method == "active_set" and len(idx) > 1:
+                sol, ok = self._active_set(target[idx], Ih[idx])
+                Ih[idx[ok]] = sol[ok]
+                idx = idx[~ok]
+            for k in idx:
+                Ih[k] = self._qp(target[k])
         currents = np.zeros((n, 8))
         currents[:, self._healthy] = Ih
         if policy == "least_squares" and np.any(out_of_reach):
@@ -249,7 +346,7 @@ class Allocator:
                     out[self._healthy] = self._qp(arr)
                     return out
             return self.solve(arr).currents[0]
-        return self.solve(arr).currents
+        return self._run(_check_fields(arr), self.policy, full_reach=False).currents
 
     def _out_of_reach(
         self, b: np.ndarray, k: int, count: int, n: int, reach: float

@@ -129,3 +129,21 @@ def test_allocate_caches_per_system_and_point() -> None:
     a1 = allocate(s, b, p=[5e-3, 0.0, 0.0])
     assert not np.allclose(a0, a1)
     np.testing.assert_allclose(a1, Allocator(s, p=[5e-3, 0.0, 0.0])(b))
+
+
+@pytest.mark.parametrize("case", ["nominal", "weighted", "two_failed"])
+def test_vectorised_active_set_equals_daqp(case: str) -> None:
+    system, p = CASES[case]
+    B = _requests(system, 3000, seed=11, p=p, lo=0.5, hi=1.2)
+    fast = Allocator(system, p=p, policy="scale")
+    slow = Allocator(system, p=p, policy="scale", batch_method="daqp")
+    a, b = fast.solve(B), slow.solve(B)
+    assert a.saturated.sum() > 300
+    np.testing.assert_allclose(a.currents, b.currents, atol=1e-9, rtol=0)
+    # the active-set method settles (KKT-verified) nearly every saturated sample itself
+    Ih = (B * a.scale[:, None]) @ fast._P.T
+    sat = np.any(np.abs(Ih) > fast._imax, axis=1)
+    _, ok = fast._active_set(B[sat] * a.scale[sat, None], Ih[sat])
+    assert ok.mean() > 0.9
+    with pytest.raises(ConfigError, match="batch_method"):
+        Allocator(system, batch_method="cvxpy")
