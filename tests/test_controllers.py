@@ -244,3 +244,17 @@ def test_controller_input_checks() -> None:
         D2OIC(lambda a: a, control.tf([1, 0], [1, -1], 0.02), dt=DT)
     with pytest.raises(TypeError):
         PID(gain=1.0)  # unknown keyword
+
+
+def test_d2oic_accepts_a_vrft_result() -> None:
+    tuning = pytest.importorskip("helixopt.tuning")
+    rng = np.random.default_rng(0)
+    u = np.repeat(rng.uniform(-1, 1, 40), 25)
+    plant = control.tf([0.1], [1, -0.9], DT)
+    y = control.forced_response(plant, T=np.arange(u.size) * DT, U=u).outputs
+    res = tuning.vrft(u, y, control.tf([1], [0.2, 1]), tuning.ExtendedPID(order=1), dt=DT)
+    d2 = D2OIC(lambda a: a, res, dt=DT, feedback_limit=None)
+    e = 0.1 * rng.standard_normal(100)
+    out = [d2.linear.step(v) for v in e]
+    ref = control.forced_response(res.controller, T=np.arange(100) * DT, U=e).outputs
+    np.testing.assert_allclose(out, ref, atol=1e-12)

@@ -356,3 +356,15 @@ def test_vision_loop_runs_on_the_real_plant() -> None:
     assert np.median(err) < 3 * UM  # tracker barycentre vs truth
     assert rec.metrics()["max_abs_distance_um"] < 10.0
     assert wrap_angle(0.0) == 0.0
+
+
+def test_bench_plant_pid_beats_open_loop_on_a_line() -> None:
+    plant_mod = _plant_module()
+    path = Path.line((0, 0), (140 * UM, 0), 15)
+    res = {}
+    for name, ctrl in (("open", OpenLoop(dt=0.01)), ("pid", PID(dt=0.01))):
+        plant = plant_mod.Plant("TS", "bench", seed=0)
+        res[name] = track_path(plant, ctrl, path, config=LoopConfig(seed=0)).metrics()
+    # the bench's direction-dependent miss sends open loop tens of µm off the line
+    assert res["open"]["mean_abs_distance_um"] > 10.0
+    assert res["pid"]["mean_abs_distance_um"] < 0.5 * res["open"]["mean_abs_distance_um"]
