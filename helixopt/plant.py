@@ -89,7 +89,7 @@ VELOCITY_FILTER_TIME = 20e-3
 #: The true field matrix is re-evaluated when the robot moved this far, m.
 FIELD_REFRESH_DISTANCE = 50e-6
 #: Longest block handed to the integrator between field-matrix refreshes, s.
-_CHUNK_TIME = 0.25
+_CHUNK_TIME = 0.5
 
 _DEG = math.pi / 180.0
 
@@ -451,7 +451,9 @@ _HEAD = 29
 _AXF = 30  # resolved: filtered axial rotation rate
 _Q = 31  # resolved: 31..39 rotation matrix (row-major)
 _STEP = 40
-_NSTATE = 41
+_NC = 41  # averaged: global step counter for the noise blocks
+_NC0 = 42  # noise block index of the first row of the current call
+_NSTATE = 43
 
 # parameter vector layout
 (
@@ -556,21 +558,28 @@ def _common_drifts(S, P, h, nrm_row):  # pragma: no cover - numba
         S[_DR] = S[_DR] * r + P[_P_DRS] * math.sqrt(1.0 - r * r) * nrm_row[5]
 
 
+#: Share of a steric overlap taken up by the robot (the rest displaces the lighter impurity).
+_ROBOT_SHARE = 0.3
+
+
 @njit(cache=True)
-def _impurities_and_wall(S, P, h, vx, vy, imp, imp_nrm, uni_row, step):  # pragma: no cover
-    """Move impurities, apply steric contact / trapping and the dish wall; update position."""
+def _impurities_and_wall(S, P, h, vx, vy, imp, imp_row, uni_row, hn):  # pragma: no cover
+    """Move impurities, apply steric contact / trapping and the dish wall; return the position.
+
+    ``imp_row`` (m, 2) holds this noise block's normals and ``hn`` its random-walk step (m),
+    zero on steps without a noise update.
+    """
     m = imp.shape[0]
     rr = P[_P_R]
     fx = P[_P_FLOWX] + S[_DX]
     fy = P[_P_FLOWY] + S[_DY]
-    sq = math.sqrt(2.0 * P[_P_DIMP] * h)
     reg = P[_P_REGION]
     stuck_i = int(S[_STUCKI])
     dxs, dys = 0.0, 0.0
     for i in range(m):
         ox, oy = imp[i, 0], imp[i, 1]
-        imp[i, 0] += fx * h + sq * imp_nrm[step, i, 0]
-        imp[i, 1] += fy * h + sq * imp_nrm[step, i, 1]
+        imp[i, 0] += fx * h + hn * imp_row[i, 0]
+        imp[i, 1] += fy * h + hn * imp_row[i, 1]
         # re-enter the square around the start on the other side (impurities only)
         if imp[i, 0] - P[_P_X0] > reg:
             imp[i, 0] -= 2 * reg
@@ -609,9 +618,12 @@ def _impurities_and_wall(S, P, h, vx, vy, imp, imp_nrm, uni_row, step):  # pragm
                         S[_STUCKI] = float(i)
                         S[_STUCKT] = -P[_P_TSTICK] * math.log(max(uni_row[1], 1e-300))
                         break
-                if d > 1e-12:  # steric: slide around the impurity
-                    x = imp[i, 0] + ddx / d * lim
-                    y = imp[i, 1] + ddy / d * lim
+                if d > 1e-12:  # steric: the robot shoves the impurity aside and is deflected
+                    ov = lim - d
+                    x += _ROBOT_SHARE * ov * ddx / d
+                    y += _ROBOT_SHARE * ov * ddy / d
+                    imp[i, 0] -= (1.0 - _ROBOT_SHARE) * ov * ddx / d
+                    imp[i, 1] -= (1.0 - _ROBOT_SHARE) * ov * ddy / d
             else:
                 imp[i, 4] = 0.0
     r = math.sqrt(x * x + y * y)
@@ -626,6 +638,7 @@ def _impurities_and_wall(S, P, h, vx, vy, imp, imp_nrm, uni_row, step):  # pragm
 
 @njit(cache=True)
 def _record(S, P, h, x, y, out, flags, idx):  # pragma: no cover - numba
+    """Velocity filter, position/time update and one output row (raw; finished in NumPy)."""
     av = h / P[_P_TAUV]
     if av > 1.0:
         av = 1.0
@@ -637,10 +650,10 @@ def _record(S, P, h, x, y, out, flags, idx):  # pragma: no cover - numba
     out[idx, 0] = S[_T]
     out[idx, 1] = x
     out[idx, 2] = y
-    out[idx, 3] = _wrap(S[_HEAD])
-    out[idx, 4] = math.atan2(S[_VYF], S[_VXF])
+    out[idx, 3] = S[_HEAD]
+    out[idx, 4] = S[_VXF]
     out[idx, 5] = S[_PHASE]
-    out[idx, 6] = math.sqrt(S[_VXF] ** 2 + S[_VYF] ** 2)
+    out[idx, 6] = S[_VYF]
     fl = 0
     if S[_SO] > 0.5:
         fl |= 1
@@ -651,9 +664,24 @@ def _record(S, P, h, x, y, out, flags, idx):  # pragma: no cover - numba
     flags[idx] = fl
 
 
+#: The slow and white-noise disturbances are updated every this many plant steps (exactly
+#: discretised over the longer interval), which keeps the random-number cost low.
+NOISE_EVERY = 10
+
+
 @njit(cache=True)
 def _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags):  # pragma: no cover
     h = P[_P_HS] / nsub
+    hn = NOISE_EVERY * h
+    r_ou = math.exp(-hn / P[_P_OUTAU])
+    q_ou = P[_P_OUS] * math.sqrt(1.0 - r_ou * r_ou)
+    r_dr = math.exp(-hn / P[_P_DRTAU])
+    q_dr = P[_P_DRS] * math.sqrt(1.0 - r_dr * r_dr)
+    s_par = math.sqrt(2.0 * P[_P_DPAR] * hn)
+    s_perp = math.sqrt(2.0 * P[_P_DPERP] * hn)
+    s_imp = math.sqrt(2.0 * P[_P_DIMP] * hn)
+    psi = P[_P_TILT]
+    chi = P[_P_CHI]
     step = 0
     for k in range(B.shape[0]):
         _field_update(S, P, B[k, 0], B[k, 1], B[k, 2])
@@ -675,67 +703,81 @@ def _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags):  # prag
             if ce > 1e-9 and omega > 0.0:
                 thf = math.atan2(ey, ex)
                 diff = thf - alpha
-                diff = diff - math.pi * math.floor(diff / math.pi + 0.5)
+                turns = math.floor(diff / math.pi + 0.5)
+                diff = diff - math.pi * turns
                 if P[_P_TAU0] <= 0.0:
                     alpha += diff
                 elif mf > 0.0:
-                    tau = P[_P_TAU0] * P[_P_BREF] / mf
-                    g = h * ce / tau
+                    g = h * ce * mf / (P[_P_TAU0] * P[_P_BREF])
                     if g > 1.0:
                         g = 1.0
                     alpha += diff * g
-                sense = 1.0 if math.cos(thf - alpha) >= 0.0 else -1.0
+                # field axis along the body axis (even number of half turns) or against it
+                sense = 1.0 if (abs(int(turns)) % 2) == 0 else -1.0
                 S[_SENSE] = sense
             else:
                 sense = S[_SENSE]
-            # heading drift, spin-top jitter, rotational Brownian
-            _common_drifts(S, P, h, nrm[step])
-            jit = 0.0
-            if P[_P_DST] > 0.0 and wso > 0.0:
-                q = wr / wso
-                if q > 1.0:
-                    q = 1.0
-                jit = math.sqrt(2.0 * P[_P_DST] * q * h) * nrm[step, 6]
-            alpha += S[_DR] * h + jit + math.sqrt(2.0 * P[_P_DROT] * h) * nrm[step, 2]
+            noisy = int(S[_NC]) % NOISE_EVERY == 0
+            row = int(S[_NC]) // NOISE_EVERY - int(S[_NC0])
+            hn_imp = 0.0
+            if noisy:
+                # OU drifts D_x, D_y, D_r; spin-top jitter and rotational Brownian as one kick
+                S[_DX] = S[_DX] * r_ou + q_ou * nrm[row, 3]
+                S[_DY] = S[_DY] * r_ou + q_ou * nrm[row, 4]
+                S[_DR] = S[_DR] * r_dr + q_dr * nrm[row, 5]
+                var = P[_P_DROT]
+                if P[_P_DST] > 0.0 and wso > 0.0:
+                    q = wr / wso
+                    if q > 1.0:
+                        q = 1.0
+                    var += P[_P_DST] * q
+                alpha += math.sqrt(2.0 * var * hn) * nrm[row, 2]
+                hn_imp = s_imp
+            S[_NC] += 1.0
+            alpha += S[_DR] * h
             S[_ALPHA] = alpha
-            # wobble cone (Newton on the synchronous transverse torque balance)
+            # wobble cone: one Newton step per plant step on the transverse torque balance
             beta = 0.0
-            psi = P[_P_TILT]
             if psi > 0.0 and mf > 0.0:
                 beta = S[_BETA]
                 qk = omega * P[_P_KW]
-                for _it in range(3):
-                    gb = mf * math.sin(psi - beta) - qk * math.sin(beta) * math.cos(beta)
-                    dg = -mf * math.cos(psi - beta) - qk * math.cos(2.0 * beta)
-                    if dg != 0.0:
-                        beta -= gb / dg
-                    if beta < 0.0:
-                        beta = 0.0
-                    elif beta > psi:
-                        beta = psi
+                sb, cb = math.sin(beta), math.cos(beta)
+                sp_, cp_ = math.sin(psi - beta), math.cos(psi - beta)
+                gb = mf * sp_ - qk * sb * cb
+                dg = -mf * cp_ - qk * (cb * cb - sb * sb)
+                if dg != 0.0:
+                    beta -= gb / dg
+                if beta < 0.0:
+                    beta = 0.0
+                elif beta > psi:
+                    beta = psi
                 S[_BETA] = beta
             S[_PHASE] += wr * h
             # swim direction: body axis oriented by the rotation sense and chirality
-            the = alpha if sense > 0 else alpha + math.pi  # field axis direction (with sense)
-            swim = the if P[_P_CHI] > 0 else the + math.pi
-            hd = swim + beta * math.sin(S[_PHASE])
+            ca, sa = math.cos(alpha), math.sin(alpha)
+            ux, uy = sense * ca, sense * sa  # field axis direction (with its sense)
+            sw = sense * chi
+            hd = alpha + (0.0 if sw > 0 else math.pi)
+            wob = beta * math.sin(S[_PHASE])
+            hd += wob
             S[_HEAD] = hd
             vf = P[_P_DPR] * wr * ce * math.cos(beta)
-            vx = vf * math.cos(hd)
-            vy = vf * math.sin(hd)
-            kap = P[_P_KAPPA] * (1.0 + P[_P_ANISO] * math.cos(2.0 * (alpha - P[_P_TEX])))
-            vl = kap * wr * P[_P_R] * ce
-            vx += vl * math.sin(the)
-            vy -= vl * math.cos(the)
+            # swim velocity along (sw·u) rotated by the wobble (small-angle form)
+            dxs, dys = sw * ca, sw * sa
+            vx = vf * (dxs - wob * dys)
+            vy = vf * (dys + wob * dxs)
+            c2 = math.cos(2.0 * (alpha - P[_P_TEX]))
+            vl = P[_P_KAPPA] * (1.0 + P[_P_ANISO] * c2) * wr * P[_P_R] * ce
+            vx += vl * uy
+            vy -= vl * ux
             vx += P[_P_FLOWX] + S[_DX]
             vy += P[_P_FLOWY] + S[_DY]
-            if P[_P_DPAR] > 0.0:
-                sp = math.sqrt(2.0 * P[_P_DPAR] / h) * nrm[step, 0]
-                sn = math.sqrt(2.0 * P[_P_DPERP] / h) * nrm[step, 1]
-                ca, sa = math.cos(alpha), math.sin(alpha)
-                vx += sp * ca - sn * sa
-                vy += sp * sa + sn * ca
-            x, y = _impurities_and_wall(S, P, h, vx, vy, imp, imp_nrm, uni[step], step)
+            if noisy and s_par > 0.0:
+                bp = s_par * nrm[row, 0]
+                bn = s_perp * nrm[row, 1]
+                vx += (bp * ca - bn * sa) / h
+                vy += (bp * sa + bn * ca) / h
+            x, y = _impurities_and_wall(S, P, h, vx, vy, imp, imp_nrm[row], uni[row], hn_imp)
             _record(S, P, h, x, y, out, flags, step)
             step += 1
 
@@ -1234,11 +1276,15 @@ class Plant:
             if d.field_noise > 0:
                 B += d.field_noise * self._noise.standard_normal((k, 3))
             nsteps = k * steps_per_sample
-            nrm = self._kin_rng.standard_normal((nsteps, 7))
-            uni = self._kin_rng.uniform(size=(nsteps, 2)) if m else np.zeros((nsteps, 2))
-            imp_nrm = (
-                self._kin_rng.standard_normal((nsteps, m, 2)) if m else np.zeros((nsteps, 0, 2))
-            )
+            if self._mode == "averaged":
+                nc = int(self._S[_NC])
+                self._S[_NC0] = nc // NOISE_EVERY
+                rows = (nc + nsteps - 1) // NOISE_EVERY - nc // NOISE_EVERY + 1
+            else:
+                rows = nsteps
+            nrm = self._kin_rng.standard_normal((rows, 7))
+            uni = self._kin_rng.uniform(size=(rows, 2)) if m else np.zeros((rows, 2))
+            imp_nrm = self._kin_rng.standard_normal((rows, m, 2)) if m else np.zeros((rows, 0, 2))
             out = np.empty((nsteps, 7))
             flags = np.empty(nsteps, dtype=np.int8)
             if self._mode == "averaged":
@@ -1331,10 +1377,10 @@ class Plant:
             t=out[:, 0].copy(),
             x=out[:, 1].copy(),
             y=out[:, 2].copy(),
-            heading=out[:, 3].copy(),
-            motion_heading=out[:, 4].copy(),
+            heading=np.angle(np.exp(1j * out[:, 3])),
+            motion_heading=np.arctan2(out[:, 6], out[:, 4]),
             phase=out[:, 5].copy(),
-            speed=out[:, 6].copy(),
+            speed=np.hypot(out[:, 4], out[:, 6]),
             stepped_out=(flags & 1).astype(bool),
             in_dish=(flags & 2).astype(bool),
             stuck=(flags & 4).astype(bool),
