@@ -55,6 +55,7 @@ __all__ = [
     "FACTOR_METHODS",
     "FEATURE_MAPS",
     "FACTOR_PARAMETER_LIMIT",
+    "SVR_SOLVER_OPTIONS",
     "Kernel",
     "KernelFactor",
     "FeatureMap",
@@ -75,6 +76,17 @@ FACTOR_METHODS = ("cholesky", "eigh", "pivoted_cholesky", "nystrom")
 FEATURE_MAPS = ("linear", "poly", "pivoted_cholesky", "nystrom", "rff")
 #: Largest ``Z.size`` entered as a cvxpy Parameter when ``factor_parameter=None``.
 FACTOR_PARAMETER_LIMIT = 20_000
+
+#: Solver options used by the SVR problems unless overridden. Clarabel's defaults (1e-8) leave
+#: the degenerate SVR duals (e.g. a rank-2 linear kernel) 1e-7 above the optimum, which moves
+#: predictions by ~1e-4; these tighter tolerances reach libsvm's tol=1e-6 optimum.
+SVR_SOLVER_OPTIONS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
+    {
+        "CLARABEL": MappingProxyType(
+            {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "tol_ktratio": 1e-8}
+        ),
+    }
+)
 
 #: Relative threshold under which a multiplier counts as sitting on a bound (0 or C_i).
 _FREE_TOL = 1e-6
@@ -733,8 +745,10 @@ class _SVRProblem(ConvexProblem):
         ----------
         solver : str, optional
             ``"CLARABEL"`` (default) or ``"OSQP"`` (the problem is a QP).
-        warm_start, verbose, solver_options
+        warm_start, verbose
             As in :meth:`ConvexProblem.solve`.
+        solver_options : Mapping, optional
+            Override :data:`SVR_SOLVER_OPTIONS` (then the base defaults).
         **parameter_values
             ``C`` (per-sample bounds, ≥ 0), ``y`` (targets), ``epsilon`` (≥ 0) and, if ``Z`` is a
             Parameter, ``Z``.
@@ -755,11 +769,13 @@ class _SVRProblem(ConvexProblem):
                 raise ConfigError(f"{self.name}: C must be finite and >= 0 per sample")
         if "epsilon" in parameter_values and float(parameter_values["epsilon"]) < 0:
             raise ConfigError(f"{self.name}: epsilon must be >= 0")
+        options = dict(SVR_SOLVER_OPTIONS.get(str(solver).upper(), {}))
+        options.update(solver_options or {})
         report = super().solve(
             solver,
             warm_start=warm_start,
             verbose=verbose,
-            solver_options=solver_options,
+            solver_options=options,
             **parameter_values,
         )
         info: dict[str, Any] = dict(self._factor.info())
@@ -768,7 +784,7 @@ class _SVRProblem(ConvexProblem):
             info.update(extra)
             if self._factor.projection:
                 info["weight_error_bound"] = weight_error_bound(
-                    float(report.objective or 0.0),
+                    self._primal_objective(float(report.objective or 0.0)),
                     self._parameters["C"].value,
                     self._factor.diag_error,
                 )
@@ -776,6 +792,10 @@ class _SVRProblem(ConvexProblem):
 
     def _postprocess(self, report: SolveReport) -> dict[str, Any]:  # pragma: no cover
         raise NotImplementedError
+
+    def _primal_objective(self, objective: float) -> float:
+        """The primal (eq. 20) optimum from this problem's optimum."""
+        return objective
 
 
 class WeightedSVRDual(_SVRProblem):
@@ -806,6 +826,10 @@ class WeightedSVRDual(_SVRProblem):
     """
 
     name = "weighted eps-SVR dual"
+
+    def _primal_objective(self, objective: float) -> float:
+        # strong duality: min(dual) = -min(primal)
+        return -objective
 
     def __init__(self, factor: KernelFactor | np.ndarray, *, factor_parameter: bool | None = None):
         Z = factor.Z if isinstance(factor, KernelFactor) else np.asarray(factor, dtype=float)
@@ -856,7 +880,8 @@ class WeightedSVRDual(_SVRProblem):
         eps = float(self._parameters["epsilon"].value)
         b, binfo = svr_bias(y - f0, a, s, C, eps)
         out: dict[str, Any] = {"bias": b, **binfo, "beta": beta, "w": w}
-        if "balance" in report.duals:
+        out["primal_objective"] = self._primal_objective(float(report.objective or 0.0))
+        if "balance" in report.duals:  # pragma: no branch
             # cvxpy's multiplier of sum(beta) == 0 is the bias b (Lagrangian stationarity)
             out["bias_dual"] = float(np.asarray(report.duals["balance"]).reshape(-1)[0])
         return out
