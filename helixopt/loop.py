@@ -583,12 +583,13 @@ class _Camera:
                 **self._geom,
             )
 
-    def due(self, t: float) -> bool:
-        return t + 1e-9 >= self.next_k * self.period
+    def due(self, t_rel: float) -> bool:
+        """A frame is due at ``t_rel`` (s since the run started)."""
+        return t_rel + 1e-9 >= self.next_k * self.period
 
-    def capture(self, t: float, state: Any) -> int:
+    def capture(self, t_rel: float, t: float, state: Any) -> int:
         """Take a frame of ``state`` at time ``t``; return its MEAS_STATUS code."""
-        while self.next_k * self.period <= t + 1e-9:
+        while self.next_k * self.period <= t_rel + 1e-9:
             self.next_k += 1
         cfg = self.cfg
         if not cfg.vision:
@@ -830,7 +831,8 @@ def simulate(
 
     for i in range(n_max):
         t = t0 + i * t_ctrl
-        code = camera.capture(t, state) if camera.due(i * t_ctrl) else MEAS_STATUS["held"]
+        t_rel = i * t_ctrl
+        code = camera.capture(t_rel, t, state) if camera.due(t_rel) else MEAS_STATUS["held"]
         if follower is not None:
             if code == MEAS_STATUS["ok"] or code == MEAS_STATUS["predicted"]:
                 if math.isfinite(camera.x):  # new measured position: new guidance

@@ -368,3 +368,15 @@ def test_bench_plant_pid_beats_open_loop_on_a_line() -> None:
     # the bench's direction-dependent miss sends open loop tens of µm off the line
     assert res["open"]["mean_abs_distance_um"] > 10.0
     assert res["pid"]["mean_abs_distance_um"] < 0.5 * res["open"]["mean_abs_distance_um"]
+
+
+def test_a_second_run_on_the_same_plant_measures_from_its_first_tick() -> None:
+    plant = FieldFollower()
+    first = simulate(plant, OpenLoop(dt=0.01), 1.5, heading=0.0)
+    second = simulate(plant, OpenLoop(dt=0.01), 1.0, heading=1.0)
+    assert second.t[0] == pytest.approx(first.t[-1] + 0.01)
+    assert second.meas_status[0] == MEAS_STATUS["ok"]
+    frames = second.meas_status > 0
+    assert frames.sum() == 30
+    err = np.hypot(second.meas_x - second.x, second.meas_y - second.y)
+    assert np.max(err[frames]) < 5 * LoopConfig().position_noise
