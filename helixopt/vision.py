@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -633,9 +634,12 @@ class Measurement:
         0 … 1: how well the detection matches the expected robot (size, shape, distance to the
         prediction), reduced for partial views and decaying while predicted; 0 when lost.
     status : str
-        ``"ok"`` clean detection; ``"occluded"`` the robot touches an impurity and was
-        separated from it (or only partly seen); ``"edge"`` the robot touches the frame border,
-        so its barycentre is biased towards the inside; ``"predicted"`` not found, the position
+        ``"ok"`` clean detection; ``"occluded"`` the robot touches an impurity: it was
+        separated from it by a morphological opening, or the merged blob is more than 8 %
+        larger than the robot (an impurity too small to cut off); ``"edge"`` the robot
+        touches the frame border, and its centre is placed half a silhouette length from its
+        visible inner end (lateral position and heading from the track); ``"predicted"`` not
+        found, the position
         is a constant-velocity prediction; ``"lost"`` not found for longer than the prediction
         horizon; ``"empty"`` the frame shows nothing (blank, dark or uniform).
     frame : int
@@ -984,7 +988,7 @@ class RobotTracker:
         raise VisionError(f"frame dtype must be uint8, uint16 or float in [0, 1], got {arr.dtype}")
 
     def _background(self, gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """Illumination field: grey dilation of a ×8 reduced frame removes dark objects."""
+        """Illumination field: a grey closing of a ×8 reduced frame removes dark objects."""
         import cv2
 
         h, w = gray.shape
@@ -992,7 +996,10 @@ class RobotTracker:
         small = cv2.resize(gray, (max(1, w // f), max(1, h // f)), interpolation=cv2.INTER_AREA)
         # remove dark objects up to ~2 body widths across
         k = 2 * int(math.ceil((self.geometry["radius"] * 2 + 20e-6) / self._s / f / 2)) + 1
-        small = cv2.dilate(small, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+        # grey closing (dilation, then erosion): removes dark objects narrower than the kernel
+        # and, unlike a dilation alone, leaves a smooth illumination gradient in place
+        ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        small = cv2.morphologyEx(small, cv2.MORPH_CLOSE, ker, borderType=cv2.BORDER_REPLICATE)
         small = cv2.blur(small, (3, 3))
         bg = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
         return np.maximum(bg, 1)
@@ -1415,12 +1422,17 @@ class RobotTracker:
         else:
             self._fx.update(x, r_pos)
             self._fy.update(y, r_pos)
-            if c.edge:
-                # a cut silhouette's axis is unreliable: hold the last heading
+            if c.edge and ra < 0.6:
+                # the axis of a short cut piece of helix is unreliable: hold the last heading
                 self._fh.v = 0.0
                 axis = self._fh.x
             else:
                 self._fh.update(axis, r_h)
+            # no robot swims faster than max_speed: a jump after a gap is not a velocity
+            sp = math.hypot(self._fx.v, self._fy.v)
+            if sp > self.max_speed:
+                self._fx.v *= self.max_speed / sp
+                self._fy.v *= self.max_speed / sp
         self._live = True
         self._t_found = t
 
@@ -1594,10 +1606,6 @@ def _write_track(rows: list[Measurement], path: Path, meta: dict) -> None:
         )
     else:
         with path.open("w", newline="", encoding="utf-8") as fh:
-            fh.write(
-                f"# helixopt track: source={meta['source']}; um_per_px={meta['um_per_px']!r}; "
-                f"fps={meta['fps']!r}\n"
-            )
             wr = csv.writer(fh)
             wr.writerow(TRACK_COLUMNS)
             for i in range(len(rows)):
@@ -1666,6 +1674,12 @@ def read_track(path: str | PathLike) -> dict[str, NDArray]:
     return {c: out[c] for c in TRACK_COLUMNS}
 
 
+def _write_all(rows: list[Measurement], outs: list[Path], um_per_px: float, fps, src) -> None:
+    meta = {"um_per_px": um_per_px, "fps": fps, "source": src.name}
+    for o in outs:
+        _write_track(rows, o, meta)
+
+
 def track_video(
     path: str | PathLike,
     *,
@@ -1730,6 +1744,8 @@ def track_video(
     if not src.is_file():
         raise VisionError(f"no video file at {src}")
     cap = cv2.VideoCapture(str(src))
+    interrupted = False
+    rows: list[Measurement] = []
     try:
         if not cap.isOpened():
             raise VisionError(
@@ -1745,7 +1761,6 @@ def track_video(
             fps = _positive("fps", fps)
         expected = int(max(0, cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0))
         trk = RobotTracker(um_per_px, fps=fps, center=center, **(tracker or {}))
-        rows: list[Measurement] = []
         error: str | None = None
         from tqdm.auto import tqdm
 
@@ -1768,18 +1783,26 @@ def track_video(
                     break
                 try:
                     m = trk.update(frame, t=len(rows) / fps)
-                except VisionError as exc:
-                    error = f"frame {len(rows)} unusable: {exc}"
+                except Exception as exc:  # keep what was tracked; the summary says why
+                    error = f"frame {len(rows)} unusable: {type(exc).__name__}: {exc}"
+                    warnings.warn(
+                        f"{src}: {error}; writing the {len(rows)} frames before it",
+                        RuntimeWarning,
+                        stacklevel=2,
+                    )
                     break
                 rows.append(m)
                 bar.update(1)
+    except KeyboardInterrupt:
+        interrupted = True
     finally:
         cap.release()
+    if interrupted and rows:
+        _write_all(rows, outs, um_per_px, fps, src)
+        raise KeyboardInterrupt(f"interrupted after {len(rows)} frames; written to {outs}")
     if not rows:
         raise VisionError(f"{src} holds no decodable frame" + (f" ({error})" if error else ""))
-    meta = {"um_per_px": um_per_px, "fps": fps, "source": src.name}
-    for o in outs:
-        _write_track(rows, o, meta)
+    _write_all(rows, outs, um_per_px, fps, src)
     counts = {s: 0 for s in STATUSES}
     for m in rows:
         counts[m.status] += 1

@@ -55,6 +55,18 @@ def _exact_silhouette(phase: float, h: float = 0.2e-6) -> tuple[float, float, fl
     return float(c[0]), float(c[1]), tilt
 
 
+def _exact_variance_difference(h: float = 0.2e-6) -> float:
+    """σ_s² − σ_l² (m²) of the ideal silhouette at phase 0 (axial minus lateral variance)."""
+    L, R, lam, r = GEOM["length"], GEOM["radius"], GEOM["pitch"], GEOM["wire_radius"]
+    s = np.linspace(-L / 2, L / 2, 3000)
+    tree = cKDTree(np.c_[s, R * np.cos(2 * np.pi * s / lam)])
+    S, Lg = np.meshgrid(np.arange(-L / 2 - r, L / 2 + r, h), np.arange(-R - r, R + r, h))
+    P = np.c_[S.ravel(), Lg.ravel()]
+    d, _ = tree.query(P, distance_upper_bound=1.01 * r)
+    P = P[d <= r]
+    return float(np.var(P[:, 0]) - np.var(P[:, 1]))
+
+
 @pytest.fixture(scope="module")
 def silhouette_table() -> dict[str, np.ndarray]:
     """The exact silhouette on a 48-phase grid (the functions are smooth and 2π-periodic)."""
@@ -200,18 +212,33 @@ def test_centroid_and_heading_error_distributions(camera, impurities):
         assert q["max_um"] < (FALSE_DISP_MAX + 0.15e-6) * UM
         assert q["heading_max_deg"] < TILT_MAX_DEG + 0.5
     else:
-        # impurities drifting past the robot merge with it for a few frames: those frames
-        # are reported "occluded" (not "ok"); an impurity close to but not touching the robot
-        # adds a small bias. Bound: 95 % of ok frames within the false displacement + 0.5 µm,
-        # none off by more than 6 µm (8 % of the body length, well inside the gate).
+        # Impurities drifting past merge with the robot for a few frames. A merged blob more
+        # than 8 % larger than the robot is reported "occluded"; below that it stays "ok"
+        # with a bias of at most its mass share times its lever arm:
+        #     0.08/1.08 · (L/2 + wire + largest impurity radius 8 µm) = 3.6 µm,
+        # on top of the false displacement. Most frames have no contact, so the median obeys
+        # the clean bound.
+        bias_max = 0.08 / 1.08 * (GEOM["length"] / 2 + GEOM["wire_radius"] + 8e-6)
         assert q["ok_fraction"] > 0.8
         assert set(a["status"]) <= {"ok", "occluded"}
-        assert q["p95_um"] < (FALSE_DISP_MAX + 0.5e-6) * UM
-        assert q["max_um"] < 6.0
-        assert q["heading_p95_deg"] < TILT_MAX_DEG + 2.0
+        assert q["median_um"] < (FALSE_DISP_MAX + 0.15e-6) * UM
+        assert q["max_um"] < (FALSE_DISP_MAX + bias_max + 0.15e-6) * UM
+        # heading: a point mass share m at body position (a, b) turns the principal axis by
+        # ½·atan(2 m a b / (σ_s² − σ_l²)); with m = 0.074, a ≤ 41.5 µm, b ≤ 27.75 µm and the
+        # silhouette's σ_s² − σ_l² (computed below from the exact model) that is the worst case
+        m_, a_, b_ = 0.08 / 1.08, GEOM["length"] / 2 + GEOM["wire_radius"], 27.75e-6
+        var_diff = _exact_variance_difference()
+        turn_max = np.degrees(0.5 * np.arctan2(2 * m_ * a_ * b_, var_diff))
+        assert q["heading_max_deg"] < TILT_MAX_DEG + turn_max
+        assert q["heading_median_deg"] < TILT_MAX_DEG  # most frames: no contact
         bad = ~ok
-        if bad.any():  # occluded frames keep following the robot, with lower confidence
-            assert np.max(e[bad]) < 8e-6
+        if bad.any():
+            # occluded frames keep following the robot, with lower confidence. Their bias is
+            # bounded by the larger of: a merged blob ≤ 12 % too big left unsplit,
+            # 0.12/1.12·(L/2 + wire + 8 µm) = 4.9 µm, and the wire cut away under an opened
+            # and dilated 8 µm impurity, ≤ 18 µm × 8 µm = 144 µm² of 1476 µm², 4.5 µm.
+            occ_bias = 0.12 / 1.12 * (GEOM["length"] / 2 + GEOM["wire_radius"] + 8e-6)
+            assert np.max(e[bad]) < FALSE_DISP_MAX + occ_bias
             assert np.max(a["conf"][bad]) < np.median(a["conf"][ok])
 
 
@@ -643,7 +670,7 @@ def test_track_video_writes_csv_and_npz_ready_for_training(video, tmp_path):
         e = np.hypot(d["x_um"] - v.x * UM, d["y_um"] - v.y * UM)
         assert np.max(e) < (FALSE_DISP_MAX + 0.3e-6) * UM
         assert set(d["status"]) == {"ok"}
-    header = outs[0].read_text().splitlines()[1]
+    header = outs[0].read_text().splitlines()[0]  # a plain CSV: the header comes first
     assert header == ",".join(TRACK_COLUMNS)
 
 
