@@ -148,7 +148,7 @@ def _nominal_geometry(
     return tips, -out
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class EightCoilSystem:
     """The paper's eight iron-core coils with their limits and a physical field model.
 

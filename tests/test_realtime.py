@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from helixopt.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.convex.allocation import CoilAllocation, reach_table
@@ -147,3 +149,45 @@ def test_vectorised_active_set_equals_daqp(case: str) -> None:
     assert ok.mean() > 0.9
     with pytest.raises(ConfigError, match="batch_method"):
         Allocator(system, batch_method="cvxpy")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    v=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(
+        lambda v: np.linalg.norm(v) > 0.05
+    ),
+    frac=st.floats(0.0, 1.0),
+)
+def test_property_feasible_requests(v: tuple, frac: float) -> None:
+    alloc = _ALLOC
+    u = np.asarray(v) / np.linalg.norm(v)
+    b = u * float(alloc.reach(u)) * frac
+    cur = alloc(b)
+    assert np.all(np.abs(cur) <= NOMINAL.max_current + 1e-9)
+    assert np.linalg.norm(NOMINAL.field_matrix() @ cur - b) <= 1e-9
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    v=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(
+        lambda v: np.linalg.norm(v) > 0.05
+    ),
+    over=st.floats(1.001, 2.0),
+)
+def test_property_policies_beyond_reach(v: tuple, over: float) -> None:
+    alloc = _ALLOC
+    u = np.asarray(v) / np.linalg.norm(v)
+    reach = float(alloc.reach(u))
+    b = u * reach * over
+    with pytest.raises(OutOfReachError) as err:
+        alloc.solve(b, policy="raise")
+    assert err.value.reachable == pytest.approx(reach)
+    res = alloc.solve(b, policy="scale")
+    s = float(res.scale[0])
+    assert s == pytest.approx(1 / over * (1 - 1e-7), rel=1e-9)
+    field = NOMINAL.field_matrix() @ res.currents[0]
+    assert np.linalg.norm(field - s * b) <= 1e-9  # direction kept, magnitude scaled
+    assert np.all(np.abs(res.currents[0]) <= NOMINAL.max_current + 1e-9)
+
+
+_ALLOC = Allocator(NOMINAL)

@@ -924,6 +924,21 @@ class AllocationCard:
                 lines.append(f"    sample {j}: OutOfReachError: {exc}")
         return "\n".join(lines)
 
+    def _cvxpy_series(self, prob: CoilAllocation, B: np.ndarray) -> Any:
+        from helixopt.realtime import AllocationResult
+
+        cur = np.zeros((len(B), 8))
+        scale = np.ones(len(B))
+        sat = np.zeros(len(B), dtype=bool)
+        for k, b in enumerate(B):
+            rep = prob.solve(b, solver=self.solver).raise_for_status()
+            cur[k] = rep.primal["currents"]
+            scale[k] = rep.info["scale"]
+            sat[k] = any(lab.startswith("current") for lab, _, _ in prob.active_limits(rep))
+        return AllocationResult(
+            currents=cur, scale=scale, saturated=sat, reach=np.full(len(B), np.nan)
+        )
+
     def run(self, out_dir: Path, *, progress: bool = True) -> Mapping[str, Any]:
         """Allocate every sample (real-time path), cross-check against cvxpy, write results.
 
@@ -933,7 +948,8 @@ class AllocationCard:
         -------
         Mapping
             Metrics: samples, saturated fraction, scaled fraction, max |I|, max deviation from
-            cvxpy (A), max field error (T), reach figures (T), per fault case.
+            cvxpy (A), max field error (T), reach figures (T), per fault case. A case whose
+            samples are beyond reach under ``policy = "raise"`` records the error instead.
         """
         from helixopt.realtime import Allocator
 
@@ -948,13 +964,17 @@ class AllocationCard:
         ]
         rng = np.random.default_rng(0)
         for label, system in cases:
-            if self.gradient is not None:
-                raise ConfigError("run() uses the real-time path, which has no gradient rows")
-            alloc = Allocator(system, p=self.position, policy=self.policy)
-            t0 = time.perf_counter()
-            res = alloc.solve(B)
-            elapsed = time.perf_counter() - t0
             prob = self.problem(system)
+            t0 = time.perf_counter()
+            try:
+                if self.gradient is None:
+                    res = Allocator(system, p=self.position, policy=self.policy).solve(B)
+                else:  # gradient rows exist only in the cvxpy problem: solve every sample
+                    res = self._cvxpy_series(prob, B)
+            except OutOfReachError as exc:
+                metrics[label] = {"error": f"OutOfReachError: {exc}", "reachable_T": exc.reachable}
+                continue
+            elapsed = time.perf_counter() - t0
             idx = np.unique(
                 np.concatenate(
                     [
@@ -979,7 +999,8 @@ class AllocationCard:
                 "max_field_error_T": float(np.max(ferr)),
                 "max_deviation_from_cvxpy_A": dev,
                 "checked_samples": len(idx),
-                "realtime_us_per_sample": elapsed / len(t) * 1e6,
+                "path": "realtime" if self.gradient is None else "cvxpy",
+                "us_per_sample": elapsed / len(t) * 1e6,
                 "isotropic_reach_T": isotropic_reach(system, self.position, field_limit=False),
                 "rotating_reach_T": rotating_reach(
                     system, self.axis, self.position, field_limit=False

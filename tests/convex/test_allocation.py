@@ -382,3 +382,21 @@ def test_card_validation(card_path, edit, match: str) -> None:
     edit(data)
     with pytest.raises(ConfigError, match=match):
         open_card(load_card(data))
+
+
+def test_card_run_with_gradient_rows_and_raise_policy(card_path, tmp_path) -> None:
+    import tomllib
+
+    data = tomllib.loads(card_path.read_text())
+    data["request"]["duration"] = "0.03 s"
+    data["request"]["magnitude"] = "20 mT"
+    data["allocation"].update(gradient="zero", policy="raise", check_samples=4)
+    data["faults"]["cases"] = [[3, 6]]
+    handler = open_card(load_card(data))
+    metrics = handler.run(tmp_path)
+    nominal = metrics["nominal"]
+    assert nominal["path"] == "cvxpy" and nominal["max_field_error_T"] <= 1e-9
+    # zero gradient pins the currents; 20 mT about this axis is within reach at the centre
+    assert nominal["max_abs_current_A"] <= 8 + 1e-7
+    # with coils 3 and 6 failed and zero gradient the request is beyond reach: recorded
+    assert metrics["failed_3_6"]["error"].startswith("OutOfReachError")
