@@ -925,6 +925,10 @@ def _resolved_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags, cperp): 
 
 
 # ====================================================================== plant
+#: Random streams that belong to one run (re-drawn per ``trial``), not to the bench.
+_RUN_STREAMS = frozenset({"noise", "kinematics", "impurities"})
+
+
 def _as_robot(robot: Robot | str) -> Robot:
     if isinstance(robot, Robot):
         return robot
@@ -949,6 +953,32 @@ def _check_seed(seed: Any, name: str = "seed") -> int:
     return int(seed)
 
 
+class _Pool:
+    """Rows of random numbers addressed by a global index (drawn in large batches)."""
+
+    def __init__(
+        self, rng: np.random.Generator, shape: tuple[int, ...], *, uniform: bool = False
+    ) -> None:
+        self._rng, self._shape, self._uniform = rng, shape, uniform
+        self._base = 0
+        self._buf = np.empty((0, *shape))
+
+    def get(self, start: int, count: int) -> np.ndarray:
+        if start < self._base:
+            raise RuntimeError("random rows were already discarded")  # pragma: no cover
+        if start > self._base:
+            self._buf = self._buf[start - self._base :]
+            self._base = start
+        need = count - self._buf.shape[0]
+        if need > 0:
+            size = (max(need, 4096), *self._shape)
+            new = self._rng.uniform(size=size) if self._uniform else self._rng.standard_normal(size)
+            self._buf = np.concatenate([self._buf, new])
+        return self._buf[:count]
+
+
+_NO_UNI = np.zeros((1 << 16, 2))
+_NO_IMP = np.zeros((1 << 16, 0, 2))
 _EVENT_BITS = ((1, "stepped_out", "resynchronised"), (4, "stuck", "released"))
 
 
@@ -974,6 +1004,12 @@ class Plant:
         Planar averaged kinematics (eq. 7) or the rotation-resolved 6-DOF model.
     substeps : int, optional
         Resolved mode: sub-steps per field sample (default 20).
+    trial : int, optional
+        Repetition number of an experiment on the same bench: the bench (true coils, floor
+        texture, flow, the robot's rolling efficiency) is drawn from ``seed`` alone, while the
+        run-level noise streams (field noise, drifts, Brownian motion, impurities) also depend
+        on ``trial``. ``trial=0`` (default) is the bench's first run. A second experiment with
+        the same input and another ``trial`` is what VRFT's instrumental variables need.
 
     Notes
     -----
@@ -982,7 +1018,7 @@ class Plant:
     hidden physics and must not be read by controllers.
     """
 
-    MEASURABLE = ("state", "impurities", "robot", "events", "t", "dt", "mode", "coils")
+    MEASURABLE = ("state", "impurities", "robot", "events", "t", "dt", "mode", "coils", "trial")
 
     def __init__(
         self,
@@ -995,7 +1031,9 @@ class Plant:
         dt: float = 1e-3,
         mode: str = "averaged",
         substeps: int = 20,
+        trial: int = 0,
     ) -> None:
+        self._trial = _check_seed(trial, "trial")
         self._robot = _as_robot(robot)
         self._dist = _as_disturbances(disturbances)
         if coils is None:
@@ -1033,6 +1071,11 @@ class Plant:
         return self._robot
 
     @property
+    def trial(self) -> int:
+        """int: Repetition number of the run on this bench (see ``trial`` in the class doc)."""
+        return self._trial
+
+    @property
     def coils(self) -> EightCoilSystem:
         """The lab's model of the coils (not the plant's true coils)."""
         return self._coils
@@ -1065,7 +1108,7 @@ class Plant:
             t=float(S[_T]),
             x=float(S[_X]),
             y=float(S[_Y]),
-            heading=float(_wrap(S[_HEAD])),
+            heading=float(math.remainder(S[_HEAD], 2 * math.pi)),
             motion_heading=float(math.atan2(S[_VYF], S[_VXF])),
             phase=float(S[_PHASE]),
             speed=float(math.hypot(S[_VXF], S[_VYF])),
@@ -1103,6 +1146,8 @@ class Plant:
         return x, y, th
 
     def _stream(self, tag: str) -> np.random.Generator:
+        if self._trial and tag in _RUN_STREAMS:
+            return np.random.default_rng([self._seed, self._trial, zlib.crc32(tag.encode())])
         return np.random.default_rng([self._seed, zlib.crc32(tag.encode())])
 
     def _build_hidden(self) -> None:
@@ -1180,8 +1225,14 @@ class Plant:
         self._S = S
         self._P_start = (x, y)
         self._params[_P_X0], self._params[_P_Y0] = x, y
-        self._noise = self._stream("noise")
-        self._kin_rng = self._stream("kinematics")
+        m = self._dist.impurity_count
+        # random streams indexed by global sample / noise-block number, so the draws do not
+        # depend on how the currents are split into calls
+        self._noise = _Pool(self._stream("noise"), (3,))
+        self._nrm = _Pool(self._stream("kinematics"), (7,))
+        self._uni = _Pool(self._stream("contacts"), (2,), uniform=True)
+        self._imp_nrm = _Pool(self._stream("impurity-walk"), (m, 2))
+        self._samples = 0
         d = self._dist
         imp_rng = self._stream("impurities")
         m = d.impurity_count
@@ -1202,14 +1253,22 @@ class Plant:
         self._flags = self._current_flags()
 
     def reset(
-        self, start: tuple[float, float, float] | None = None, seed: int | None = None
+        self,
+        start: tuple[float, float, float] | None = None,
+        seed: int | None = None,
+        *,
+        trial: int | None = None,
     ) -> PlantState:
         """Restart the plant at ``start`` (default the original start), optionally re-seeded.
+
+        ``seed`` draws a new bench; ``trial`` keeps the bench and draws new run-level noise.
 
         Returns
         -------
         PlantState
         """
+        if trial is not None:
+            self._trial = _check_seed(trial, "trial")
         if seed is not None:
             self._seed = _check_seed(seed)
             self._build_hidden()
@@ -1241,7 +1300,7 @@ class Plant:
             cur = cur[None, :]
         if cur.ndim != 2 or cur.shape[1] != 8 or cur.shape[0] < 1:
             raise ConfigError(f"currents must have shape (k, 8) in A with k ≥ 1, got {cur.shape}")
-        if not np.all(np.isfinite(cur)):
+        if not np.isfinite(cur).all():
             bad = int(np.flatnonzero(~np.isfinite(cur).all(axis=1))[0])
             raise ConfigError(
                 f"currents contain NaN or Inf (first at sample {bad}); give finite currents in A"
@@ -1274,17 +1333,21 @@ class Plant:
             G = self._true_field_matrix()
             B = block @ G.T
             if d.field_noise > 0:
-                B += d.field_noise * self._noise.standard_normal((k, 3))
+                B += d.field_noise * self._noise.get(self._samples, k)
             nsteps = k * steps_per_sample
             if self._mode == "averaged":
                 nc = int(self._S[_NC])
-                self._S[_NC0] = nc // NOISE_EVERY
-                rows = (nc + nsteps - 1) // NOISE_EVERY - nc // NOISE_EVERY + 1
+                first = nc // NOISE_EVERY
+                self._S[_NC0] = first
+                rows = (nc + nsteps - 1) // NOISE_EVERY - first + 1
             else:
-                rows = nsteps
-            nrm = self._kin_rng.standard_normal((rows, 7))
-            uni = self._kin_rng.uniform(size=(rows, 2)) if m else np.zeros((rows, 2))
-            imp_nrm = self._kin_rng.standard_normal((rows, m, 2)) if m else np.zeros((rows, 0, 2))
+                first, rows = self._samples, nsteps
+            nrm = self._nrm.get(first, rows)
+            if m:
+                uni, imp_nrm = self._uni.get(first, rows), self._imp_nrm.get(first, rows)
+            else:
+                uni, imp_nrm = _NO_UNI, _NO_IMP
+            self._samples += k
             out = np.empty((nsteps, 7))
             flags = np.empty(nsteps, dtype=np.int8)
             if self._mode == "averaged":
@@ -1307,7 +1370,7 @@ class Plant:
     def _log_events(self, out: np.ndarray, flags: np.ndarray) -> None:
         prev = self._flags
         last = int(flags[-1])
-        if last == prev and np.all(flags == prev):
+        if last == prev and not (flags != prev).any():
             return
         f = np.concatenate([[prev], flags.astype(np.int16)])
         change = np.flatnonzero(np.diff(f) != 0)
