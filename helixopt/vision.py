@@ -1422,7 +1422,7 @@ class RobotTracker:
         else:
             self._fx.update(x, r_pos)
             self._fy.update(y, r_pos)
-            if c.edge and ra < 0.6:
+            if c.edge and ra < 0.8:
                 # the axis of a short cut piece of helix is unreliable: hold the last heading
                 self._fh.v = 0.0
                 axis = self._fh.x
@@ -1497,8 +1497,23 @@ class RobotTracker:
             heading_resolved=self._resolved,
         )
 
-    def track(self, frames: Iterable[ArrayLike], t: Sequence[float] | None = None) -> list:
-        """Track a sequence of frames; returns one :class:`Measurement` per frame."""
+    def track(
+        self, frames: Iterable[ArrayLike], t: Sequence[float] | None = None
+    ) -> list[Measurement]:
+        """Track a sequence of frames.
+
+        Parameters
+        ----------
+        frames : iterable of array_like
+            Frames as accepted by :meth:`update`.
+        t : sequence of float, optional
+            Frame times, s (default ``frame_index / fps``).
+
+        Returns
+        -------
+        list of Measurement
+            One per frame.
+        """
         if t is None:
             return [self.update(f) for f in frames]
         return [self.update(f, ti) for f, ti in zip(frames, t, strict=True)]

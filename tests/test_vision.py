@@ -242,6 +242,21 @@ def test_centroid_and_heading_error_distributions(camera, impurities):
             assert np.max(a["conf"][bad]) < np.median(a["conf"][ok])
 
 
+@pytest.mark.parametrize("um_per_px", [0.3, 0.75, 1.0])
+def test_errors_across_the_papers_image_scales(um_per_px):
+    # 65-75 µm scale bars imply ≈ 0.3-1 µm/px. The wire is drawn an integer number of pixels
+    # wide (8 µm → 27, 11, 8 px), so its width is off by ≤ 0.5 px, which moves the
+    # silhouette's centroid by a small fraction of that: allow 0.25 µm over the exact bound.
+    cam = MicroscopeRenderer(640, 480, um_per_px, seed=3, noise=6.0, illumination=0.3, blur=1.2)
+    v = synthetic_video(45, renderer=cam, heading=0.5, start=(-10e-6, -10e-6), seed=1)
+    a = _arrays(RobotTracker(um_per_px).track(v.frames))
+    assert (a["status"] == "ok").all()
+    e = np.hypot(a["x"] - v.x, a["y"] - v.y)
+    assert np.max(e) < FALSE_DISP_MAX + 0.25e-6
+    he = _angle_err_deg(a["h"][10:], v.heading[10:])
+    assert np.max(he) < TILT_MAX_DEG + 0.6
+
+
 def test_adaptive_threshold_tracks_as_well_under_uneven_light():
     cam = MicroscopeRenderer(seed=3, **NOISY)
     v = synthetic_video(60, renderer=cam, heading=-1.0, start=(30e-6, 40e-6), seed=2)
@@ -708,6 +723,25 @@ def test_video_corrupted_in_the_middle_does_not_crash(video, tmp_path):
     d = read_track(tmp_path / "bad.csv")
     assert len(d["frame"]) == s["frames"] > 0
     assert sum(s["status_counts"].values()) == s["frames"]
+
+
+def test_a_failure_inside_the_tracker_keeps_the_frames_already_tracked(
+    video, tmp_path, monkeypatch
+):
+    _, path = video
+    real = RobotTracker.update
+
+    def flaky(self, frame, t=None):
+        if self._k >= 19:  # the 21st frame
+            raise RuntimeError("simulated failure")
+        return real(self, frame, t)
+
+    monkeypatch.setattr(RobotTracker, "update", flaky)
+    with pytest.warns(RuntimeWarning, match="writing the 20 frames"):
+        s = track_video(path, um_per_px=0.5, out=tmp_path / "f.csv", progress=False)
+    assert s["frames"] == 20 and not s["complete"]
+    assert "RuntimeError: simulated failure" in s["error"]
+    assert len(read_track(tmp_path / "f.csv")["frame"]) == 20
 
 
 def test_unreadable_videos_raise_vision_error(tmp_path):
