@@ -33,6 +33,7 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -103,6 +104,12 @@ DEFAULT_SOLVER_OPTIONS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
         "SCS": MappingProxyType({"eps": 1e-6, "max_iters": 200_000}),
     }
 )
+
+
+@functools.lru_cache(maxsize=1)
+def _installed_solvers() -> tuple[str, ...]:
+    """``cp.installed_solvers()``, cached: it probes ~25 optional imports (≈2 ms) per call."""
+    return tuple(cp.installed_solvers())
 
 
 def available_solvers() -> list[str]:
@@ -498,7 +505,7 @@ class ConvexProblem:
         if not isinstance(solver, str):
             raise ConfigError(f"solver must be a solver name string, got {solver!r}")
         name = solver.upper()
-        installed = cp.installed_solvers()
+        installed = _installed_solvers()
         if name not in installed:
             raise ConfigError(
                 f"solver {solver!r} is not installed; installed solvers: {', '.join(installed)}"
