@@ -120,6 +120,14 @@ def main() -> dict:
         I_cv.append(prob.solve(B[k]).primal["currents"])
     cvxpy_s = (time.perf_counter() - t0) / len(pick)
     I_cv = np.array(I_cv)
+    # the bare cvxpy re-solve (Parameter update + Problem.solve), without the report building
+    bare = prob.problem
+    b_param = prob.parameters["B_target_mT"]
+    t0 = time.perf_counter()
+    for k in pick:
+        b_param.value = B[k] * 1e3
+        bare.solve(solver="CLARABEL")
+    cvxpy_bare_s = (time.perf_counter() - t0) / len(pick)
     dev_cvxpy = float(np.max(np.abs(I_cv - I_rt[pick])))
 
     # (b) OSQP called directly, on every sample
@@ -178,6 +186,7 @@ def main() -> dict:
     rt_single_us = single_s / n * 1e6
     rows = [
         ("(a) cvxpy re-solve (CLARABEL)", cvxpy_s * 1e6, 1 / cvxpy_s, dev_cvxpy),
+        ("(a) bare Problem.solve (CLARABEL)", cvxpy_bare_s * 1e6, 1 / cvxpy_bare_s, float("nan")),
         ("(b) OSQP direct", osqp_s * 1e6, 1 / osqp_s, dev_osqp),
         ("(c) real-time, single calls", rt_single_us, n / single_s, 0.0),
         ("(c) real-time, batch (active set)", batch_s / n * 1e6, n / batch_s, 0.0),
@@ -214,6 +223,8 @@ def main() -> dict:
         "saturated_fraction": float(sat.mean()),
         "cvxpy_us": cvxpy_s * 1e6,
         "cvxpy_samples": len(pick),
+        "cvxpy_bare_problem_solve_us": cvxpy_bare_s * 1e6,
+        "ratio_bare_cvxpy_over_realtime_single": cvxpy_bare_s * 1e6 / rt_single_us,
         "osqp_direct_us": osqp_s * 1e6,
         "realtime_single_us": rt_single_us,
         "realtime_single_unsaturated_us": single_free_us,
