@@ -605,3 +605,19 @@ def acquire(
         np.concatenate(sts),
         meta,
     )
+
+
+def _main() -> None:  # pragma: no cover - a reporting entry point
+    """Print the open-loop miss of the default protocol for TS and HS (``python -m``)."""
+    import sys
+
+    seed = int(sys.argv[1]) if len(sys.argv) > 1 else 0
+    for name in ("TS", "HS"):
+        ds = acquire(name, seed=seed)
+        miss = np.degrees(ds.miss)
+        print(ds.summary())
+        print("  miss per set (deg):", " ".join(f"{m:.0f}" for m in miss))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _main()

@@ -926,7 +926,7 @@ def _resolved_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags, cperp): 
 
 # ====================================================================== plant
 #: Random streams that belong to one run (re-drawn per ``trial``), not to the bench.
-_RUN_STREAMS = frozenset({"noise", "kinematics", "impurities"})
+_RUN_STREAMS = frozenset({"noise", "kinematics", "impurities", "contacts", "impurity-walk"})
 
 
 def _as_robot(robot: Robot | str) -> Robot:
