@@ -7,10 +7,18 @@ For a request ``B`` (T) at a fixed point ``p`` the allocation problem is the sma
 Without binding limits its solution is the weighted least-norm current
 ``I = W Gᵀ (G W Gᵀ)⁻¹ B`` with ``W = diag(1/R)`` (eq. 2 written for the 3×8, under-determined G;
 eq. 2 as printed is the over-determined form), precomputed once as an 8×3 matrix. When a current
-limit binds, a dense QP over the healthy coils is solved by DAQP (a dual active-set solver,
-exact to round-off for this size). The choice was made by measurement on saturated samples
-(see ``benchmarks/allocation.py``: quadprog, DAQP, OSQP called directly); DAQP is a runtime
-dependency of helixopt and quadprog is not.
+limit binds, the dense QP over the healthy coils is solved
+
+* for a single sample, by DAQP (a dual active-set solver, exact to round-off at this size);
+* for a batch, by a vectorised primal-dual active-set method (:meth:`Allocator._active_set`)
+  whose answers are accepted only when they pass a KKT check — the QP is strictly convex, so a
+  KKT point is *the* solution — and DAQP takes any sample it does not settle.
+
+The choice was made by measurement on the saturated samples of ``benchmarks/allocation.py``
+(a loaded 2-core machine, µs per saturated sample): DAQP 7–20, quadprog 14–39, OSQP called
+directly 36–111; all three agree to 1e-14 A. DAQP is a runtime dependency of helixopt and
+quadprog is not. In batch, the vectorised active set serves 10 000 samples with 12 % saturated
+at 0.2–0.3 µs per sample, against 1.1–1.6 µs for a per-sample DAQP loop.
 
 Requests beyond reach follow the same named policies as :class:`helixopt.convex.allocation.
 CoilAllocation`: ``"raise"`` (:class:`~helixopt.exceptions.OutOfReachError` naming the binding
