@@ -369,8 +369,8 @@ class Path:
         -------
         PathPoint
             Segment index, projection, signed distance ``E_d`` (eq. 12), tangent, arclength.
-            Where the distances to two segments tie (outside a corner) the later segment is
-            chosen.
+            Where the distances to several segments tie (outside a corner, or the two ends of a
+            closed path) the one nearest in arclength to ``hint`` is chosen, else the later.
         """
         p = np.asarray(position, dtype=float)
         if p.shape != (2,):
@@ -389,6 +389,14 @@ class Path:
         d2 = np.einsum("ij,ij->i", diff, diff)
         m = d2.shape[0]
         j_local = m - 1 - int(np.argmin(d2[::-1]))
+        if hint is not None:
+            # several equally near segments (a closed path's start and end, a corner): take
+            # the one whose projection is nearest in arclength to the hint (later on a tie)
+            ties = np.flatnonzero(d2 <= d2[j_local] * (1.0 + 1e-9) + 1e-30)
+            if ties.size > 1:
+                s_t = self._cum[lo + ties] + frac[ties] * np.sqrt(self._len2[lo + ties])
+                gap = np.abs(s_t - hint)
+                j_local = int(ties[ties.size - 1 - int(np.argmin(gap[::-1]))])
         j = lo + j_local
         t = float(frac[j_local])
         seg_j = seg[j_local]
@@ -644,8 +652,10 @@ class PathFollower:
     finish_tolerance : float, optional
         The path counts as finished once the projection is within this arclength (m) of the end.
     window : float, optional
-        Half-width (m of arclength) of the nearest-segment search around the last projection;
-        ``None`` searches the whole path each tick.
+        Half-width (m of arclength) of the nearest-segment search around the last projection
+        (the first search is around the start); ``None`` searches the whole path each tick.
+        Ties between equally near segments go to the one nearest in arclength to the last
+        projection, so a closed path is started at its start, not finished at once.
     """
 
     def __init__(
@@ -672,11 +682,11 @@ class PathFollower:
         self.form = form
         self.finish_tolerance = float(finish_tolerance)
         self.window = window
-        self._hint: float | None = None
+        self._hint: float | None = 0.0
 
     def reset(self) -> None:
-        """Forget the last projection."""
-        self._hint = None
+        """Forget the last projection (the next search starts from the path's start)."""
+        self._hint = 0.0
 
     def __call__(self, position: ArrayLike) -> GuidanceOutput:
         """Guidance for one measured position (m)."""

@@ -784,7 +784,7 @@ def simulate(
             speed=speed,
             form=cfg.guidance_form,
             finish_tolerance=cfg.finish_tolerance,
-            window=5.0 * body_length + 2.0 * speed,
+            window=2.0 * body_length + 1.0 * speed,
         )
     state = plant.state
     if cfg.camera_center is not None:

@@ -310,3 +310,14 @@ def test_planner_errors() -> None:
     r = plan_path((0, 0), (100 * UM, 0), np.zeros((0, 3)), 5 * UM)
     assert math.isinf(r.clearance)
     assert np.max(np.abs(r.path.points[:, 1])) < 1e-9
+
+
+def test_follower_on_a_closed_path_starts_at_the_start() -> None:
+    circle = Path.arc((0, 0), 60 * UM, -math.pi / 2, 1.5 * math.pi, 200)
+    assert np.allclose(circle.start, circle.end)
+    for window in (None, 1.0):
+        f = PathFollower(circle, 1.0, speed=40 * UM, window=window)
+        g = f((0.0, -60 * UM))
+        assert g.arclength == pytest.approx(0.0, abs=1e-12) and not g.finished
+        # counter-clockwise: along the first chord, half an angular step above +x
+        assert g.desired_heading == pytest.approx(0.5 * 2 * math.pi / 199, abs=1e-9)
