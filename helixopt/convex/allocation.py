@@ -345,6 +345,18 @@ class CoilAllocation(ConvexProblem, _Limits):
         self._scale_lp: FieldReach | None = None
         self._ls: _LeastSquaresField | None = None
 
+    def describe(self) -> str:
+        """The formulation (see ``ConvexProblem.describe``) with its units and options."""
+        head = (
+            f"units: currents [A], objective Σ R_k I_k² [W]; the field rows are in mT "
+            f"(G_mT [mT/A], B_target_mT [mT]) for conditioning\n"
+            f"point p = {None if self.p is None else (self.p * 1e3).round(3).tolist()} "
+            f"{'mm' if self.p is not None else '(centre)'}, gradient {self.gradient}, "
+            f"slew {'off' if self.slew is None else 'on'}, policy {self.policy!r}, "
+            f"field limit {self.system.max_field * 1e3:g} mT (checked on the request)\n"
+        )
+        return head + super().describe()
+
     # -- helpers ------------------------------------------------------------------------------
     def _kw(self) -> dict[str, Any]:
         return {"p": self.p, "gradient": self.gradient, "slew": self.slew}
@@ -884,6 +896,14 @@ class AllocationCard:
             f"DCP {prob.is_dcp()}  DPP {prob.is_dpp()}  size {prob.size()}",
             "",
         ]
+        if self.policy == "scale":
+            lp = prob._scale_problem()
+            lines += [
+                "beyond reach, policy 'scale' first solves the scale LP (max s, s <= 1):",
+                "  labels: " + ", ".join(lp.constraints) + f"; DCP {lp.is_dcp()}, DPP "
+                f"{lp.is_dpp()}, linear (OSQP-ready) {lp.problem.is_qp()}",
+                "",
+            ]
         # the sample that needs the largest least-norm current: the hardest one
         G = self.system.field_matrix(self.position)
         pinv = np.linalg.pinv(G)
