@@ -197,9 +197,9 @@ class EightCoilSystem:
     upper_elevation: float = _UPPER_ELEVATION
     pole_recess: float = _POLE_RECESS
     core_length: float = _CORE_LENGTH
-    charges: Any = None
-    tips: Any = None
-    axes: Any = None
+    charges: Any = field(default=None, repr=False)
+    tips: Any = field(default=None, repr=False)
+    axes: Any = field(default=None, repr=False)
     _poles: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:

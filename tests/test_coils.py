@@ -241,3 +241,15 @@ def test_rotating_field_contract() -> None:
         rotating_field(axis, 30.0, -1e-3, n=3)
     with pytest.raises(ConfigError, match="b_ini"):
         rotating_field(axis, 30.0, 1e-3, n=3, b_ini=axis)
+
+
+def test_docstring_examples() -> None:
+    import doctest
+
+    import helixopt.coils
+    import helixopt.convex.allocation
+    import helixopt.realtime
+
+    for mod in (helixopt.coils, helixopt.realtime, helixopt.convex.allocation):
+        result = doctest.testmod(mod, optionflags=doctest.ELLIPSIS)
+        assert result.attempted > 0 and result.failed == 0, mod.__name__
