@@ -384,6 +384,7 @@ def test_card_validation(card_path, edit, match: str) -> None:
         open_card(load_card(data))
 
 
+@pytest.mark.filterwarnings("ignore:Solution may be inaccurate")  # the reach of an empty set
 def test_card_run_with_gradient_rows_and_raise_policy(card_path, tmp_path) -> None:
     import tomllib
 
