@@ -38,11 +38,11 @@ from helixopt.realtime import allocate
 from helixopt.robot import TS
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
-SIM = 5.0 if FAST else 60.0  # simulated seconds for the averaged rows
+SIM = 5.0 if FAST else 30.0  # simulated seconds for the averaged rows
 FREQ, MAG = 10.0, 10e-3
 
 
-def _rate(fn, sim_seconds: float, repeat: int = 3) -> float:
+def _rate(fn, sim_seconds: float, repeat: int = 5) -> float:
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()

@@ -41,8 +41,14 @@ A 6-DOF overdamped rigid body: the body-frame resistance matrix of
 :meth:`Robot.resistance_6x6` (propulsion matrix, eqs. 5-6), the magnetic torque ``m × B`` on a
 moment tilted by the magnetisation misalignment, integrated with a midpoint rule on the rotation
 group at ``dt / substeps``. It resolves every rotation (phase slip above step-out, wobble of a
-tilted moment) and is used to check the averaged model. Impurities are not supported in this
-mode (a :class:`~helixopt.exceptions.ConfigError` says so).
+tilted moment) and is used to check the averaged model: the mean speeds agree within 3 % from
+1 Hz to twice step-out (tests). The body is free in orientation (only its height is held on
+the floor), so at low frequency a tilted moment makes it tumble: the axis swings by much more
+than the tilt. The averaged model instead applies the synchronous wobble cone of
+:meth:`Robot.wobble_angle`, which the resolved mode reproduces near step-out (within 15 %) and
+which is an underestimate of the free body's low-frequency wobble (the floor, not modelled in
+6-DOF, suppresses tumbling). Impurities are not supported in this mode (a
+:class:`~helixopt.exceptions.ConfigError` says so).
 
 What a controller may read (measurable)
 ---------------------------------------
@@ -151,9 +157,10 @@ class Disturbances:
     temperature : float
         Fluid temperature, K.
     impurity_count : int
-        Number of impurities in a square of half-width ``impurity_region`` around the start.
+        Number of impurities in a square of half-width ``impurity_region`` around the robot.
     impurity_region : float
-        Half-width of that square, m (impurities leaving it re-enter on the other side).
+        Half-width of that square, m. The medium is homogeneous: an impurity that falls
+        outside the square around the robot's current position re-enters on the other side.
     impurity_radius : tuple of float
         Range of impurity radii, m (uniform).
     sticky_fraction : float
@@ -574,21 +581,23 @@ def _impurities_and_wall(S, P, h, vx, vy, imp, imp_row, uni_row, hn):  # pragma:
     fx = P[_P_FLOWX] + S[_DX]
     fy = P[_P_FLOWY] + S[_DY]
     reg = P[_P_REGION]
+    cx, cy = S[_X], S[_Y]  # the medium is homogeneous: impurities wrap around the robot
     stuck_i = int(S[_STUCKI])
     dxs, dys = 0.0, 0.0
     for i in range(m):
         ox, oy = imp[i, 0], imp[i, 1]
         imp[i, 0] += fx * h + hn * imp_row[i, 0]
         imp[i, 1] += fy * h + hn * imp_row[i, 1]
-        # re-enter the square around the start on the other side (impurities only)
-        if imp[i, 0] - P[_P_X0] > reg:
-            imp[i, 0] -= 2 * reg
-        elif imp[i, 0] - P[_P_X0] < -reg:
-            imp[i, 0] += 2 * reg
-        if imp[i, 1] - P[_P_Y0] > reg:
-            imp[i, 1] -= 2 * reg
-        elif imp[i, 1] - P[_P_Y0] < -reg:
-            imp[i, 1] += 2 * reg
+        # leaving the square around the robot, an impurity re-enters on the other side
+        if i != stuck_i:
+            if imp[i, 0] - cx > reg:
+                imp[i, 0] -= 2 * reg
+            elif imp[i, 0] - cx < -reg:
+                imp[i, 0] += 2 * reg
+            if imp[i, 1] - cy > reg:
+                imp[i, 1] -= 2 * reg
+            elif imp[i, 1] - cy < -reg:
+                imp[i, 1] += 2 * reg
         if imp[i, 5] > 0.0:
             imp[i, 5] -= h
         if i == stuck_i:
