@@ -321,3 +321,28 @@ def test_follower_on_a_closed_path_starts_at_the_start() -> None:
         assert g.arclength == pytest.approx(0.0, abs=1e-12) and not g.finished
         # counter-clockwise: along the first chord, half an angular step above +x
         assert g.desired_heading == pytest.approx(0.5 * 2 * math.pi / 199, abs=1e-9)
+
+
+def test_distance_error_property_against_the_point_line_formula() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    coord = st.floats(-500.0, 500.0, allow_nan=False)
+
+    @settings(max_examples=200, deadline=None)
+    @given(coord, coord, coord, coord, st.floats(0.05, 0.95), st.floats(-80.0, 80.0))
+    def check(ax, ay, bx, by, s, off):
+        a, b = np.array([ax, ay]) * UM, np.array([bx, by]) * UM
+        length = np.linalg.norm(b - a)
+        if length < 1 * UM:
+            return
+        t = (b - a) / length
+        nrm = np.array([-t[1], t[0]])
+        p = a + s * (b - a) + off * UM * nrm  # projection inside the segment
+        path = Path.line(a, b)
+        _, e_d, _ = errors(path, p, None)
+        # |E_d| = |cross(b − a, p − a)| / |b − a|, positive on the left
+        cross = (b - a)[0] * (p - a)[1] - (b - a)[1] * (p - a)[0]
+        assert e_d == pytest.approx(cross / length, abs=1e-12)
+
+    check()
