@@ -69,8 +69,10 @@ def test_averaged_plant_follows_the_step_out_law(robot: Robot) -> None:
 @pytest.mark.parametrize("robot", [TS, HS], ids=["TS", "HS"])
 def test_averaged_speed_curve_agrees_with_rotation_resolved_within_3_percent(robot) -> None:
     f_so = robot.step_out_frequency
-    # 1 Hz to twice step-out, avoiding only the ±4 % cusp where the slope is infinite
-    freqs = [1.0, 5.0, 0.5 * f_so, 0.9 * f_so, 0.96 * f_so, 1.05 * f_so, 1.3 * f_so, 2.0 * f_so]
+    # 1 Hz to twice step-out; only f = f_so itself is left out: there the Adler slip period is
+    # infinite and the resolved body slips once in a while (about 6 % slower for TS)
+    ratios = (0.5, 0.9, 0.98, 0.99, 1.01, 1.02, 1.05, 1.3, 1.6, 2.0)
+    freqs = [1.0, 5.0] + [q * f_so for q in ratios]
     avg = Plant(robot, IDEAL)
     res = Plant(robot, IDEAL, mode="resolved")
     for f in freqs:
