@@ -330,3 +330,16 @@ def test_bad_input_raises_typed_errors() -> None:
     with pytest.raises(TypeError):
         Plant("TS", colour="red")  # type: ignore[call-arg]
     assert p.t == 0.0  # nothing ran
+
+
+def test_splitting_the_currents_into_calls_does_not_change_the_run() -> None:
+    """The random streams are indexed by sample, so 1 call or 300 calls give the same run
+    (up to the true field matrix being refreshed at call boundaries)."""
+    a, b = Plant("TS", "harsh", seed=2), Plant("TS", "harsh", seed=2)
+    cur = _currents(a, 0.7, 5.0, 3.0)
+    sa = a.apply_currents(cur)
+    for k in range(0, cur.shape[0], 10):
+        sb = b.apply_currents(cur[k : k + 10])
+    assert math.hypot(sa.x, sa.y) > 50e-6
+    assert abs(sa.x - sb.x) < 0.05e-6 and abs(sa.y - sb.y) < 0.05e-6
+    assert sa.t == pytest.approx(sb.t)
