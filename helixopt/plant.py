@@ -90,6 +90,8 @@ MODES = ("averaged", "resolved")
 
 #: Time constant with which the robot "feels" the field's rotation axis, rate and magnitude, s.
 FIELD_FILTER_TIME = 10e-3
+#: Field rotation rates below this (rad/s) never count as a step-out.
+_MIN_RATE = 0.1
 #: Time constant of the reported speed / motion heading (a short velocity average), s.
 VELOCITY_FILTER_TIME = 20e-3
 #: The true field matrix is re-evaluated when the robot moved this far, m.
@@ -705,7 +707,8 @@ def _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags):  # prag
                 S[_SO] = 0.0
             else:
                 wr = omega - math.sqrt(omega * omega - wso * wso)
-                S[_SO] = 1.0
+                # a field that has (nearly) stopped rotating does not step the robot out
+                S[_SO] = 1.0 if omega > _MIN_RATE else 0.0
             ex, ey = S[_E], S[_E + 1]
             ce = math.sqrt(ex * ex + ey * ey)
             alpha = S[_ALPHA]
@@ -914,7 +917,7 @@ def _resolved_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags, cperp): 
                     for i in range(9):
                         Q[i] = Qn[i]
             omega = S[_WF]
-            S[_SO] = 1.0 if (omega > 0.0 and abs(S[_AXF]) < 0.95 * omega) else 0.0
+            S[_SO] = 1.0 if (omega > _MIN_RATE and abs(S[_AXF]) < 0.95 * omega) else 0.0
             sgn = 1.0 if S[_AXF] * P[_P_CHI] >= 0.0 else -1.0
             S[_HEAD] = alpha if sgn > 0 else alpha + math.pi
             x = xs + vx * h

@@ -343,3 +343,12 @@ def test_splitting_the_currents_into_calls_does_not_change_the_run() -> None:
     assert math.hypot(sa.x, sa.y) > 50e-6
     assert abs(sa.x - sb.x) < 0.05e-6 and abs(sa.y - sb.y) < 0.05e-6
     assert sa.t == pytest.approx(sb.t)
+
+
+def test_switching_the_field_off_stops_the_robot_without_a_step_out() -> None:
+    p = Plant("TS", IDEAL)
+    p.apply_currents(_currents(p, 0.0, 10.0, 0.5))
+    x = p.state.x
+    st = p.apply_currents(np.zeros((500, 8)))
+    assert not st.stepped_out
+    assert st.speed < 1e-9 and abs(st.x - x) < 2e-6  # coasts for ≈ the 10 ms field filter
