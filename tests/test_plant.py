@@ -352,3 +352,18 @@ def test_switching_the_field_off_stops_the_robot_without_a_step_out() -> None:
     st = p.apply_currents(np.zeros((500, 8)))
     assert not st.stepped_out
     assert st.speed < 1e-9 and abs(st.x - x) < 2e-6  # coasts for ≈ the 10 ms field filter
+
+
+def test_field_lost_to_allocation_limits_steps_the_robot_out() -> None:
+    """Weak drivers (1 A): the 'scale' policy keeps the direction but loses magnitude."""
+    weak = EightCoilSystem(max_current=1.0)
+    p = Plant("TS", IDEAL, coils=weak)
+    _, B = rotating_field(in_plane_axis(0.0), 25.0, MAG, n=1000)
+    cur = allocate(weak, B, policy="scale")
+    assert np.max(np.abs(cur)) <= 1.0 + 1e-9
+    lost = np.linalg.norm(cur @ weak.field_matrix().T, axis=1)
+    assert np.max(lost) < 0.6 * MAG  # the coils reach only ≈ 4 mT
+    st = p.apply_currents(cur)
+    assert st.stepped_out  # f_so ∝ |B|: ≈ 12 Hz < 25 Hz
+    full = Plant("TS", IDEAL)
+    assert not full.apply_currents(_currents(full, 0.0, 25.0, 1.0)).stepped_out
