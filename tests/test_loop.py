@@ -380,3 +380,16 @@ def test_a_second_run_on_the_same_plant_measures_from_its_first_tick() -> None:
     assert frames.sum() == 30
     err = np.hypot(second.meas_x - second.x, second.meas_y - second.y)
     assert np.max(err[frames]) < 5 * LoopConfig().position_noise
+
+
+def test_fast_paths_equal_the_reference_paths_in_closed_loop() -> None:
+    path = Path.line((0, 0), (60 * UM, 20 * UM), 7)
+    recs = []
+    for cfg in (LoopConfig(seed=4), LoopConfig(seed=4, exact_field=True, fast_allocation=False)):
+        plant = FieldFollower(bias=_bias, start=(0.0, 2 * UM, 0.0))
+        recs.append(track_path(plant, PID(dt=0.01), path, config=cfg, duration=1.5))
+    a, b = recs
+    assert a.n == b.n
+    np.testing.assert_allclose(a.currents, b.currents, atol=1e-9)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-12)
+    np.testing.assert_allclose(a.command_angle, b.command_angle, atol=1e-9)
