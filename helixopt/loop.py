@@ -662,7 +662,7 @@ def _allocate(
     path); otherwise the batch goes to ``allocator(B)`` (QP, scaling or the raise policy).
     """
     currents = B @ pinv_t
-    if np.all(np.abs(currents) <= imax) and float(np.max(np.einsum("ij,ij->i", B, B))) <= bmax2:
+    if (np.abs(currents) <= imax).all() and float((B * B).sum(axis=1).max()) <= bmax2:
         return currents
     return np.asarray(allocator(B))
 
@@ -873,7 +873,7 @@ def simulate(
         cols["u_nl"][i] = last.get("u_nl", math.nan)
         cols["u_lin"][i] = last.get("u_lin", math.nan)
         currents_rec[i] = currents[0]
-        cols["current_peak"][i] = float(np.max(np.abs(currents)))
+        cols["current_peak"][i] = float(np.abs(currents).max())
         flags["stepped_out"][i] = bool(state.stepped_out)
         flags["in_dish"][i] = bool(state.in_dish)
         flags["stuck"][i] = bool(state.stuck)
