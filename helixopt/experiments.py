@@ -114,6 +114,13 @@ class StudyConfig:
         Largest heading change of that experiment, rad.
     vrft_order : int
         Order n of the extended PID (eq. 23).
+    vrft_iv : bool
+        Use the repeated experiment as instrumental variable (removes the noise bias).
+    vrft_max_gain : float or None
+        Bound |C(e^{jω})| ≤ this (rad/rad) at 2, 5, 10, 20 and 50 Hz, so the feedback does not
+        amplify the camera's heading noise into jitter (``None``: no bound).
+    vrft_zero_radius : float or None
+        Keep the controller's zeros in |z| ≤ this (minimum phase, positive integral gain).
     reference_time_constant : float
         T of M_r(s) = 1 / (T s + 1), s.
     stability : float or None
@@ -156,9 +163,12 @@ class StudyConfig:
     vrft_hold: tuple[float, float] = (1.0, 3.0)
     vrft_step: float = 60.0 * _DEG
     vrft_order: int = 2
-    reference_time_constant: float = 0.3
+    reference_time_constant: float = 0.1
     stability: float | None = 0.8
-    pid_gains: tuple[float, float, float] = (0.6, 0.8, 0.0)
+    vrft_iv: bool = True
+    vrft_max_gain: float | None = 1.0
+    vrft_zero_radius: float | None = 0.98
+    pid_gains: tuple[float, float, float] = (0.2, 1.5, 0.0)
     step_pairs: tuple[tuple[float, float], ...] = (
         (0.0, 90.0 * _DEG),
         (90.0 * _DEG, -45.0 * _DEG),
@@ -240,19 +250,35 @@ def scale_disturbances(preset: str, level: float) -> Any:
     return d.replace(name=f"{d.name}×{level:g}", **changes)
 
 
+#: Trial numbers of the runs on one bench (``Plant(trial=...)``): every experiment gets its own
+#: run-level noise, so validation never replays the noise the design learned from.
+TRIALS = {"acquire": 0, "vrft": 1, "vrft_iv": 2, "transfer_test": 3, "validate": 100}
+
+
 def _plant(
     cfg: StudyConfig,
     robot: str,
     *,
     start: Sequence[float] = (0.0, 0.0, 0.0),
     impurities: int | None = None,
+    trial: int = TRIALS["validate"],
 ) -> Any:
     from helixopt.plant import Plant
 
     dist = scale_disturbances(cfg.disturbances, cfg.disturbance_level)
     if impurities is not None:
         dist = dist.replace(impurity_count=impurities)
-    return Plant(robot, dist, seed=cfg.seed, start=tuple(float(v) for v in start))
+    return Plant(robot, dist, seed=cfg.seed, start=tuple(float(v) for v in start), trial=trial)
+
+
+def _acquire(cfg: StudyConfig, robot: str, n_sets: int, *, trial: int) -> Any:
+    """The §V-B acquisition on this study's bench (``trial`` picks the run's noise)."""
+    from helixopt.acquisition import acquire, protocol_angles
+
+    points = max(cfg.points * n_sets // cfg.n_sets, 20 * n_sets)
+    start = (0.0, 0.0, float(protocol_angles(n_sets)[0]))
+    plant = _plant(cfg, robot, start=start, trial=trial)
+    return acquire(robot, n_sets=n_sets, points=points, seed=cfg.seed, plant=plant)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -445,6 +471,10 @@ def collect_vrft_data(
 ) -> dict[str, np.ndarray]:
     """Run the robot under the SVR feedforward alone and log ũ and ỹ for VRFT (eq. 24).
 
+    The experiment runs twice with the same heading schedule (hence the same input, the
+    feedforward being static) and independent run-level noise on the same bench; the second
+    output is the instrumental variable that removes the bias measurement noise causes.
+
     Parameters
     ----------
     cfg : StudyConfig
@@ -458,25 +488,56 @@ def collect_vrft_data(
     -------
     dict
         ``t`` (s), ``u`` (command, rad, unwrapped), ``y`` (measured motion heading, rad,
-        unwrapped onto ``u``), ``r`` (desired heading, rad), from the first valid measurement.
+        unwrapped onto ``u``), ``y_iv`` (the same from a repeat of the experiment with the same
+        input and fresh noise: the instrument of VRFT's IV estimate), ``r`` (desired heading,
+        rad), from the first valid measurement of both runs.
     """
-    plant = _plant(cfg, robot or cfg.robot)
     controller = SVRFeedforward(inverse_map, dt=1.0 / cfg.loop.control_rate)
     schedule = _random_schedule(cfg, cfg.seed + 1)
-    rec = simulate(plant, controller, cfg.vrft_duration, heading=schedule, config=cfg.loop)
-    ok = np.isfinite(rec.meas_heading)
-    first = int(np.argmax(ok))
-    if not ok[first:].all():
+    runs = []
+    for trial in (TRIALS["vrft"], TRIALS["vrft_iv"]):
+        plant = _plant(cfg, robot or cfg.robot, trial=trial)
+        # the camera's measurement noise is part of the run too: fresh for each trial
+        loop = dataclasses.replace(cfg.loop, seed=cfg.loop.seed + trial)
+        runs.append(simulate(plant, controller, cfg.vrft_duration, heading=schedule, config=loop))
+    rec, rec2 = runs
+    u_all = np.unwrap(rec.command_angle)
+    y1, first1 = _frame_heading(rec, u_all)
+    y2, first2 = _frame_heading(rec2, u_all)
+    first = max(first1, first2)
+    return {
+        "t": rec.t[first:] - rec.t[first],
+        "u": u_all[first:],
+        "y": y1[first:],
+        "y_iv": y2[first:],
+        "r": np.unwrap(rec.desired_heading[first:]),
+    }
+
+
+def _frame_heading(rec: TrajectoryRecord, u: np.ndarray) -> tuple[np.ndarray, int]:
+    """The measured heading at the camera's frames, on the command's branch, interpolated.
+
+    The loop holds each frame's heading for the ticks until the next frame (30 fps against a
+    100 Hz controller). Offline, VRFT is better served by the frames themselves, linearly
+    interpolated: a held staircase has jumps that r_v = M⁻¹ y turns into spikes, which then
+    dominate the least-squares fit.
+
+    Returns
+    -------
+    y : numpy.ndarray (n,)
+        Interpolated heading, rad (unwrapped, on the branch of ``u``).
+    first : int
+        First tick at or after the first frame with a heading.
+    """
+    fresh = (rec.meas_status > 0) & np.isfinite(rec.meas_heading)
+    if fresh.sum() < 10:
         raise ConfigError(
-            "the VRFT experiment lost the robot's heading measurement mid-run "
-            f"({int((~ok[first:]).sum())} ticks); it needs an uninterrupted log"
+            "the VRFT experiment produced fewer than 10 heading measurements; run it longer"
         )
-    u = np.unwrap(rec.command_angle[first:])
-    # put the measurement on the command's branch, sample by sample
-    y = u + np.asarray(wrap_angle(rec.meas_heading[first:] - u))
-    y = np.unwrap(y)
-    r = np.unwrap(rec.desired_heading[first:])
-    return {"t": rec.t[first:] - rec.t[first], "u": u, "y": y, "r": r}
+    ticks = np.flatnonzero(fresh)
+    on_branch = u[ticks] + np.asarray(wrap_angle(rec.meas_heading[ticks] - u[ticks]))
+    y = np.interp(np.arange(rec.n), ticks, np.unwrap(on_branch))
+    return y, int(ticks[0])
 
 
 def _unwrapped_map(inverse_map: Any) -> Callable[[np.ndarray], np.ndarray]:
@@ -507,17 +568,29 @@ def tune_feedback(data: Mapping[str, np.ndarray], inverse_map: Any, cfg: StudyCo
     """
     import control
 
-    from helixopt.tuning import ExtendedPID, vrft
+    from helixopt.tuning import ExtendedPID, VRFTBounds, vrft
 
     M = control.tf([1.0], [cfg.reference_time_constant, 1.0])
+    magnitude = (
+        [(2 * math.pi * f, cfg.vrft_max_gain) for f in (2.0, 5.0, 10.0, 20.0, 50.0)]
+        if cfg.vrft_max_gain is not None
+        else []
+    )
+    bounds = VRFTBounds(zero_radius=cfg.vrft_zero_radius, magnitude=magnitude)
+    # VRFT filters the signals from rest: express them relative to the initial heading (the
+    # heading dynamics are invariant to a rotation of the frame) and shift C_nl to match
+    y0 = float(data["y"][0])
+    c_nl = _unwrapped_map(inverse_map)
     return vrft(
-        data["u"],
-        data["y"],
+        data["u"] - y0,
+        data["y"] - y0,
         M,
         ExtendedPID(order=cfg.vrft_order),
         dt=1.0 / cfg.loop.control_rate,
-        u_nl=_unwrapped_map(inverse_map),
+        u_nl=lambda rv: c_nl(rv + y0) - y0,
+        iv=data["y_iv"] - y0 if cfg.vrft_iv else None,
         stability=cfg.stability,
+        bounds=bounds,
     )
 
 
@@ -542,19 +615,11 @@ def design(
     -------
     Design
     """
-    from helixopt.acquisition import acquire
-
     cfg = StudyConfig() if cfg is None else cfg
     robot = robot or cfg.robot
     say = progress or (lambda _m: None)
     say(f"acquiring {cfg.n_sets} sets from {robot}")
-    data = acquire(
-        robot,
-        n_sets=cfg.n_sets,
-        points=cfg.points,
-        disturbances=scale_disturbances(cfg.disturbances, cfg.disturbance_level),
-        seed=cfg.seed,
-    )
+    data = _acquire(cfg, robot, cfg.n_sets, trial=TRIALS["acquire"])
     say("fitting the SVR inverse model (grid search + CV)")
     scores: dict[str, Any] = {}
     models: dict[str, Any] = {}
@@ -727,30 +792,17 @@ def run_transfer(dsg: Design, *, progress: Callable[[str], None] | None = None) 
         ``ratios`` (test RMSE and step metrics per ratio), ``baselines`` (open loop, the old
         robot's map, the new robot's own map), ``tracking`` (line/curve metrics), ``records``.
     """
-    from helixopt.acquisition import acquire
     from helixopt.estimators import DirectionInverseMap, transfer_weights
 
     cfg = dsg.config
     say = progress or (lambda _m: None)
     new = cfg.new_robot
     say(f"acquiring {cfg.new_sets} sets from {new}")
-    new_data = acquire(
-        new,
-        n_sets=cfg.new_sets,
-        points=max(cfg.points * cfg.new_sets // cfg.n_sets, 20 * cfg.new_sets),
-        disturbances=scale_disturbances(cfg.disturbances, cfg.disturbance_level),
-        seed=cfg.seed + 7919,
-    )
+    new_data = _acquire(cfg, new, cfg.new_sets, trial=TRIALS["acquire"])
     kernel = dsg.kernel_scores["selected"]
     params = dsg.kernel_scores[kernel]["params"]
-    # independent new-robot test data: a second, denser acquisition
-    test_data = acquire(
-        new,
-        n_sets=max(cfg.new_sets, 24),
-        points=max(cfg.points * cfg.new_sets // cfg.n_sets, 20 * cfg.new_sets),
-        disturbances=scale_disturbances(cfg.disturbances, cfg.disturbance_level),
-        seed=cfg.seed + 104729,
-    )
+    # held-out new-robot test data: a second acquisition on the same bench, at other angles
+    test_data = _acquire(cfg, new, max(cfg.new_sets + 1, 25), trial=TRIALS["transfer_test"])
 
     def score(model: Any) -> float:
         return math.degrees(_angle_rmse(model.predict(test_X), test_y))
