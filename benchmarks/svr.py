@@ -4,10 +4,17 @@ Same data and weights for both: an inverse-map-like set (inputs (cos, sin) of a 
 with 0.05 noise, target the sine of a distorted command angle with 0.05 noise, weights
 uniform in [0.2, 1]), RBF kernel, C = 1, ε = 0.1, gamma = "scale", sklearn at tol = 1e-6.
 
-Rows: ``exact`` = dual on a pivoted-Cholesky factor run to a residual trace ≤ 1e-12·trace K
-(exact to rounding; attempted up to n = 5000), ``lowrank`` = dual on a rank-60 pivoted-Cholesky
-factor (every n). Printed: fit times, the time ratio sklearn/helixopt (> 1 means helixopt is
-faster), the max prediction difference on 2000 test points and the trace error of the factor.
+Rows (all through ``helixopt.WeightedSVR``, i.e. factor + problem + solve + bias):
+
+* ``exact/CLARABEL``: dual on a pivoted-Cholesky factor run to a residual trace ≤ 1e-12·trace K
+  (exact to rounding), cvxpy + Clarabel; attempted up to n = 5000.
+* ``r60/CLARABEL``: dual on a rank-60 pivoted-Cholesky factor, cvxpy + Clarabel.
+* ``exact/IPM`` and ``r60/IPM``: the same problems (primal form) solved by helixopt's structured
+  interior point ``LOWRANK_IPM`` (one (r+1)×(r+1) BLAS system per iteration).
+
+Timings are the best of 3 runs (1 run for the Clarabel rows at n ≥ 5000) for both sides, since
+the machine is shared. Printed: fit times, the time ratio sklearn/helixopt (> 1 means helixopt
+is faster), the max prediction difference on 2000 test points and the factor's trace error.
 The last line is one JSON object.
 
 Run: ``/work/venv/bin/python benchmarks/svr.py`` (a few minutes; ``--quick`` for n ≤ 2000).
@@ -29,6 +36,16 @@ EXACT_MAX_N = 5000
 LOW_RANK = 60
 
 
+def best_of(k: int, make, X, y, w):
+    """Best wall time of k fits of ``make()`` on (X, y, w), and the last fitted model."""
+    best, out = np.inf, None
+    for _ in range(k):
+        t0 = time.perf_counter()
+        out = make().fit(X, y, sample_weight=w)
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
 def data(n: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     th = rng.uniform(-np.pi, np.pi, n)
@@ -47,17 +64,26 @@ def main(sizes=SIZES) -> dict:
     )
     for n in sizes:
         X, y, w, Xt = data(n)
-        t0 = time.perf_counter()
-        sk = SVR(C=1.0, epsilon=0.1, tol=1e-6).fit(X, y, sample_weight=w)
-        t_sk = time.perf_counter() - t0
+        t_sk, sk = best_of(3, lambda: SVR(C=1.0, epsilon=0.1, tol=1e-6), X, y, w)
         p_sk = sk.predict(Xt)
-        variants = [("lowrank", LOW_RANK)]
+        variants = [
+            ("r60/CLARABEL", LOW_RANK, "CLARABEL", "dual"),
+            ("exact/IPM", None, "LOWRANK_IPM", "primal"),
+            ("r60/IPM", LOW_RANK, "LOWRANK_IPM", "primal"),
+        ]
         if n <= EXACT_MAX_N:
-            variants.insert(0, ("exact", None))
-        for name, rank in variants:
-            t0 = time.perf_counter()
-            ours = WeightedSVR(C=1.0, epsilon=0.1, rank=rank).fit(X, y, sample_weight=w)
-            t_ours = time.perf_counter() - t0
+            variants.insert(0, ("exact/CLARABEL", None, "CLARABEL", "dual"))
+        for name, rank, solver, form in variants:
+            reps = 1 if (solver == "CLARABEL" and n >= 5000) else 3
+            t_ours, ours = best_of(
+                reps,
+                lambda rank=rank, solver=solver, form=form: WeightedSVR(
+                    C=1.0, epsilon=0.1, rank=rank, solver=solver, formulation=form
+                ),
+                X,
+                y,
+                w,
+            )
             diff = float(np.abs(ours.predict(Xt) - p_sk).max())
             row = {
                 "n": n,
@@ -77,11 +103,13 @@ def main(sizes=SIZES) -> dict:
                 f"{row['ratio']:>7.3f} {diff:>12.2e} {row['trace_error']:>10.2e}"
             )
             sys.stdout.flush()
-    big = [r for r in rows if r["n"] == max(sizes) and r["variant"] == "lowrank"]
+    big = [r for r in rows if r["n"] == max(sizes) and r["variant"] == "r60/IPM"]
+    big_cl = [r for r in rows if r["n"] == max(sizes) and r["variant"] == "r60/CLARABEL"]
     target_speed = bool(big and big[0]["ratio"] >= 2.0)
     target_acc = bool(big and big[0]["max_pred_diff"] <= 1e-3)
-    exact_ok = [r for r in rows if r["variant"] == "exact" and r["n"] == EXACT_MAX_N]
+    exact_ok = [r for r in rows if r["variant"] == "exact/CLARABEL" and r["n"] == EXACT_MAX_N]
     print()
+    print("targets judged on r60/IPM (the fast path); r60/CLARABEL is the cvxpy path")
     print(
         f"target n={max(sizes)}: >= 2x faster than sklearn: {'MET' if target_speed else 'NOT MET'}"
         + (f" (ratio {big[0]['ratio']:.3f})" if big else "")
@@ -95,6 +123,11 @@ def main(sizes=SIZES) -> dict:
             else ""
         )
     )
+    if big_cl:
+        print(
+            f"cvxpy + Clarabel at n={max(sizes)} (rank 60): ratio {big_cl[0]['ratio']:.3f} "
+            f"({'meets' if big_cl[0]['ratio'] >= 2 else 'does not meet'} the 2x target)"
+        )
     if exact_ok:
         print(
             f"exact dual at n={EXACT_MAX_N}: {exact_ok[0]['helixopt_s']:.1f} s, max diff "

@@ -89,7 +89,11 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
         (pivoted Cholesky run to a residual trace ≤ ``tol``·trace K; for the sigmoid kernel a
         dense eigendecomposition with negative eigenvalues clipped).
     solver : str, default="CLARABEL"
-        cvxpy solver; ``"OSQP"`` also works (the problems are QPs), less accurately.
+        cvxpy solver; ``"OSQP"`` also works (the problems are QPs), less accurately;
+        ``"LOWRANK_IPM"`` solves the same problem with helixopt's structured interior point
+        (:func:`helixopt.convex.svr.lowrank_ipm`), the fast path for large n with a
+        low-rank factor (``rank=60`` at n = 20000: ≈5× faster than libsvm, see
+        ``benchmarks/svr.py``).
     approximation : str, default="auto"
         ``"auto"`` or one of ``"cholesky"``, ``"eigh"``, ``"pivoted_cholesky"``,
         ``"nystrom"``, ``"rff"`` (primal only).

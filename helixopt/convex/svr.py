@@ -37,6 +37,7 @@ Units: the SVR is unit-agnostic; helixopt feeds it angles in rad or direction co
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from itertools import combinations_with_replacement
@@ -56,6 +57,8 @@ __all__ = [
     "FEATURE_MAPS",
     "FACTOR_PARAMETER_LIMIT",
     "SVR_SOLVER_OPTIONS",
+    "LOWRANK_IPM",
+    "lowrank_ipm",
     "Kernel",
     "KernelFactor",
     "FeatureMap",
@@ -90,6 +93,13 @@ SVR_SOLVER_OPTIONS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
 
 #: Relative threshold under which a multiplier counts as sitting on a bound (0 or C_i).
 _FREE_TOL = 1e-6
+#: Name of helixopt's structured interior-point solver for low-rank factors (see
+#: :func:`lowrank_ipm`); accepted by ``solve(solver=...)`` of both SVR problems.
+LOWRANK_IPM = "LOWRANK_IPM"
+#: The IPM stops at an average complementarity ~1e-9·max C, where multipliers of inactive
+#: constraints are ~μ/slack; this threshold keeps them out of the free set (a misclassified
+#: point moves the bias by less than its slack, < μ/(1e-4·C)).
+_IPM_FREE_TOL = 1e-4
 
 
 # ---------------------------------------------------------------------------------------------
@@ -685,8 +695,195 @@ def weight_error_bound(objective: float, C: np.ndarray, diag_error: np.ndarray) 
 
 
 # ---------------------------------------------------------------------------------------------
+# structured interior point for K = Z Zᵀ
+# ---------------------------------------------------------------------------------------------
+def lowrank_ipm(
+    Z: np.ndarray,
+    y: np.ndarray,
+    C: np.ndarray,
+    epsilon: float,
+    *,
+    tol_feas: float = 1e-8,
+    tol_mu: float = 1e-9,
+    max_iter: int = 100,
+) -> dict[str, Any]:
+    """Mehrotra predictor-corrector interior point for the SVR primal (eq. 20) in features Z.
+
+    The same problem as :class:`WeightedSVRPrimal` (and, through its multipliers, the dual):
+    variables w (r), b, ξ, ξ* ≥ 0 with slacks s₁ = z_iᵀw + b + ξ_i − y_i + ε ≥ 0 and
+    s₂ = y_i − z_iᵀw − b + ξ_i* + ε ≥ 0, multipliers α, α*, ν, ν*. Each Newton step eliminates
+    the 8n sample-wise unknowns in closed form and solves one (r+1)×(r+1) system
+    ``(E + Z̃ᵀΘZ̃) Δ(w, b) = ...`` with Z̃ = [Z, 1] and Θ_i the harmonic combinations of the
+    barrier weights (Θ → 0 inside the tube and for bounded SVs, large only for free SVs). The
+    cost per iteration is one n×r product Z̃ᵀΘZ̃ (BLAS), O(n r²), against a sparse LDLᵀ of the
+    (6n+r)-dimensional KKT system in a general solver.
+
+    Parameters
+    ----------
+    Z : numpy.ndarray, shape (n, r)
+        Features (a factor of K).
+    y : numpy.ndarray, shape (n,)
+        Targets.
+    C : numpy.ndarray, shape (n,)
+        Per-sample bounds, all > 0 (drop zero-weight samples first).
+    epsilon : float
+        Tube half-width, ≥ 0.
+    tol_feas : float, optional
+        Stop when primal residuals / (1 + max|y|) and dual residuals / (1 + max C) fall below.
+    tol_mu : float, optional
+        ... and the mean complementarity below ``tol_mu·(1 + max C)``.
+    max_iter : int, optional
+        Iteration limit.
+
+    Returns
+    -------
+    dict
+        ``status`` ("optimal", "optimal_inaccurate" when the limit was hit with residuals
+        < 1e-6, else "solver_error"), ``iterations``, ``objective``, ``w``, ``b``, ``xi``,
+        ``xi_star``, ``alpha``, ``alpha_star``, ``nu``, ``nu_star``, ``mu``, ``primal_residual``,
+        ``dual_residual``.
+    """
+    Z = np.asarray(Z, dtype=float)
+    y = np.asarray(y, dtype=float)
+    C = np.asarray(C, dtype=float)
+    n, r = Z.shape
+    if np.any(C <= 0):
+        raise ConfigError(
+            "LOWRANK_IPM needs C_i > 0 for every sample; drop samples of weight 0 first"
+        )
+    Zt = np.hstack([Z, np.ones((n, 1))])
+    E = np.ones(r + 1)
+    E[-1] = 0.0
+    v = np.zeros(r + 1)
+    ysc, csc = 1.0 + float(np.abs(y).max()), 1.0 + float(C.max())
+    xi, xs, s1, s2 = (np.ones(n) for _ in range(4))
+    a, as_, nu, nus = (C / 2 for _ in range(4))
+    best: dict[str, Any] | None = None
+    it = 0
+    for it in range(max_iter + 1):
+        f = Zt @ v
+        r_v = E * v - Zt.T @ (a - as_)
+        r_xi, r_xs = C - a - nu, C - as_ - nus
+        r1 = s1 - f - xi + y - epsilon
+        r2 = s2 + f - xs - y - epsilon
+        mu = float(s1 @ a + s2 @ as_ + xi @ nu + xs @ nus) / (4 * n)
+        pres = max(float(np.abs(r1).max()), float(np.abs(r2).max())) / ysc
+        dres = (
+            max(float(np.abs(r_v).max()), float(np.abs(r_xi).max()), float(np.abs(r_xs).max()))
+            / csc
+        )
+        merit = max(pres, dres, mu / csc)
+        if best is None or merit < best["merit"]:
+            best = {
+                "merit": merit,
+                "w": v[:r].copy(),
+                "b": float(v[r]),
+                "xi": xi.copy(),
+                "xi_star": xs.copy(),
+                "alpha": a.copy(),
+                "alpha_star": as_.copy(),
+                "nu": nu.copy(),
+                "nu_star": nus.copy(),
+                "mu": mu,
+                "primal_residual": pres,
+                "dual_residual": dres,
+                "iterations": it,
+            }
+        if (pres < tol_feas and dres < tol_feas and mu < tol_mu * csc) or it == max_iter:
+            break
+        d1, e1, d2, e2 = a / s1, nu / xi, as_ / s2, nus / xs
+        th1, th2 = d1 * e1 / (d1 + e1), d2 * e2 / (d2 + e2)
+        M = Zt.T @ ((th1 + th2)[:, None] * Zt)
+        M[np.diag_indices(r + 1)] += E
+        try:
+            lu = sla.lu_factor(M, check_finite=True)
+        except (ValueError, np.linalg.LinAlgError):
+            break
+
+        state = (Zt, M, lu, r1, r2, r_xi, r_xs, r_v, a, as_, xi, xs, s1, s2, d1, e1, d2, e2)
+
+        def newton(rc1, rc2, rc3, rc4, state=state):
+            return _ipm_newton(state, rc1, rc2, rc3, rc4)
+
+        max_step = _ipm_max_step
+        point = (xi, xs, s1, s2, a, as_, nu, nus)
+        aff = newton(s1 * a, s2 * as_, xi * nu, xs * nus)
+        al = max_step(point, aff[1:])
+        mu_aff = sum(
+            float((p_ + al * d_) @ (q_ + al * e_))
+            for p_, d_, q_, e_ in (
+                (s1, aff[3], a, aff[5]),
+                (s2, aff[4], as_, aff[6]),
+                (xi, aff[1], nu, aff[7]),
+                (xs, aff[2], nus, aff[8]),
+            )
+        ) / (4 * n)
+        sm = (mu_aff / mu) ** 3 * mu
+        cor = newton(
+            s1 * a + aff[3] * aff[5] - sm,
+            s2 * as_ + aff[4] * aff[6] - sm,
+            xi * nu + aff[1] * aff[7] - sm,
+            xs * nus + aff[2] * aff[8] - sm,
+        )
+        al = min(1.0, 0.99 * max_step(point, cor[1:]))
+        v = v + al * cor[0]
+        xi, xs, s1, s2 = xi + al * cor[1], xs + al * cor[2], s1 + al * cor[3], s2 + al * cor[4]
+        a, as_, nu, nus = a + al * cor[5], as_ + al * cor[6], nu + al * cor[7], nus + al * cor[8]
+    assert best is not None
+    ok = best["primal_residual"] < tol_feas and best["dual_residual"] < tol_feas
+    ok = ok and best["mu"] < tol_mu * csc
+    if ok:
+        status = "optimal"
+    elif max(best["primal_residual"], best["dual_residual"], best["mu"] / csc) < 1e-6:
+        status = "optimal_inaccurate"
+    else:
+        status = "solver_error"
+    best["status"] = status
+    best["objective"] = 0.5 * float(best["w"] @ best["w"]) + float(
+        C @ (best["xi"] + best["xi_star"])
+    )
+    best.pop("merit")
+    return best
+
+
+def _ipm_newton(state: tuple, rc1, rc2, rc3, rc4) -> tuple:
+    """One reduced Newton solve of :func:`lowrank_ipm` (see there for the elimination)."""
+    Zt, M, lu, r1, r2, r_xi, r_xs, r_v, a, as_, xi, xs, s1, s2, d1, e1, d2, e2 = state
+    th1, th2 = d1 * e1 / (d1 + e1), d2 * e2 / (d2 + e2)
+    q1, q2 = r1 - rc1 / a, r2 - rc2 / as_
+    t1, t2 = r_xi + rc3 / xi, r_xs + rc4 / xs
+    p1 = t1 + e1 * (d1 * q1 - t1) / (d1 + e1)
+    p2 = t2 + e2 * (d2 * q2 - t2) / (d2 + e2)
+    rhs = Zt.T @ (p1 - p2) - r_v
+    dv = sla.lu_solve(lu, rhs)
+    dv = dv + sla.lu_solve(lu, rhs - M @ dv)  # one step of iterative refinement
+    g = Zt @ dv
+    dxi = (d1 * q1 - t1 - d1 * g) / (d1 + e1)
+    dxs = (d2 * q2 - t2 + d2 * g) / (d2 + e2)
+    da, das = p1 - th1 * g, p2 + th2 * g
+    ds1, ds2 = (-rc1 - s1 * da) / a, (-rc2 - s2 * das) / as_
+    return dv, dxi, dxs, ds1, ds2, da, das, r_xi - da, r_xs - das
+
+
+def _ipm_max_step(point: tuple, direction: tuple) -> float:
+    """Largest step in [0, 1] keeping every array of ``point`` non-negative."""
+    steps = [1.0]
+    for p_, d_ in zip(point, direction, strict=True):
+        neg = d_ < 0
+        if neg.any():
+            steps.append(float(np.min(-p_[neg] / d_[neg])))
+    return min(steps)
+
+
+# ---------------------------------------------------------------------------------------------
 # problems
 # ---------------------------------------------------------------------------------------------
+def _ro(value: Any) -> np.ndarray:
+    arr = np.array(value, dtype=float, copy=True)
+    arr.setflags(write=False)
+    return arr
+
+
 def _use_param(Z: np.ndarray, factor_parameter: bool | None) -> bool:
     if factor_parameter is None:
         return Z.size <= FACTOR_PARAMETER_LIMIT
@@ -744,7 +941,9 @@ class _SVRProblem(ConvexProblem):
         Parameters
         ----------
         solver : str, optional
-            ``"CLARABEL"`` (default) or ``"OSQP"`` (the problem is a QP).
+            ``"CLARABEL"`` (default), ``"OSQP"`` (the problem is a QP), or ``"LOWRANK_IPM"``
+            (:func:`lowrank_ipm`, helixopt's structured interior point for K = Z Zᵀ: fast for
+            large n and small rank; needs every C_i > 0; ``solver_options`` go to it).
         warm_start, verbose
             As in :meth:`ConvexProblem.solve`.
         solver_options : Mapping, optional
@@ -769,18 +968,27 @@ class _SVRProblem(ConvexProblem):
                 raise ConfigError(f"{self.name}: C must be finite and >= 0 per sample")
         if "epsilon" in parameter_values and float(parameter_values["epsilon"]) < 0:
             raise ConfigError(f"{self.name}: epsilon must be >= 0")
-        options = dict(SVR_SOLVER_OPTIONS.get(str(solver).upper(), {}))
-        options.update(solver_options or {})
-        report = super().solve(
-            solver,
-            warm_start=warm_start,
-            verbose=verbose,
-            solver_options=options,
-            **parameter_values,
-        )
+        free_tol = _FREE_TOL
+        if isinstance(solver, str) and solver.upper() == LOWRANK_IPM:
+            self.set_parameters(**parameter_values)
+            unset = [k for k, p in self._parameters.items() if p.value is None]
+            if unset:
+                raise ConfigError(f"{self.name}: parameters not set: {', '.join(unset)}")
+            report = self._solve_ipm(dict(solver_options or {}))
+            free_tol = _IPM_FREE_TOL
+        else:
+            options = dict(SVR_SOLVER_OPTIONS.get(str(solver).upper(), {}))
+            options.update(solver_options or {})
+            report = super().solve(
+                solver,
+                warm_start=warm_start,
+                verbose=verbose,
+                solver_options=options,
+                **parameter_values,
+            )
         info: dict[str, Any] = dict(self._factor.info())
         if report.status in ("optimal", "optimal_inaccurate"):
-            extra = self._postprocess(report)
+            extra = self._postprocess(report, free_tol)
             info.update(extra)
             if self._factor.projection:
                 info["weight_error_bound"] = weight_error_bound(
@@ -790,7 +998,50 @@ class _SVRProblem(ConvexProblem):
                 )
         return replace(report, info=MappingProxyType(info))
 
-    def _postprocess(self, report: SolveReport) -> dict[str, Any]:  # pragma: no cover
+    def _postprocess(self, report: SolveReport, free_tol: float) -> dict[str, Any]:
+        raise NotImplementedError  # pragma: no cover
+
+    def _current_Z(self) -> np.ndarray:
+        return self._factor.Z if self._Zp is None else np.asarray(self._Zp.value)
+
+    def _solve_ipm(self, options: dict[str, Any]) -> SolveReport:
+        """Solve with :func:`lowrank_ipm` and report in this problem's variables and labels."""
+        Z = self._current_Z()
+        y = np.asarray(self._parameters["y"].value, dtype=float)
+        C = np.asarray(self._parameters["C"].value, dtype=float)
+        eps = float(self._parameters["epsilon"].value)
+        t0 = time.perf_counter()
+        out = lowrank_ipm(Z, y, C, eps, **options)
+        total = time.perf_counter() - t0
+        ok = out["status"] in ("optimal", "optimal_inaccurate")
+        primal, duals, residuals, objective = (
+            self._ipm_solution(out, Z, y, C, eps) if ok else ({}, {}, {}, None)
+        )
+        return SolveReport(
+            problem=self.name,
+            status=out["status"],
+            objective=objective,
+            solver=LOWRANK_IPM,
+            compile_time=0.0,
+            solve_time=total,
+            setup_time=None,
+            total_time=total,
+            iterations=int(out["iterations"]),
+            primal=MappingProxyType({k: _ro(v) for k, v in primal.items()}),
+            duals=MappingProxyType({k: _ro(v) for k, v in duals.items()}),
+            residuals=MappingProxyType(residuals),
+            recompiled=False,
+            message=""
+            if ok
+            else (
+                f"LOWRANK_IPM stopped after {out['iterations']} iterations with primal "
+                f"residual {out['primal_residual']:.2e}, dual residual "
+                f"{out['dual_residual']:.2e}; try solver='CLARABEL'"
+            ),
+            info=MappingProxyType({}),
+        )
+
+    def _ipm_solution(self, out, Z, y, C, eps):  # pragma: no cover - overridden
         raise NotImplementedError
 
     def _primal_objective(self, objective: float) -> float:
@@ -868,17 +1119,34 @@ class WeightedSVRDual(_SVRProblem):
             parameters=params,
         )
 
-    def _postprocess(self, report: SolveReport) -> dict[str, Any]:
+    def _ipm_solution(self, out, Z, y, C, eps):
+        a, s = out["alpha"], out["alpha_star"]
+        beta = a - s
+        lin = eps * float(np.sum(a + s)) - float(y @ beta)
+        zb = Z.T @ beta
+        objective = 0.5 * float(zb @ zb) + lin
+        residuals = {
+            "alpha_lower": float(max(0.0, -a.min())),
+            "alpha_upper": float(max(0.0, (a - C).max())),
+            "alpha_star_lower": float(max(0.0, -s.min())),
+            "alpha_star_upper": float(max(0.0, (s - C).max())),
+            "balance": abs(float(beta.sum())),
+            "linear_terms": 0.0,
+        }
+        duals = {"balance": np.array(out["b"])}
+        return {"alpha": a, "alpha_star": s, "loss": np.array(lin)}, duals, residuals, objective
+
+    def _postprocess(self, report: SolveReport, free_tol: float) -> dict[str, Any]:
         a = np.asarray(report.primal["alpha"])
         s = np.asarray(report.primal["alpha_star"])
-        Z = self._factor.Z if self._Zp is None else self._Zp.value
+        Z = self._current_Z()
         beta = a - s
         w = Z.T @ beta
         f0 = Z @ w
         C = self._parameters["C"].value
         y = self._parameters["y"].value
         eps = float(self._parameters["epsilon"].value)
-        b, binfo = svr_bias(y - f0, a, s, C, eps)
+        b, binfo = svr_bias(y - f0, a, s, C, eps, free_tol=free_tol)
         out: dict[str, Any] = {"bias": b, **binfo, "beta": beta, "w": w}
         out["primal_objective"] = self._primal_objective(float(report.objective or 0.0))
         if "balance" in report.duals:  # pragma: no branch
@@ -945,15 +1213,36 @@ class WeightedSVRPrimal(_SVRProblem):
             parameters=params,
         )
 
-    def _postprocess(self, report: SolveReport) -> dict[str, Any]:
+    def _ipm_solution(self, out, Z, y, C, eps):
+        w, b, xi, xs = out["w"], out["b"], out["xi"], out["xi_star"]
+        f = Z @ w + b
+        loss = float(C @ (xi + xs))
+        residuals = {
+            "upper_tube": float(max(0.0, (y - f - eps - xi).max())),
+            "lower_tube": float(max(0.0, (f - y - eps - xs).max())),
+            "xi_nonneg": float(max(0.0, -xi.min())),
+            "xi_star_nonneg": float(max(0.0, -xs.min())),
+            "loss_terms": 0.0,
+        }
+        duals = {
+            "upper_tube": out["alpha"],
+            "lower_tube": out["alpha_star"],
+            "xi_nonneg": out["nu"],
+            "xi_star_nonneg": out["nu_star"],
+            "loss_terms": np.array(1.0),
+        }
+        primal = {"w": w, "b": np.array(b), "xi": xi, "xi_star": xs, "loss": np.array(loss)}
+        return primal, duals, residuals, out["objective"]
+
+    def _postprocess(self, report: SolveReport, free_tol: float) -> dict[str, Any]:
         w = np.asarray(report.primal["w"])
         a = np.asarray(report.duals.get("upper_tube", np.zeros(0)))
         s = np.asarray(report.duals.get("lower_tube", np.zeros(0)))
-        Z = self._factor.Z if self._Zp is None else self._Zp.value
+        Z = self._current_Z()
         C = self._parameters["C"].value
         y = self._parameters["y"].value
         eps = float(self._parameters["epsilon"].value)
         if a.size != len(y) or s.size != len(y):  # pragma: no cover - solver gave no duals
             return {"bias": float(report.primal["b"]), "bias_rule": "primal", "w": w}
-        b, binfo = svr_bias(y - Z @ w, a, s, C, eps)
+        b, binfo = svr_bias(y - Z @ w, a, s, C, eps, free_tol=free_tol)
         return {"bias": b, **binfo, "beta": a - s, "w": w, "bias_dual": float(report.primal["b"])}

@@ -8,11 +8,13 @@ from sklearn.svm import SVR
 
 from helixopt.convex.base import COMPARISON_TOL
 from helixopt.convex.svr import (
+    LOWRANK_IPM,
     Kernel,
     WeightedSVRDual,
     WeightedSVRPrimal,
     feature_map,
     kernel_factor,
+    lowrank_ipm,
     resolve_gamma,
     svr_bias,
     weight_error_bound,
@@ -302,3 +304,47 @@ def test_problem_is_printable_with_labels(rng) -> None:
     }
     q = WeightedSVRPrimal(feature_map("pivoted_cholesky", Kernel("rbf", 1.0), X))
     assert {"upper_tube", "lower_tube", "loss_terms"} <= set(q.constraints)
+
+
+@pytest.mark.peer
+@pytest.mark.parametrize("cls", [WeightedSVRDual, WeightedSVRPrimal])
+@pytest.mark.parametrize("rank", [None, 20])
+def test_lowrank_ipm_matches_clarabel_and_sklearn(rng, cls, rank) -> None:
+    X, y, w, Xt = _data(rng, n=300)
+    k = Kernel("rbf", resolve_gamma("scale", X))
+    f = kernel_factor(k, X, rank=rank)
+    p = cls(f)
+    ipm = p.solve(LOWRANK_IPM, C=C0 * w, y=y, epsilon=EPS)
+    cla = p.solve("CLARABEL", C=C0 * w, y=y, epsilon=EPS)
+    assert ipm.ok and ipm.solver == LOWRANK_IPM and not ipm.recompiled
+    assert ipm.max_residual < 1e-7
+    # the IPM stops at a mean complementarity of 1e-9·(1 + max C): objective gap ~ 4 n mu
+    assert ipm.objective == pytest.approx(cla.objective, rel=1e-6)
+    pi, pc = _predict(f, k, X, Xt, ipm.info), _predict(f, k, X, Xt, cla.info)
+    assert np.abs(pi - pc).max() <= 1e-5
+    if rank is None:  # exact factor: the IPM must also meet the sklearn target
+        assert np.abs(pi - _sk(k, X, y, w).predict(Xt)).max() <= 1e-4
+    assert ipm.info["trace_error"] == f.trace_error
+
+
+def test_lowrank_ipm_kkt_and_bad_input(rng) -> None:
+    X, y, w, _ = _data(rng, n=100)
+    Z = kernel_factor(Kernel("rbf", 0.5), X, rank=30).Z
+    out = lowrank_ipm(Z, y, w, EPS)
+    assert out["status"] == "optimal"
+    a, s = out["alpha"], out["alpha_star"]
+    # stationarity w = Z^T (alpha - alpha*), balance, boxes, complementarity
+    np.testing.assert_allclose(out["w"], Z.T @ (a - s), atol=1e-7)
+    assert abs(np.sum(a - s)) < 1e-7
+    assert np.all(a > 0) and np.all(a < w) and np.all(s > 0) and np.all(s < w)
+    f = Z @ out["w"] + out["b"]
+    slack_up = f + out["xi"] - y + EPS
+    assert np.max(a * slack_up) < 1e-6
+    with pytest.raises(ConfigError, match="C_i > 0"):
+        lowrank_ipm(Z, y, np.r_[0.0, w[1:]], EPS)
+    bad = lowrank_ipm(Z, y, w, EPS, max_iter=2)
+    assert bad["status"] in ("solver_error", "optimal_inaccurate")
+    rep = WeightedSVRDual(Z).solve(
+        LOWRANK_IPM, C=w, y=y, epsilon=EPS, solver_options={"max_iter": 2}
+    )
+    assert not rep.ok and "LOWRANK_IPM stopped" in rep.message and not rep.primal
