@@ -121,6 +121,11 @@ class StudyConfig:
         amplify the camera's heading noise into jitter (``None``: no bound).
     vrft_zero_radius : float or None
         Keep the controller's zeros in |z| ≤ this (minimum phase, positive integral gain).
+    feedback_limit : float
+        Authority of the linear feedback, rad: its output (and the integrator's memory) stays
+        within ± this. The feedforward makes the large moves; the feedback removes residual
+        errors. Without a limit, a 90° heading step drives the linear loop far outside the
+        small-signal region VRFT certified and can end with the robot turned around.
     reference_time_constant : float
         T of M_r(s) = 1 / (T s + 1), s.
     stability : float or None
@@ -168,6 +173,7 @@ class StudyConfig:
     vrft_iv: bool = True
     vrft_max_gain: float | None = 1.0
     vrft_zero_radius: float | None = 0.98
+    feedback_limit: float = 15.0 * _DEG
     pid_gains: tuple[float, float, float] = (0.2, 1.5, 0.0)
     step_pairs: tuple[tuple[float, float], ...] = (
         (0.0, 90.0 * _DEG),
@@ -334,7 +340,9 @@ class Design:
             "open loop": OpenLoop(dt=dt),
             "PID": PID(kp, ki, kd, dt=dt),
             "SVR": SVRFeedforward(imap, dt=dt),
-            "D2-OIC": D2OIC(imap, self.vrft.controller, dt=dt, feedback_limit=math.pi / 2),
+            "D2-OIC": D2OIC(
+                imap, self.vrft.controller, dt=dt, feedback_limit=self.config.feedback_limit
+            ),
         }
 
     def summary(self) -> dict[str, Any]:
@@ -1081,6 +1089,13 @@ def _config_from_reader(r: CardReader, base: StudyConfig) -> StudyConfig:
     ):
         if key in r:
             changes[key] = r.quantity(key, dim)
+    if "feedback_limit" in r:
+        changes["feedback_limit"] = r.quantity("feedback_limit", "angle")
+    if "vrft_max_gain" in r:
+        value = r.raw("vrft_max_gain")
+        changes["vrft_max_gain"] = None if value == "off" else r.number("vrft_max_gain", low=0.0)
+    if "vrft_iv" in r:
+        changes["vrft_iv"] = r.boolean("vrft_iv")
     if "stability" in r:
         value = r.raw("stability")
         changes["stability"] = None if value == "off" else r.number("stability", low=0.0, high=1.0)
