@@ -743,6 +743,23 @@ def lowrank_ipm(
         ``xi_star``, ``alpha``, ``alpha_star``, ``nu``, ``nu_star``, ``mu``, ``primal_residual``,
         ``dual_residual``.
     """
+    try:  # BLAS threads cost more than they give on these small dense products
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
+        return _lowrank_ipm(Z, y, C, epsilon, tol_feas, tol_mu, max_iter)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _lowrank_ipm(Z, y, C, epsilon, tol_feas, tol_mu, max_iter)
+
+
+def _lowrank_ipm(
+    Z: np.ndarray,
+    y: np.ndarray,
+    C: np.ndarray,
+    epsilon: float,
+    tol_feas: float,
+    tol_mu: float,
+    max_iter: int,
+) -> dict[str, Any]:
     Z = np.asarray(Z, dtype=float)
     y = np.asarray(y, dtype=float)
     C = np.asarray(C, dtype=float)
