@@ -27,6 +27,13 @@ the problem as a constant (the problem stays DPP; a new data set needs a new pro
 do not). For the same reason the loss terms sit in a labelled epigraph row rather than in the
 objective.
 
+Both problems are solved by a named cvxpy solver (Clarabel by default, OSQP) or, with
+``solver="LOWRANK_IPM"``, by :func:`lowrank_ipm`: a Mehrotra interior point written for this
+structure, which reduces each Newton step to one (r+1)×(r+1) dense system and so scales as
+O(n r²) per iteration with BLAS. Through cvxpy, a general sparse LDLᵀ of the KKT system with n
+dense feature rows costs several seconds at n = 20000 (``benchmarks/svr.py``); the structured
+solver takes ~0.2 s and returns the same SolveReport (labels, duals, residuals).
+
 The bias follows libsvm: the mean of ``y_i − f₀(x_i) ∓ ε`` over free support vectors
 (``0 < α_i < C_i``); when none is free, the midpoint of the interval of biases allowed by the KKT
 conditions.
@@ -39,6 +46,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field, replace
 from itertools import combinations_with_replacement
 from types import MappingProxyType
@@ -334,6 +342,17 @@ def _check_X(X: Any, name: str = "X") -> np.ndarray:
     return X
 
 
+def _single_blas_thread() -> AbstractContextManager[Any]:
+    """Limit BLAS to one thread: the matrix-vector products of the pivoted Cholesky and the
+    (r+1)-sized systems of the IPM run several times faster single-threaded on a loaded
+    machine (measured: 0.04 s against 0.2-0.35 s for n = 20000, r = 60)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
+        return nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def _pivoted_cholesky(
     kernel: Kernel, X: np.ndarray, rank: int, tol: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -342,6 +361,13 @@ def _pivoted_cholesky(
     Returns the factor (n, k), the pivot indices (k,) and the residual diagonal (n,).
     Stops at ``rank`` columns or when the residual trace falls to ``tol`` (absolute).
     """
+    with _single_blas_thread():
+        return _pivoted_cholesky_loop(kernel, X, rank, tol)
+
+
+def _pivoted_cholesky_loop(
+    kernel: Kernel, X: np.ndarray, rank: int, tol: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n = len(X)
     d = kernel.diag(X).astype(float)
     L = np.zeros((n, min(rank, n)))
@@ -743,11 +769,7 @@ def lowrank_ipm(
         ``xi_star``, ``alpha``, ``alpha_star``, ``nu``, ``nu_star``, ``mu``, ``primal_residual``,
         ``dual_residual``.
     """
-    try:  # BLAS threads cost more than they give on these small dense products
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
-        return _lowrank_ipm(Z, y, C, epsilon, tol_feas, tol_mu, max_iter)
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _single_blas_thread():
         return _lowrank_ipm(Z, y, C, epsilon, tol_feas, tol_mu, max_iter)
 
 
