@@ -51,6 +51,7 @@ __all__ = [
     "run_tracking",
     "run_obstacle_avoidance",
     "run_impurities",
+    "run_vision_tracking",
     "run_transfer",
     "run_study",
     "demo",
@@ -774,6 +775,28 @@ def _mean_speed(rec: TrajectoryRecord) -> float:
     return float(d / rec.duration) if rec.duration > 0 else math.nan
 
 
+def run_vision_tracking(dsg: Design) -> dict[str, Any]:
+    """Line tracking with the feedback measured through rendered frames and the OpenCV tracker.
+
+    The same D²-OIC controller as :func:`run_tracking`, but the loop's position feedback comes
+    from :class:`helixopt.vision.RobotTracker` on :class:`helixopt.vision.MicroscopeRenderer`
+    frames at the camera rate (the paper's set-up) instead of a noisy direct measurement.
+
+    Returns
+    -------
+    dict
+        ``{"metrics": record.metrics(), "records": {"TS_line_vision": record}}``.
+    """
+    cfg = dsg.config
+    vision_cfg = dsg.config.replace(loop=dataclasses.replace(cfg.loop, vision=True))
+    vis = dataclasses.replace(dsg, config=vision_cfg)
+    res = run_tracking(vis, shapes=("line",))
+    return {
+        "metrics": res["metrics"]["line"],
+        "records": {f"{dsg.robot}_line_vision": res["records"]["line"]},
+    }
+
+
 def run_impurities(dsg: Design, *, count: int = 40) -> dict[str, Any]:
     """Fig. 10: track the line among moving, sometimes sticky impurities.
 
@@ -869,7 +892,7 @@ def run_transfer(dsg: Design, *, progress: Callable[[str], None] | None = None) 
 # ------------------------------------------------------------------------------------------------
 # The whole study, the demo and the sweep
 # ------------------------------------------------------------------------------------------------
-_ALL = ("design", "steps", "tracking", "obstacles", "impurities", "transfer")
+_ALL = ("design", "steps", "tracking", "vision", "obstacles", "impurities", "transfer")
 
 
 def run_study(
@@ -885,8 +908,8 @@ def run_study(
     cfg : StudyConfig
         Settings.
     parts : sequence of str, optional
-        Any of ``"design"``, ``"steps"``, ``"tracking"``, ``"obstacles"``, ``"impurities"``,
-        ``"transfer"`` (the design always runs).
+        Any of ``"design"``, ``"steps"``, ``"tracking"``, ``"vision"``, ``"obstacles"``,
+        ``"impurities"``, ``"transfer"`` (the design always runs).
     progress : callable, optional
         Called with a short message at each stage.
 
@@ -920,6 +943,11 @@ def run_study(
         metrics["obstacles"] = res["metrics"]
         records.update(res["records"])
         extras["obstacles"] = res["obstacles"]
+    if "vision" in parts:
+        say("line tracking through the microscope camera and the OpenCV tracker")
+        res = run_vision_tracking(dsg)
+        metrics["vision"] = res["metrics"]
+        records.update(res["records"])
     if "impurities" in parts:
         say("tracking among impurities (Fig. 10)")
         res = run_impurities(dsg)

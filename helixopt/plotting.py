@@ -168,6 +168,15 @@ def study_report(result: Mapping[str, Any], *, title: str) -> Report:
         recs = {k: records[f"{robot}_{k}"] for k in metrics["tracking"]}
         rep.figure(_fig(plot_tracking(recs)), "fig11_tracking", "Tracking")
         rep.figure(_fig(plot_distance_error(recs)), "fig12_distance_error", "Distance error")
+    if "vision" in metrics:
+        m = metrics["vision"]
+        rep.heading("Line tracking through the camera (vision feedback)")
+        rep.text(
+            f"Mean distance error {m['mean_abs_distance_um']:.2f} µm "
+            f"({m['mean_abs_distance_pct']:.2f} % of the body length), max "
+            f"{m['max_abs_distance_um']:.2f} µm; {m['frames']} frames, "
+            f"{m['frames_rejected']} rejected by the tracker."
+        )
     if "obstacles" in metrics:
         m = metrics["obstacles"]
         rep.heading("Obstacle avoidance (Fig. 13)")

@@ -151,7 +151,10 @@ def test_cli_demo_fast_writes_metrics_report_and_trajectories(tmp_path: Path) ->
     out = tmp_path / "demo"
     assert main(["-q", "demo", "--fast", "--out", str(out)]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert {"design", "steps", "tracking", "obstacles", "impurities", "transfer"} <= set(metrics)
+    assert {"design", "steps", "tracking", "vision", "obstacles", "impurities", "transfer"} <= set(
+        metrics
+    )
+    assert metrics["vision"]["frames"] > 50 and metrics["vision"]["mean_abs_distance_um"] < 3.0
     assert set(metrics["transfer"]["ratios"]) == {"1:1", "4:6", "3:7", "1:9"}
     report = (out / "report.md").read_text()
     assert "Step tests" in report and "fig11_tracking.png" in report
