@@ -52,12 +52,14 @@ def _data(rng, n=80, d=2):
         {"kernel": "poly", "degree": 2, "coef0": 1.0},
         {"kernel": "rbf", "formulation": "primal"},
         {"kernel": "poly", "degree": 3, "coef0": 0.5, "formulation": "primal"},
+        {"kernel": "rbf", "solver": "LOWRANK_IPM"},
+        {"kernel": "poly", "degree": 2, "coef0": 1.0, "solver": "LOWRANK_IPM"},
     ],
 )
 def test_matches_sklearn_svr_with_sample_weight(rng, params) -> None:
     X, y, w, Xt = _data(rng)
     ours = WeightedSVR(C=1.5, epsilon=0.05, **params).fit(X, y, sample_weight=w)
-    sk_params = {k: v for k, v in params.items() if k != "formulation"}
+    sk_params = {k: v for k, v in params.items() if k not in ("formulation", "solver")}
     sk = SVR(C=1.5, epsilon=0.05, tol=1e-6, **sk_params).fit(X, y, sample_weight=w)
     assert np.abs(ours.predict(Xt) - sk.predict(Xt)).max() <= 1e-4
     assert ours.gamma_ == pytest.approx(sk._gamma)

@@ -823,6 +823,8 @@ def _lowrank_ipm(
                 "alpha_star": as_.copy(),
                 "nu": nu.copy(),
                 "nu_star": nus.copy(),
+                "s1": s1.copy(),
+                "s2": s2.copy(),
                 "mu": mu,
                 "primal_residual": pres,
                 "dual_residual": dres,
@@ -871,6 +873,13 @@ def _lowrank_ipm(
     assert best is not None
     ok = best["primal_residual"] < tol_feas and best["dual_residual"] < tol_feas
     ok = ok and best["mu"] < tol_mu * csc
+    best["polished"] = False
+    if best["primal_residual"] < 1e-6 and best["dual_residual"] < 1e-6:
+        polished = _ipm_polish(Z, y, C, epsilon, best)
+        if polished is not None:
+            best.update(polished)
+            best["polished"] = True
+            ok = True
     if ok:
         status = "optimal"
     elif max(best["primal_residual"], best["dual_residual"], best["mu"] / csc) < 1e-6:
@@ -881,8 +890,82 @@ def _lowrank_ipm(
     best["objective"] = 0.5 * float(best["w"] @ best["w"]) + float(
         C @ (best["xi"] + best["xi_star"])
     )
-    best.pop("merit")
+    for key in ("merit", "s1", "s2"):
+        best.pop(key)
     return best
+
+
+def _ipm_polish(
+    Z: np.ndarray, y: np.ndarray, C: np.ndarray, epsilon: float, pt: dict[str, Any]
+) -> dict[str, Any] | None:
+    """Exact solution on the active set guessed from an interior point (as OSQP polishes).
+
+    Each sample is classified by comparing multipliers with their slacks: α_i > s1_i means the
+    upper tube constraint is active, and then ν_i > ξ_i means α_i < C_i (a free SV), else
+    α_i = C_i. With β fixed at ±C_i on bounded SVs and 0 off the tube, the free coefficients
+    and the bias solve the linear KKT system ``z_jᵀw + b = y_j ∓ ε`` (free j),
+    ``Σβ = 0``, ``w = Zᵀβ``. The result is accepted only if it satisfies every KKT condition
+    to 1e-9 (relative); otherwise None (the interior point stands).
+    """
+    a, s, nu, nus, xi, xs = (
+        pt[k] for k in ("alpha", "alpha_star", "nu", "nu_star", "xi", "xi_star")
+    )
+    up = a > pt["s1"]
+    lo = s > pt["s2"]
+    if np.any(up & lo):
+        return None
+    free_up, bnd_up = up & (nu > xi), up & (nu <= xi)
+    free_lo, bnd_lo = lo & (nus > xs), lo & (nus <= xs)
+    beta = np.zeros(len(y))
+    beta[bnd_up], beta[bnd_lo] = C[bnd_up], -C[bnd_lo]
+    F = np.flatnonzero(free_up | free_lo)
+    target = np.where(free_up, y - epsilon, y + epsilon)[F]
+    wB = Z.T @ beta
+    if F.size:
+        ZF = Z[F]
+        m = F.size
+        Ksys = np.zeros((m + 1, m + 1))
+        Ksys[:m, :m] = ZF @ ZF.T
+        Ksys[:m, m] = 1.0
+        Ksys[m, :m] = 1.0
+        rhs = np.r_[target - ZF @ wB, -beta.sum()]
+        sol, *_ = np.linalg.lstsq(Ksys, rhs, rcond=None)
+        beta[F] = sol[:m]
+        b = float(sol[m])
+    else:
+        b = float(pt["b"])
+    w = Z.T @ beta
+    f = Z @ w + b
+    scale = 1.0 + float(np.abs(y).max())
+    tol = 1e-9 * scale
+    ctol = 1e-9 * (1.0 + float(C.max()))
+    resid = y - f
+    inside = ~(up | lo)
+    checks = (
+        np.all(np.abs(resid[inside]) <= epsilon + tol),
+        np.all(resid[bnd_up] >= epsilon - tol),
+        np.all(-resid[bnd_lo] >= epsilon - tol),
+        np.all((beta[free_up] >= -ctol) & (beta[free_up] <= C[free_up] + ctol)),
+        np.all((beta[free_lo] <= ctol) & (beta[free_lo] >= -C[free_lo] - ctol)),
+        np.all(np.abs(resid[F] - np.where(free_up, epsilon, -epsilon)[F]) <= tol),
+        abs(float(beta.sum())) <= ctol,
+    )
+    if not all(checks):
+        return None
+    alpha = np.clip(np.maximum(beta, 0.0), 0.0, C)
+    alpha_star = np.clip(np.maximum(-beta, 0.0), 0.0, C)
+    xi_new = np.maximum(resid - epsilon, 0.0)
+    xs_new = np.maximum(-resid - epsilon, 0.0)
+    return {
+        "w": w,
+        "b": b,
+        "alpha": alpha,
+        "alpha_star": alpha_star,
+        "nu": C - alpha,
+        "nu_star": C - alpha_star,
+        "xi": xi_new,
+        "xi_star": xs_new,
+    }
 
 
 def _ipm_newton(state: tuple, rc1, rc2, rc3, rc4) -> tuple:
@@ -1026,6 +1109,7 @@ class _SVRProblem(ConvexProblem):
                 **parameter_values,
             )
         info: dict[str, Any] = dict(self._factor.info())
+        info.update(report.info)
         if report.status in ("optimal", "optimal_inaccurate"):
             extra = self._postprocess(report, free_tol)
             info.update(extra)
@@ -1077,7 +1161,7 @@ class _SVRProblem(ConvexProblem):
                 f"residual {out['primal_residual']:.2e}, dual residual "
                 f"{out['dual_residual']:.2e}; try solver='CLARABEL'"
             ),
-            info=MappingProxyType({}),
+            info=MappingProxyType({"ipm_polished": bool(out.get("polished", False))}),
         )
 
     def _ipm_solution(self, out, Z, y, C, eps):  # pragma: no cover - overridden

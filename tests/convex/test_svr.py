@@ -336,7 +336,10 @@ def test_lowrank_ipm_kkt_and_bad_input(rng) -> None:
     # stationarity w = Z^T (alpha - alpha*), balance, boxes, complementarity
     np.testing.assert_allclose(out["w"], Z.T @ (a - s), atol=1e-7)
     assert abs(np.sum(a - s)) < 1e-7
-    assert np.all(a > 0) and np.all(a < w) and np.all(s > 0) and np.all(s < w)
+    # polished on the active set: multipliers sit exactly on their bounds or strictly inside
+    assert out["polished"]
+    assert np.all((a >= 0) & (a <= w)) and np.all((s >= 0) & (s <= w))
+    assert np.all(a * s == 0)
     f = Z @ out["w"] + out["b"]
     slack_up = f + out["xi"] - y + EPS
     assert np.max(a * slack_up) < 1e-6
