@@ -780,7 +780,8 @@ def run_vision_tracking(dsg: Design) -> dict[str, Any]:
 
     The same D²-OIC controller as :func:`run_tracking`, but the loop's position feedback comes
     from :class:`helixopt.vision.RobotTracker` on :class:`helixopt.vision.MicroscopeRenderer`
-    frames at the camera rate (the paper's set-up) instead of a noisy direct measurement.
+    frames at the camera rate (the paper's set-up) instead of a noisy direct measurement. The
+    camera is 640×480 px at the finest scale (≥ 0.5 µm/px) that keeps the path in view.
 
     Returns
     -------
@@ -788,7 +789,17 @@ def run_vision_tracking(dsg: Design) -> dict[str, Any]:
         ``{"metrics": record.metrics(), "records": {"TS_line_vision": record}}``.
     """
     cfg = dsg.config
-    vision_cfg = dsg.config.replace(loop=dataclasses.replace(cfg.loop, vision=True))
+    # a 640×480 camera whose scale keeps the whole path and the body in view (the paper's
+    # scale bars of 65-75 µm imply 0.3-1 µm/px)
+    width, height = 640, 480
+    pts = _paths(cfg)["line"].points
+    half_x = (np.ptp(pts[:, 0]) / 2 + 75e-6) * 1.15
+    half_y = (np.ptp(pts[:, 1]) / 2 + 75e-6) * 1.15
+    um_per_px = max(0.5, 2e6 * half_x / width, 2e6 * half_y / height)
+    loop = dataclasses.replace(
+        cfg.loop, vision=True, camera_width=width, camera_height=height, um_per_px=um_per_px
+    )
+    vision_cfg = dsg.config.replace(loop=loop)
     vis = dataclasses.replace(dsg, config=vision_cfg)
     res = run_tracking(vis, shapes=("line",))
     return {
