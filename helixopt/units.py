@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import re
+from decimal import Decimal
 
 from helixopt.exceptions import ConfigError
 
@@ -85,9 +86,10 @@ def parse_quantity(value: object, dimension: str, *, key: str = "value") -> floa
     match = _QUANTITY.match(value)
     if match is None:
         raise ConfigError(f"{key}: cannot read {value!r} as '<number> <unit>'")
-    number, unit = float(match.group(1)), match.group(2)
+    number, unit = match.group(1), match.group(2)
     if unit in table:
-        return number * table[unit]
+        # decimal arithmetic, so "40 um" is exactly the float 4e-05 (40 * 1e-6 is not)
+        return float(Decimal(number) * Decimal(repr(table[unit])))
     other = [dim for dim, units in UNITS.items() if unit in units]
     hint = f" ({unit!r} is a unit of {other[0].replace('_', ' ')})" if other else ""
     units = ", ".join(u for u in table if u) or "no unit"

@@ -180,3 +180,17 @@ def test_cli_sweep_aggregates_over_seeds(tmp_path: Path) -> None:
     result = json.loads((tmp_path / "sweep.json").read_text())
     agg = result["by_level"]["1"]["tracking.line.mean_abs_distance_um"]
     assert agg["n"] == 2 and agg["ci_low"] <= agg["mean"] <= agg["ci_high"]
+
+
+def test_design_study_card_is_what_the_demo_runs() -> None:
+    """``helixopt demo`` runs StudyConfig(); the card that documents it must say the same."""
+    handler = open_card(REPO / "problems" / "ts_design_study.toml")
+    assert handler.config == StudyConfig()
+    assert set(handler.parts) == {
+        "steps",
+        "tracking",
+        "vision",
+        "obstacles",
+        "impurities",
+        "transfer",
+    }
