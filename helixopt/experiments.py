@@ -888,6 +888,7 @@ def run_transfer(dsg: Design, *, progress: Callable[[str], None] | None = None) 
     tracking_old = run_tracking(dsg, robot=new, controller=old_ctrl)
     return {
         "chosen_ratio": chosen,
+        "best_ratio_by_test_rmse": min(ratio_rows, key=lambda k: ratio_rows[k]["test_rmse_deg"]),
         "ratios": ratio_rows,
         "baselines": baselines,
         "tracking": tracking["metrics"],

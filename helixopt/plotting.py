@@ -224,7 +224,10 @@ def study_report(result: Mapping[str, Any], *, title: str) -> Report:
             rows,
             ["feedforward", "HS test RMSE (deg)", "step max error (deg)", "steady error (deg)"],
         )
-        rep.text(f"Chosen ratio {t['chosen_ratio']} for HS tracking:")
+        rep.text(
+            f"Chosen ratio {t['chosen_ratio']} (the paper's) for HS tracking; the ratio with the "
+            f"lowest held-out HS RMSE on this bench is {t['best_ratio_by_test_rmse']}."
+        )
         rep.table(_rows(t["tracking"], track_keys), ["path", *track_keys])
         rep.text("Without transfer (TS inverse map, same feedback):")
         rep.table(_rows(t["tracking_without_transfer"], track_keys), ["path", *track_keys])
