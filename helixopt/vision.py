@@ -164,6 +164,30 @@ def _helix_body_points(
 # --------------------------------------------------------------------------------------------
 
 
+def _blur_drawn(mask: NDArray[np.uint8], sigma: float) -> NDArray[np.uint8]:
+    """Gaussian blur of a mask that is zero except where something was drawn.
+
+    Only the bounding box of the drawn pixels, grown by the kernel radius, is filtered: outside
+    it the full-frame blur is zero anyway, and inside it the result is the same to the bit
+    (the margin holds zeros, so the border rule does not matter). A robot fills a few percent
+    of a 640×480 frame, so this is several times cheaper than blurring the frame.
+    """
+    import cv2
+
+    box = cv2.boundingRect(mask)
+    if box[2] == 0 or box[3] == 0:
+        return mask
+    r = int(math.ceil(4.0 * sigma)) + 2
+    x0, y0 = max(box[0] - r, 0), max(box[1] - r, 0)
+    x1 = min(box[0] + box[2] + r, mask.shape[1])
+    y1 = min(box[1] + box[3] + r, mask.shape[0])
+    if (x1 - x0) * (y1 - y0) > 0.5 * mask.size:
+        return cv2.GaussianBlur(mask, (0, 0), sigma)
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = cv2.GaussianBlur(np.ascontiguousarray(mask[y0:y1, x0:x1]), (0, 0), sigma)
+    return out
+
+
 class MicroscopeRenderer:
     """Bright-field microscope frames of a helical microrobot among impurities.
 
@@ -394,7 +418,7 @@ class MicroscopeRenderer:
             cv2.polylines(mask, [pts], False, level, thick, cv2.LINE_AA, 4)
 
         if self.blur > 0:
-            mask = cv2.GaussianBlur(mask, (0, 0), self.blur)
+            mask = _blur_drawn(mask, self.blur)
         frame = cv2.multiply(self._background, cv2.bitwise_not(mask), scale=1.0 / 255.0)
         if self.noise > 0:
             if self.fresh_noise:
