@@ -182,3 +182,12 @@ summary = {
 }
 (OUT / "svr_inverse_model.json").write_text(json.dumps(summary, indent=2, default=str))
 print(json.dumps(summary["transfer_hs_rmse_deg"]))
+
+# %% [markdown]
+# **Reading the numbers.** On the simulated plant (full workload, seed 0 … 3) the RBF and
+# sigmoid kernels reach similar test RMSE (≈10.4° vs ≈10.7°; the paper's Fig. 8 also favours
+# RBF). Weighting the HS samples in always improves on the TS-only model on HS test data, and
+# more so as α grows (1:9 best among the ratios). Here the 20 HS sets span all directions, so an
+# HS-only model is already competitive; the transfer pays off when the new data are few or cover
+# part of the range — `transfer_weights` then keeps the old samples outside the new data's
+# vicinity at weight 1. The paper picked 4:6 from step tests on hardware, not from this RMSE.
