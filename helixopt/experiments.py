@@ -1249,6 +1249,10 @@ def _flatten(metrics: Mapping[str, Any], prefix: str = "") -> dict[str, float]:
             out[name] = float(value)
         elif isinstance(value, int | float):
             out[name] = float(value)
+        elif value in ("inf", "-inf") or value is None:
+            # _jsonable wrote non-finite numbers as strings (inf) or null (nan): keep them, so
+            # a run that never settled counts as such instead of silently dropping out
+            out[name] = math.nan if value is None else float(value)
     return out
 
 

@@ -59,7 +59,7 @@ def confidence_interval(values: Sequence[float], level: float = 0.95) -> tuple[f
 
 
 def aggregate(results: Iterable[Mapping[str, float]], level: float = 0.95) -> dict[str, Any]:
-    """Aggregate per-run metrics: mean, std, min, max, CI and the count of failed (NaN) runs.
+    """Aggregate per-run metrics: mean, std, min, max, CI and the count of non-finite runs.
 
     Parameters
     ----------
@@ -71,7 +71,9 @@ def aggregate(results: Iterable[Mapping[str, float]], level: float = 0.95) -> di
     Returns
     -------
     dict
-        ``{metric: {"mean", "std", "min", "max", "ci_low", "ci_high", "n", "n_nan"}}``.
+        ``{metric: {"mean", "std", "min", "max", "ci_low", "ci_high", "n", "n_nonfinite"}}``;
+        the statistics are over the finite values (``n`` of them); ``n_nonfinite`` counts the
+        runs whose value was NaN or ±inf (e.g. a step that never settled).
     """
     table: dict[str, list[float]] = {}
     for res in results:
@@ -90,7 +92,7 @@ def aggregate(results: Iterable[Mapping[str, float]], level: float = 0.95) -> di
             "ci_low": low,
             "ci_high": high,
             "n": int(finite.size),
-            "n_nan": int(arr.size - finite.size),
+            "n_nonfinite": int(arr.size - finite.size),
         }
     return out
 

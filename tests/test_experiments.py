@@ -194,3 +194,11 @@ def test_design_study_card_is_what_the_demo_runs() -> None:
         "impurities",
         "transfer",
     }
+
+
+def test_sweep_flattening_keeps_non_finite_metrics() -> None:
+    from helixopt.experiments import _flatten, _jsonable
+
+    flat = _flatten(_jsonable({"steps": {"SVR": {"settling_time_s": math.inf, "x": math.nan}}}))
+    assert flat["steps.SVR.settling_time_s"] == math.inf
+    assert math.isnan(flat["steps.SVR.x"])

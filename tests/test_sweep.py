@@ -25,8 +25,8 @@ def test_confidence_interval_matches_scipy() -> None:
 
 
 def test_aggregate_counts_failed_runs() -> None:
-    out = aggregate([{"a": 1.0}, {"a": float("nan")}, {"a": 3.0}])
-    assert out["a"]["n"] == 2 and out["a"]["n_nan"] == 1
+    out = aggregate([{"a": 1.0}, {"a": float("nan")}, {"a": 3.0}, {"a": float("inf")}])
+    assert out["a"]["n"] == 2 and out["a"]["n_nonfinite"] == 2
     assert out["a"]["mean"] == pytest.approx(2.0)
 
 
