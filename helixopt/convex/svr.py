@@ -1023,6 +1023,28 @@ class _SVRProblem(ConvexProblem):
             factor = KernelFactor(Z, method, np.zeros(Z.shape[0]), 0.0)
         self._factor = factor
 
+    def _data_parameters(
+        self, Z: np.ndarray, factor_parameter: bool | None
+    ) -> tuple[dict[str, cp.Parameter], Any]:
+        """The Parameters both formulations share: C (n,), y (n,), ε, and Z when it is one.
+
+        Returns the parameters by name and the expression to use for Z (the Parameter, or the
+        constant array when :func:`_use_param` folds it in).
+        """
+        n, r = Z.shape
+        params: dict[str, cp.Parameter] = {
+            "C": cp.Parameter(n, nonneg=True, name="C"),
+            "y": cp.Parameter(n, name="y"),
+            "epsilon": cp.Parameter(nonneg=True, name="epsilon"),
+        }
+        if _use_param(Z, factor_parameter):
+            self._Zp = cp.Parameter((n, r), name="Z")
+            self._Zp.value = Z
+            params["Z"] = self._Zp
+            return params, self._Zp
+        self._Zp = None
+        return params, Z
+
     @property
     def factor(self) -> KernelFactor:
         """KernelFactor: the factor (dual) or features (primal) the problem was built with."""
@@ -1214,18 +1236,8 @@ class WeightedSVRDual(_SVRProblem):
         a = cp.Variable(n, name="alpha")
         s = cp.Variable(n, name="alpha_star")
         loss = cp.Variable(name="loss")
-        C = cp.Parameter(n, nonneg=True, name="C")
-        y = cp.Parameter(n, name="y")
-        eps = cp.Parameter(nonneg=True, name="epsilon")
-        params: dict[str, cp.Parameter] = {"C": C, "y": y, "epsilon": eps}
-        if _use_param(Z, factor_parameter):
-            self._Zp = cp.Parameter((n, r), name="Z")
-            self._Zp.value = Z
-            params["Z"] = self._Zp
-            Zexpr: Any = self._Zp
-        else:
-            self._Zp = None
-            Zexpr = Z
+        params, Zexpr = self._data_parameters(Z, factor_parameter)
+        C, y, eps = params["C"], params["y"], params["epsilon"]
         beta = a - s
         quad = 0.5 * cp.sum_squares(Zexpr.T @ beta) if r else 0
         self._build(
@@ -1310,18 +1322,8 @@ class WeightedSVRPrimal(_SVRProblem):
         xi = cp.Variable(n, name="xi")
         xs = cp.Variable(n, name="xi_star")
         loss = cp.Variable(name="loss")
-        C = cp.Parameter(n, nonneg=True, name="C")
-        y = cp.Parameter(n, name="y")
-        eps = cp.Parameter(nonneg=True, name="epsilon")
-        params: dict[str, cp.Parameter] = {"C": C, "y": y, "epsilon": eps}
-        if _use_param(Z, factor_parameter):
-            self._Zp = cp.Parameter((n, r), name="Z")
-            self._Zp.value = Z
-            params["Z"] = self._Zp
-            Zexpr: Any = self._Zp
-        else:
-            self._Zp = None
-            Zexpr = Z
+        params, Zexpr = self._data_parameters(Z, factor_parameter)
+        C, y, eps = params["C"], params["y"], params["epsilon"]
         f = Zexpr @ w + b
         self._build(
             cp.Minimize(0.5 * cp.sum_squares(w) + loss),
