@@ -886,6 +886,7 @@ def vrft(
     prefilter: str | AutoPrefilter | control.TransferFunction | None = "standard",
     iv: ArrayLike | str | ARXInstrument | None = None,
     u_nl: ArrayLike | Callable[[np.ndarray], ArrayLike] | None = None,
+    equilibrium: str | tuple[float, float] | None = None,
     stability: float | Stability | None = None,
     bounds: VRFTBounds | None = None,
     solver: str = "CLARABEL",
@@ -920,6 +921,13 @@ def vrft(
         either as samples (N,) or as a function f(r_v) → u_nl applied to
         r_v = :func:`virtual_reference` (then the last d samples, d the relative degree of M,
         are dropped). The fit targets ũ − ũ_nl.
+    equilibrium : "initial" or (float, float), optional
+        VRFT filters the data from rest, so it needs deviation variables. If the log starts at
+        a nonzero operating point (a robot heading of −2 rad, say), give the equilibrium
+        ``(u_eq, y_eq)`` or ``"initial"`` for ``(u[0], y[0])``: u − u_eq and y − y_eq (and the
+        instrument − y_eq) are used, and a callable ``u_nl`` still sees absolute values,
+        ``u_nl(r_v + y_eq)``. Without it, a large initial level makes r_v = M⁻¹ y start with a
+        spike that can dominate the fit.
     stability : float or Stability, optional
         δ_N ∈ (0, 1) (or a :class:`Stability` with ℓ and the grid): impose the data-driven
         small-gain constraint |δ̂(e^{jω}, θ)| ≤ δ_N.
@@ -972,12 +980,18 @@ def vrft(
             )
         instrument = "second experiment"
 
+    u_eq, y_eq = _equilibrium(equilibrium, u, y)
+    u = u - u_eq
+    y = y - y_eq
+    if y_iv is not None:
+        y_iv = y_iv - y_eq
+
     linear_only = u_nl is not None
     if u_nl is None:
         target = u
     elif callable(u_nl):
         rv, _ = virtual_reference(y, M)
-        vals = _signal(u_nl(rv), "u_nl(r_v)")
+        vals = _signal(u_nl(rv + y_eq), "u_nl(r_v)") - u_eq
         if vals.size != rv.size:
             raise ConfigError(f"u_nl(r_v) must return {rv.size} samples, got {vals.size}")
         n_keep = rv.size
@@ -985,7 +999,7 @@ def vrft(
         y_iv = None if y_iv is None else y_iv[:n_keep]
         target = u - vals
     else:
-        vals = _signal(u_nl, "u_nl")
+        vals = _signal(u_nl, "u_nl") - u_eq
         if vals.size != u.size:
             raise ConfigError(f"u_nl must have N = {u.size} samples, got {vals.size}")
         target = u - vals
@@ -1189,6 +1203,25 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float, copy=True)
     a.setflags(write=False)
     return a
+
+
+def _equilibrium(spec: Any, u: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """The operating point ``(u_eq, y_eq)`` subtracted from the data (see ``vrft``)."""
+    if spec is None:
+        return 0.0, 0.0
+    if isinstance(spec, str):
+        if spec != "initial":
+            raise ConfigError(f"equilibrium must be 'initial' or (u_eq, y_eq), got {spec!r}")
+        return float(u[0]), float(y[0])
+    try:
+        u_eq, y_eq = (float(v) for v in spec)
+    except (TypeError, ValueError):
+        raise ConfigError(
+            f"equilibrium must be 'initial' or a pair (u_eq, y_eq), got {spec!r}"
+        ) from None
+    if not (math.isfinite(u_eq) and math.isfinite(y_eq)):
+        raise ConfigError(f"equilibrium must be finite, got {spec!r}")
+    return u_eq, y_eq
 
 
 def _bound_vector(v: Any, p: int, name: str, default: float) -> np.ndarray:
