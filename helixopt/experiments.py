@@ -586,18 +586,19 @@ def tune_feedback(data: Mapping[str, np.ndarray], inverse_map: Any, cfg: StudyCo
         else []
     )
     bounds = VRFTBounds(zero_radius=cfg.vrft_zero_radius, magnitude=magnitude)
-    # VRFT filters the signals from rest: express them relative to the initial heading (the
-    # heading dynamics are invariant to a rotation of the frame) and shift C_nl to match
+    # VRFT filters the signals from rest: express every angle relative to the initial heading
+    # (the heading dynamics are invariant to a rotation of the frame, so (y0, y0) is an
+    # operating point); C_nl still sees absolute angles
     y0 = float(data["y"][0])
-    c_nl = _unwrapped_map(inverse_map)
     return vrft(
-        data["u"] - y0,
-        data["y"] - y0,
+        data["u"],
+        data["y"],
         M,
         ExtendedPID(order=cfg.vrft_order),
         dt=1.0 / cfg.loop.control_rate,
-        u_nl=lambda rv: c_nl(rv + y0) - y0,
-        iv=data["y_iv"] - y0 if cfg.vrft_iv else None,
+        u_nl=_unwrapped_map(inverse_map),
+        equilibrium=(y0, y0),
+        iv=data["y_iv"] if cfg.vrft_iv else None,
         stability=cfg.stability,
         bounds=bounds,
     )
