@@ -16,6 +16,7 @@ import numpy as np
 from helixopt.report import Report, format_cell
 
 __all__ = [
+    "plot_camera_frame",
     "plot_inverse_map",
     "plot_step_responses",
     "plot_tracking",
@@ -99,6 +100,46 @@ def plot_distance_error(records: Mapping[str, Any], *, ax: Any = None) -> Any:
     return ax
 
 
+def plot_camera_frame(record: Any, tick: int | None = None, *, ax: Any = None) -> Any:
+    """A microscope frame of a vision-feedback run, with the tracker's measurement marked.
+
+    The frame is re-rendered from the record's true pose at ``tick`` with the run's camera
+    settings (the rotation phase is not recorded, so the helix is drawn at phase 0); the
+    cross is the tracker's measured position at that tick, the line the measured heading.
+    """
+    from helixopt.vision import MicroscopeRenderer
+
+    cfg = record.info["config"]
+    tick = record.n // 2 if tick is None else int(tick)
+    w, h, upx = int(cfg["camera_width"]), int(cfg["camera_height"]), float(cfg["um_per_px"])
+    if cfg.get("camera_center") is not None:
+        center = tuple(float(v) for v in cfg["camera_center"])
+    else:
+        center = tuple(0.5 * (record.path.min(axis=0) + record.path.max(axis=0)))
+    renderer = MicroscopeRenderer(w, h, upx, seed=int(cfg.get("seed", 0)))
+    frame = renderer.render(
+        float(record.x[tick]),
+        float(record.y[tick]),
+        float(record.heading[tick]),
+        0.0,
+        center=center,
+    )
+    ax = _axes(ax, (6.4, 4.8))
+    ax.imshow(frame, cmap="gray", vmin=0, vmax=255)
+    u, v = renderer.world_to_pixel(record.meas_x[tick], record.meas_y[tick], center)
+    ax.plot(u, v, "r+", ms=14, mew=2, label="tracker")
+    hd = float(record.meas_heading[tick])
+    if np.isfinite(hd):
+        arm = 30.0 / upx  # 30 µm
+        ax.plot([u, u + arm * np.cos(hd)], [v, v - arm * np.sin(hd)], "r-", lw=1.5)
+    pu, pv = renderer.world_to_pixel(record.path[:, 0], record.path[:, 1], center)
+    ax.plot(pu, pv, "y--", lw=0.8, label="path")
+    ax.set_title(f"t = {record.t[tick] - record.t[0]:.2f} s, {upx:.2f} µm/px")
+    ax.set_axis_off()
+    ax.legend(fontsize=8, loc="lower right")
+    return ax
+
+
 def _fig(ax: Any) -> Any:
     return ax.get_figure()
 
@@ -177,6 +218,13 @@ def study_report(result: Mapping[str, Any], *, title: str) -> Report:
             f"{m['max_abs_distance_um']:.2f} µm; {m['frames']} frames, "
             f"{m['frames_rejected']} rejected by the tracker."
         )
+        vis = records.get(f"{robot}_line_vision")
+        if vis is not None:
+            rep.figure(
+                _fig(plot_camera_frame(vis)),
+                "camera_frame",
+                "A camera frame of the run with the tracker's position and heading",
+            )
     if "obstacles" in metrics:
         m = metrics["obstacles"]
         rep.heading("Obstacle avoidance (Fig. 13)")

@@ -159,6 +159,7 @@ def test_cli_demo_fast_writes_metrics_report_and_trajectories(tmp_path: Path) ->
     report = (out / "report.md").read_text()
     assert "Step tests" in report and "fig11_tracking.png" in report
     assert (out / "fig11_tracking.png").stat().st_size > 1000
+    assert (out / "camera_frame.png").stat().st_size > 10_000
     from helixopt.loop import TrajectoryRecord
 
     rec = TrajectoryRecord.from_npz(out / "trajectories" / "TS_line.npz")
