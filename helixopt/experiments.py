@@ -809,16 +809,32 @@ def run_vision_tracking(dsg: Design) -> dict[str, Any]:
     }
 
 
-def run_impurities(dsg: Design, *, count: int = 40) -> dict[str, Any]:
-    """Fig. 10: track the line among moving, sometimes sticky impurities.
+def run_impurities(dsg: Design, *, counts: Sequence[int] = (40, 100)) -> dict[str, Any]:
+    """Fig. 10: track the line among moving, sometimes sticky impurities, at two densities.
+
+    Impurities drift with the flow and diffuse; about a third can trap the robot on contact
+    (for ~2 s on average), and a trapped robot is carried along with its impurity.
+
+    Parameters
+    ----------
+    dsg : Design
+        The designed controller.
+    counts : sequence of int, optional
+        Numbers of impurities in the 800 µm square around the start (sparse, dense).
 
     Returns
     -------
     dict
-        Tracking metrics (with ``stuck_fraction`` = share of time trapped).
+        ``{"metrics": {"<n> impurities": tracking metrics}, "records": ...}``; the metrics
+        include ``stuck_fraction`` (share of the run spent trapped) and ``final_progress``.
     """
-    res = run_tracking(dsg, shapes=("line",), impurities=count)
-    return {"metrics": res["metrics"]["line"], "records": {"impurities": res["records"]["line"]}}
+    metrics: dict[str, Any] = {}
+    records: dict[str, TrajectoryRecord] = {}
+    for n in counts:
+        res = run_tracking(dsg, shapes=("line",), impurities=int(n))
+        metrics[f"{int(n)} impurities"] = res["metrics"]["line"]
+        records[f"impurities_{int(n)}"] = res["records"]["line"]
+    return {"metrics": metrics, "records": records}
 
 
 def run_transfer(dsg: Design, *, progress: Callable[[str], None] | None = None) -> dict[str, Any]:

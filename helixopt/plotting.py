@@ -241,11 +241,15 @@ def study_report(result: Mapping[str, Any], *, title: str) -> Report:
             "Obstacle avoidance",
         )
     if "impurities" in metrics:
-        m = metrics["impurities"]
         rep.heading("Impurities (Fig. 10)")
-        rep.text(
-            f"Mean distance error {m['mean_abs_distance_um']:.2f} µm, max "
-            f"{m['max_abs_distance_um']:.2f} µm, time stuck {100 * m['stuck_fraction']:.1f} %."
+        rows = [
+            [name, m["mean_abs_distance_um"], m["max_abs_distance_um"],
+             100 * m["stuck_fraction"], m["final_progress"]]
+            for name, m in metrics["impurities"].items()
+        ]  # fmt: skip
+        rep.table(
+            rows,
+            ["line among", "mean abs E_d (µm)", "max abs E_d (µm)", "time stuck (%)", "progress"],
         )
     if "transfer" in metrics:
         t = metrics["transfer"]
