@@ -4,10 +4,10 @@ The D²-OIC cascade (guidance → D²-OIC heading controller → rotating field 
 plant, camera at 30 fps) tracks a long straight line with the TS robot under the ``"bench"``
 plant. Timed side by side in one run:
 
-* vision off, the loop's fast paths (inlined in-plane rotating field, least-norm currents when
-  no limit binds) — target ≥ 100× real time;
-* vision off, the reference paths (``helixopt.coils.rotating_field`` and
-  ``helixopt.realtime.Allocator`` called every period) — the peer the fast paths must equal;
+* vision off, the loop's fast path (inlined in-plane rotating field) — target ≥ 100× real
+  time; the allocator takes its own least-norm path for batches where no limit binds;
+* vision off, the reference path (``helixopt.coils.rotating_field`` every period) — the peer
+  the fast path must equal;
 * vision on, 320 × 240 px at 1 µm/px (the loop's default camera) and 640 × 480 px at
   0.5 µm/px (the renderer's default; same field of view) — target ≥ 20× real time;
 * the components per simulated second: plant (100 ``apply_currents`` calls of 10 samples),
@@ -78,7 +78,7 @@ def main() -> None:
         ("vision off, fast paths", LoopConfig(), DURATION, long_line),
         (
             "vision off, reference paths",
-            LoopConfig(exact_field=True, fast_allocation=False),
+            LoopConfig(exact_field=True),
             DURATION,
             long_line,
         ),

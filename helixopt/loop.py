@@ -133,10 +133,6 @@ class LoopConfig:
     exact_field : bool
         Call :func:`helixopt.coils.rotating_field` every period (``True``) instead of the
         equivalent inlined formula for in-plane axes (tested equal to 1e-15 T).
-    fast_allocation : bool
-        Use the least-norm currents directly when no current or field limit binds (what the
-        allocator returns in that case) and call the allocator only otherwise; ``False`` calls
-        :class:`helixopt.realtime.Allocator` for every batch.
     seed : int
         Seed of the measurement noise (the plant and renderer have their own seeds).
     """
@@ -163,7 +159,6 @@ class LoopConfig:
     accept_predicted: bool = False
     tracker_smoothing: float | None = None
     exact_field: bool = False
-    fast_allocation: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -652,21 +647,6 @@ def _fast_in_plane_field(angle: float, freq: float, mag: float, t: np.ndarray) -
     return out
 
 
-def _allocate(
-    allocator: Any, pinv_t: np.ndarray, imax: np.ndarray, bmax2: float, B: np.ndarray
-) -> np.ndarray:
-    """Currents for a batch of fields: the allocator's least-norm currents when no limit binds.
-
-    When every least-norm current is inside its box and every ``|B|`` within the field limit,
-    the least-norm solution is the allocation (that is the allocator's own single-sample fast
-    path); otherwise the batch goes to ``allocator(B)`` (QP, scaling or the raise policy).
-    """
-    currents = B @ pinv_t
-    if (np.abs(currents) <= imax).all() and float((B * B).sum(axis=1).max()) <= bmax2:
-        return currents
-    return np.asarray(allocator(B))
-
-
 def _nominal_speed(robot: Any, frequency: float, field: float | None = None) -> float:
     mean_speed = getattr(robot, "mean_speed", None)
     if callable(mean_speed):
@@ -767,9 +747,6 @@ def simulate(
 
             coils = EightCoilSystem()
     allocator = Allocator(coils, policy=cfg.allocation_policy)
-    pinv_t = np.ascontiguousarray(np.asarray(allocator.pinv, dtype=float).T)  # (3, 8)
-    imax = np.asarray(coils.max_current, dtype=float) * (1.0 + 1e-12)
-    bmax2 = float(coils.max_field) ** 2
     speed = (
         cfg.speed
         if cfg.speed is not None
@@ -854,10 +831,7 @@ def simulate(
             )
         else:
             B = _fast_in_plane_field(u, cfg.field_frequency, cfg.field_magnitude, t + offsets)
-        if cfg.fast_allocation:
-            currents = _allocate(allocator, pinv_t, imax, bmax2, B)
-        else:
-            currents = np.asarray(allocator(B))
+        currents = np.asarray(allocator(B))
         # record the state at t (before this period)
         cols["t"][i] = t
         cols["x"][i] = state.x

@@ -354,6 +354,14 @@ class Allocator:
                     out[self._healthy] = self._qp(arr)
                     return out
             return self.solve(arr).currents[0]
+        if arr.ndim == 2 and arr.shape[1:] == (3,) and arr.shape[0] > 0:
+            # fast batch path: when no sample needs a limit, the least-norm currents are the
+            # allocation (NaN/Inf fail these comparisons and reach _check_fields)
+            out = arr @ self.pinv.T
+            if (np.abs(out) <= self._imax_full).all() and (
+                np.einsum("ij,ij->i", arr, arr) <= self._bmax2
+            ).all():
+                return out
         return self._run(_check_fields(arr), self.policy, full_reach=False).currents
 
     def _out_of_reach(

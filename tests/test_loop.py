@@ -385,7 +385,7 @@ def test_a_second_run_on_the_same_plant_measures_from_its_first_tick() -> None:
 def test_fast_paths_equal_the_reference_paths_in_closed_loop() -> None:
     path = Path.line((0, 0), (60 * UM, 20 * UM), 7)
     recs = []
-    for cfg in (LoopConfig(seed=4), LoopConfig(seed=4, exact_field=True, fast_allocation=False)):
+    for cfg in (LoopConfig(seed=4), LoopConfig(seed=4, exact_field=True)):
         plant = FieldFollower(bias=_bias, start=(0.0, 2 * UM, 0.0))
         recs.append(track_path(plant, PID(dt=0.01), path, config=cfg, duration=1.5))
     a, b = recs
