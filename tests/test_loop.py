@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 
 import control
 import numpy as np
@@ -31,24 +30,18 @@ from helixopt.loop import (
     step_test,
     track_path,
 )
+from helixopt.plant import PlantState
 from helixopt.realtime import allocate
 from helixopt.robot import Robot
 
 UM = 1e-6
 
 
-@dataclass(frozen=True)
-class _State:
-    t: float
-    x: float
-    y: float
-    heading: float
-    motion_heading: float
-    phase: float
-    speed: float
-    stepped_out: bool = False
-    in_dish: bool = True
-    stuck: bool = False
+def _State(
+    t: float, x: float, y: float, heading: float, motion_heading: float, phase: float, speed: float
+) -> PlantState:
+    """The plant's own state record, for a stand-in that never steps out or touches the wall."""
+    return PlantState(t, x, y, heading, motion_heading, phase, speed, False, True, False)
 
 
 def _bias(a: float) -> float:
@@ -68,7 +61,7 @@ class FieldFollower:
         self.calls: list[int] = []
         self.state = _State(0.0, start[0], start[1], start[2], start[2], 0.0, 0.0)
 
-    def apply_currents(self, currents: np.ndarray, dt_field: float = 1e-3) -> _State:
+    def apply_currents(self, currents: np.ndarray, dt_field: float = 1e-3) -> PlantState:
         B = np.asarray(currents) @ self._G.T
         self.calls.append(B.shape[0])
         axis = np.cross(B[:-1], B[1:]).sum(axis=0)
