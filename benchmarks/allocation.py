@@ -5,7 +5,7 @@ current exceeds 8 A, so the min-power QP must be solved). Timed side by side, pe
 
 (a) re-solving the cvxpy ``CoilAllocation`` with new Parameter values (Clarabel),
 (b) OSQP called directly (set up once, ``update`` + ``solve`` per sample, polished),
-(c) the real-time path ``helixopt.realtime.Allocator``: single calls and one batch call,
+(c) the real-time path ``helixopt.solvers.allocator.Allocator``: single calls and one batch call,
 (d) the pseudo-inverse ``Gᵀ(GGᵀ)⁻¹B``, which ignores the limits,
 
 plus the dense QP libraries considered for the saturated samples (DAQP, quadprog, OSQP).
@@ -28,9 +28,9 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from helixopt.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.convex.allocation import CoilAllocation
-from helixopt.realtime import Allocator
+from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
+from helixopt.solvers.allocator import Allocator
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 AXIS = in_plane_axis(0.3)

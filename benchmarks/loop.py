@@ -6,7 +6,7 @@ plant. Timed side by side in one run:
 
 * vision off, the loop's fast path (inlined in-plane rotating field) — target ≥ 100× real
   time; the allocator takes its own least-norm path for batches where no limit binds;
-* vision off, the reference path (``helixopt.coils.rotating_field`` every period) — the peer
+* vision off, the reference path (``helixopt.hardware.coils.rotating_field`` every period) — the peer
   the fast path must equal;
 * vision on, 320 × 240 px at 1 µm/px (the loop's default camera) and 640 × 480 px at
   0.5 µm/px (the renderer's default; same field of view) — target ≥ 20× real time;
@@ -31,12 +31,12 @@ import time
 import control
 import numpy as np
 
-from helixopt.coils import in_plane_axis, rotating_field
-from helixopt.controllers import D2OIC
-from helixopt.guidance import Path
-from helixopt.loop import LoopConfig, simulate
-from helixopt.plant import Plant
-from helixopt.realtime import Allocator
+from helixopt.control.controllers import D2OIC
+from helixopt.control.guidance import Path
+from helixopt.hardware.coils import in_plane_axis, rotating_field
+from helixopt.sim.loop import LoopConfig, simulate
+from helixopt.sim.plant import Plant
+from helixopt.solvers.allocator import Allocator
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 DURATION = 3.0 if FAST else 20.0
@@ -121,7 +121,7 @@ def main() -> None:
         c = B @ pinv_t
         bool(np.all(np.abs(c) <= 8.0))
     lsq_ms = (time.perf_counter() - t0) / reps * 100 * 1e3
-    from helixopt.vision import MicroscopeRenderer, RobotTracker
+    from helixopt.vision.tracker import MicroscopeRenderer, RobotTracker
 
     vis = {}
     for w, h, s in ((640, 480, 0.5), (320, 240, 1.0)):

@@ -7,7 +7,7 @@ in the end-to-end row):
   control period) under ``"bench"``, and 1 s blocks under ``"harsh"`` (40 impurities);
 * the same averaged kernel run as plain Python (numba's ``py_func``) — the peer for the
   compiled integrator — and the ratio;
-* end to end: ``helixopt.acquisition.drive`` (rotating field + real-time allocation + plant);
+* end to end: ``helixopt.datadriven.acquisition.drive`` (rotating field + real-time allocation + plant);
 * rotation-resolved 6-DOF mode (20 sub-steps per 1 ms field sample), and the peer
   ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-6) on the same 6-DOF equations, with the mean
   speeds of both so the comparison is like for like.
@@ -30,12 +30,12 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from helixopt import plant as plant_mod
-from helixopt.acquisition import drive
-from helixopt.coils import in_plane_axis, rotating_field
-from helixopt.plant import Disturbances, Plant
-from helixopt.realtime import allocate
-from helixopt.robot import TS
+from helixopt.datadriven.acquisition import drive
+from helixopt.hardware.coils import in_plane_axis, rotating_field
+from helixopt.hardware.robot import TS
+from helixopt.sim import plant as plant_mod
+from helixopt.sim.plant import Disturbances, Plant
+from helixopt.solvers.allocator import allocate
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 SIM = 5.0 if FAST else 30.0  # simulated seconds for the averaged rows

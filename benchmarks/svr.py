@@ -29,7 +29,7 @@ import time
 import numpy as np
 from sklearn.svm import SVR
 
-from helixopt.estimators import WeightedSVR
+from helixopt.datadriven.svr import WeightedSVR
 
 SIZES = (500, 2000, 5000, 20000)
 EXACT_MAX_N = 5000

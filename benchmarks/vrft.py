@@ -36,7 +36,7 @@ import numpy as np
 from scipy import signal
 
 from helixopt.convex.vrft import VRFTProblem
-from helixopt.tuning import ExtendedPID, Stability, vrft
+from helixopt.datadriven.vrft import ExtendedPID, Stability, vrft
 
 
 def _import_pyvrft():
@@ -102,7 +102,7 @@ def main() -> None:
     diff = float(np.max(np.abs(np.asarray(theta_peer) - res_unc.theta)))
 
     # the uncompressed form, once (build + solve)
-    from helixopt.tuning import _filters, _lfilter
+    from helixopt.datadriven.vrft import _filters, _lfilter
 
     filt = _filters("standard", M, 1.0, u[:n])
     b = _lfilter(filt.t_num, filt.t_den, u[:n])

@@ -2,6 +2,6 @@
 
 import sys
 
-from helixopt.cli import main
+from helixopt.studio.cli import main
 
 sys.exit(main())

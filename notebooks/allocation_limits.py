@@ -29,10 +29,10 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from helixopt.cards import open_card
-from helixopt.coils import in_plane_axis
 from helixopt.convex.allocation import isotropic_reach, reach_table, rotating_reach
-from helixopt.realtime import Allocator
+from helixopt.core.cards import open_card
+from helixopt.hardware.coils import in_plane_axis
+from helixopt.solvers.allocator import Allocator
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 ROOT = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()

@@ -37,8 +37,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from helixopt.experiments import StudyConfig, design, run_step_tests, run_tracking
-from helixopt.plotting import (
+from helixopt.studies.experiments import StudyConfig, design, run_step_tests, run_tracking
+from helixopt.studio.plotting import (
     plot_distance_error,
     plot_inverse_map,
     plot_step_responses,

@@ -4,7 +4,7 @@
 # The feedforward controller of D²-OIC is an inverse model: given the direction the robot
 # should move in, which field rotation-axis angle to command (eq. 18). We
 #
-# 1. acquire the paper's protocol through the simulated plant (`helixopt.acquisition.acquire`:
+# 1. acquire the paper's protocol through the simulated plant (`helixopt.datadriven.acquisition.acquire`:
 #    62 field-axis angles equally spaced in (−π, π], the motion direction of each set by least
 #    squares) for the TS robot,
 # 2. fit `DirectionInverseMap` (a two-output weighted ε-SVR on (cos, sin)) with an 80/20
@@ -25,8 +25,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from sklearn.model_selection import GridSearchCV, KFold, train_test_split
 
-from helixopt.acquisition import acquire
-from helixopt.estimators import (
+from helixopt.datadriven.acquisition import acquire
+from helixopt.datadriven.svr import (
     TRANSFER_RATIOS,
     DirectionInverseMap,
     WeightedSVR,
@@ -175,7 +175,7 @@ fig.savefig(OUT / "svr_fig14_transfer.png", dpi=100)
 # %%
 summary = {
     "fast": FAST,
-    "data": "helixopt.acquisition.acquire (simulated plant)",
+    "data": "helixopt.datadriven.acquisition.acquire (simulated plant)",
     "n_ts_samples": int(ts_motion.size),
     "kernels": {k: {kk: vv for kk, vv in v.items() if kk != "model"} for k, v in results.items()},
     "transfer_hs_rmse_deg": transfer,

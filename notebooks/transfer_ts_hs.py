@@ -29,8 +29,8 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 
-from helixopt.experiments import StudyConfig, design, run_transfer
-from helixopt.plotting import plot_tracking
+from helixopt.studies.experiments import StudyConfig, design, run_transfer
+from helixopt.studio.plotting import plot_tracking
 
 FAST = os.environ.get("HELIXOPT_FAST", "0") == "1"
 OUT = Path(os.environ.get("HELIXOPT_OUTPUT_DIR", "helixopt-demo")) / "transfer_ts_hs"

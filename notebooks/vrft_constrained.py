@@ -36,7 +36,7 @@ import control as ct
 import matplotlib.pyplot as plt
 import numpy as np
 
-from helixopt.tuning import ExtendedPID, Stability, delta_response, vrft
+from helixopt.datadriven.vrft import ExtendedPID, Stability, delta_response, vrft
 
 FAST = os.environ.get("HELIXOPT_FAST", "0") == "1"
 OUT = Path(os.environ.get("HELIXOPT_OUTPUT_DIR", "helixopt-demo")) / "vrft_constrained"

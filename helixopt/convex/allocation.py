@@ -17,7 +17,7 @@ conditioning, so that the solvers' tolerances bound the field error at the 1e-11
 Requests beyond reach follow a named policy, never per-coil clipping:
 
 ``"raise"``
-    :class:`~helixopt.exceptions.OutOfReachError` naming the binding limit(s) and the largest
+    :class:`~helixopt.core.exceptions.OutOfReachError` naming the binding limit(s) and the largest
     reachable magnitude along the requested direction (from the reach LP).
 ``"scale"``
     the largest ``s <= 1`` with ``G I = s B*`` under every limit (an LP, :class:`FieldReach`), then
@@ -46,10 +46,10 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import ArrayLike
 
-from helixopt.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.convex.base import ConvexProblem, SolveReport
-from helixopt.exceptions import ConfigError, OutOfReachError
-from helixopt.realtime import POLICIES, SCALE_BACKOFF
+from helixopt.core.exceptions import ConfigError, OutOfReachError
+from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
+from helixopt.solvers.allocator import POLICIES, SCALE_BACKOFF
 
 __all__ = [
     "CoilAllocation",
@@ -783,7 +783,7 @@ class AllocationCard:
 
     @classmethod
     def from_card(cls, card: Any) -> AllocationCard:
-        """Build from a :class:`helixopt.cards.Card` of kind ``"allocation"``."""
+        """Build from a :class:`helixopt.core.cards.Card` of kind ``"allocation"``."""
         r = card.reader()
         c = r.table("coils", None)
         imax_raw = c.raw("max_current", "8 A")
@@ -921,7 +921,7 @@ class AllocationCard:
             lines.append(f"  {label:<14} {row:<8} dual {dual:+.6g} {_LABEL_UNITS.get(label, '')}")
         lines += ["", "reach"]
         lines += self._reach_lines(self.system, "nominal")
-        from helixopt.realtime import Allocator
+        from helixopt.solvers.allocator import Allocator
 
         for case in self.fault_cases:
             sysf = self.system.with_failed(case)
@@ -945,7 +945,7 @@ class AllocationCard:
         return "\n".join(lines)
 
     def _cvxpy_series(self, prob: CoilAllocation, B: np.ndarray) -> Any:
-        from helixopt.realtime import AllocationResult
+        from helixopt.solvers.allocator import AllocationResult
 
         cur = np.zeros((len(B), 8))
         scale = np.ones(len(B))
@@ -971,7 +971,7 @@ class AllocationCard:
             cvxpy (A), max field error (T), reach figures (T), per fault case. A case whose
             samples are beyond reach under ``policy = "raise"`` records the error instead.
         """
-        from helixopt.realtime import Allocator
+        from helixopt.solvers.allocator import Allocator
 
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -43,7 +43,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from helixopt.exceptions import (
+from helixopt.core.exceptions import (
     ConfigError,
     InaccurateSolutionError,
     InfeasibleError,

@@ -57,7 +57,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from helixopt.convex.base import ConvexProblem, SolveReport
-from helixopt.exceptions import ConfigError
+from helixopt.core.exceptions import ConfigError
 
 __all__ = [
     "KERNELS",

@@ -6,7 +6,7 @@ Virtual reference feedback tuning (paper eqs. 23–25) fits a controller linear 
     J(θ) = ‖b − Φ θ‖² / N,
 
 where b (N,) is the prefiltered (linear part of the) input and the columns of Φ (N, p) are the
-controller basis elements applied to the filtered output (``helixopt.tuning`` computes both
+controller basis elements applied to the filtered output (``helixopt.datadriven.vrft`` computes both
 causally). :class:`VRFTProblem` holds this criterion in one of two forms:
 
 * **full** (``n_samples=N``): ``b`` and ``Phi`` are Parameters of shape (N,) and (N, p);
@@ -54,7 +54,7 @@ import cvxpy as cp
 import numpy as np
 
 from helixopt.convex.base import ConvexProblem
-from helixopt.exceptions import ConfigError
+from helixopt.core.exceptions import ConfigError
 
 __all__ = ["VRFTProblem", "compress_least_squares"]
 

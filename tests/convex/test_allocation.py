@@ -8,8 +8,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, lsq_linear
 
-from helixopt.cards import load_card, open_card
-from helixopt.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.convex.allocation import (
     AllocationCard,
     CoilAllocation,
@@ -20,8 +18,10 @@ from helixopt.convex.allocation import (
     rotating_reach,
 )
 from helixopt.convex.base import COMPARISON_TOL
-from helixopt.exceptions import ConfigError, InfeasibleError, OutOfReachError
-from helixopt.realtime import SCALE_BACKOFF
+from helixopt.core.cards import load_card, open_card
+from helixopt.core.exceptions import ConfigError, InfeasibleError, OutOfReachError
+from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
+from helixopt.solvers.allocator import SCALE_BACKOFF
 
 NOMINAL = EightCoilSystem()
 WEIGHTED = EightCoilSystem(

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from helixopt.convex.base import COMPARISON_TOL, ConvexProblem, SolveReport
-from helixopt.exceptions import (
+from helixopt.core.exceptions import (
     ConfigError,
     InfeasibleError,
     NotDPPError,

@@ -19,7 +19,7 @@ from helixopt.convex.svr import (
     svr_bias,
     weight_error_bound,
 )
-from helixopt.exceptions import ConfigError
+from helixopt.core.exceptions import ConfigError
 
 C0, EPS = 2.0, 0.1
 

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from helixopt.convex.base import COMPARISON_TOL
 from helixopt.convex.vrft import VRFTProblem, compress_least_squares
-from helixopt.exceptions import ConfigError, InfeasibleError
+from helixopt.core.exceptions import ConfigError, InfeasibleError
 
 TOL = COMPARISON_TOL["CLARABEL"]
 

@@ -1,0 +1,320 @@
+"""Problem cards: TOML files in ``problems/`` that name a scenario or one optimisation problem.
+
+A card is data, not code. Its ``[card]`` table says what kind of card it is; the rest is read by
+the handler registered for that kind (see :data:`CARD_KINDS`) through a :class:`CardReader`,
+which converts quantities with units into SI and rejects unknown keys, missing fields and
+wrong units with errors that name the file and the key.
+
+Example card::
+
+    [card]
+    kind = "allocation"
+    name = "30 mT rotating field"
+
+    [coils]
+    max_current = "8 A"
+
+The CLI (``helixopt inspect CARD``, ``helixopt run CARD``), the notebooks and the tests all load
+cards through :func:`load_card` and :func:`open_card`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from helixopt.core.exceptions import ConfigError
+from helixopt.core.units import parse_quantity
+
+__all__ = ["Card", "CardReader", "CardHandler", "CARD_KINDS", "load_card", "open_card"]
+
+#: Card kind -> ``"module:Class"`` of its handler, imported only when a card of that kind is
+#: opened (so ``helixopt inspect`` on an allocation card never imports OpenCV).
+CARD_KINDS: dict[str, str] = {
+    "allocation": "helixopt.convex.allocation:AllocationCard",
+    "experiment": "helixopt.studies.experiments:ExperimentCard",
+}
+
+_MISSING = object()
+
+
+@dataclass(frozen=True)
+class Card:
+    """A parsed problem card.
+
+    Attributes
+    ----------
+    kind : str
+        The card kind, a key of :data:`CARD_KINDS`.
+    name : str
+        Human-readable name.
+    description : str
+        Free text.
+    path : pathlib.Path or None
+        Where the card was read from (``None`` for cards built in code).
+    data : Mapping[str, Any]
+        Every table of the card except ``[card]``.
+    """
+
+    kind: str
+    name: str
+    description: str = ""
+    path: Path | None = None
+    data: Mapping[str, Any] = field(default_factory=dict)
+
+    def reader(self) -> CardReader:
+        """Return a :class:`CardReader` over the card's tables."""
+        return CardReader(dict(self.data), where=str(self.path or self.name))
+
+
+class CardHandler(Protocol):
+    """What a card kind's handler class provides."""
+
+    @classmethod
+    def from_card(cls, card: Card) -> CardHandler:
+        """Build the handler from a validated card."""
+        ...
+
+    def inspect(self) -> str:
+        """Return the formulation, its checks and a solve report as text."""
+        ...
+
+    def run(self, out_dir: Path, *, progress: bool = True) -> Mapping[str, Any]:
+        """Run the card, write results into ``out_dir`` and return its metrics."""
+        ...
+
+
+class CardReader:
+    """Read one TOML table with validation; call :meth:`finish` to reject unknown keys.
+
+    Parameters
+    ----------
+    table : dict
+        The TOML table.
+    where : str
+        A location prefix for error messages, e.g. ``"problems/x.toml [coils]"``.
+    """
+
+    def __init__(self, table: Mapping[str, Any], *, where: str) -> None:
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"{where}: expected a table, got {type(table).__name__}")
+        self._table = dict(table)
+        self._used: set[str] = set()
+        self.where = where
+
+    def __contains__(self, key: str) -> bool:
+        return key in self._table
+
+    def keys(self) -> list[str]:
+        """Keys present in the table."""
+        return list(self._table)
+
+    def _get(self, key: str, default: Any) -> Any:
+        self._used.add(key)
+        if key in self._table:
+            return self._table[key]
+        if default is _MISSING:
+            raise ConfigError(f"{self.where}: missing required key {key!r}")
+        return default
+
+    def _err(self, key: str, msg: str) -> ConfigError:
+        return ConfigError(f"{self.where}: {key}: {msg}")
+
+    def quantity(self, key: str, dimension: str, default: Any = _MISSING) -> float:
+        """A scalar quantity with a unit (``"30 mT"``), returned in SI."""
+        value = self._get(key, default)
+        if value is default and default is not _MISSING:
+            return default
+        return parse_quantity(value, dimension, key=f"{self.where}: {key}")
+
+    def quantities(
+        self, key: str, dimension: str, default: Any = _MISSING, *, length: int | None = None
+    ) -> np.ndarray:
+        """A list of quantities, or ``{values = [...], unit = "mT"}``, returned in SI."""
+        value = self._get(key, default)
+        if value is default and default is not _MISSING:
+            return default
+        if isinstance(value, Mapping):
+            extra = set(value) - {"values", "unit"}
+            if extra or "values" not in value or "unit" not in value:
+                raise self._err(key, 'write it as {values = [...], unit = "..."}')
+            unit = value["unit"]
+            items = [f"{v} {unit}" for v in _flat_numbers(value["values"], self._err, key)]
+            shape = np.shape(value["values"])
+        elif isinstance(value, Sequence) and not isinstance(value, str):
+            items = list(value)
+            shape = (len(items),)
+        else:
+            raise self._err(key, f"expected a list of quantities, got {value!r}")
+        out = np.array(
+            [parse_quantity(v, dimension, key=f"{self.where}: {key}") for v in items], dtype=float
+        ).reshape(shape)
+        if length is not None and out.shape[-1:] != (length,):
+            raise self._err(key, f"expected {length} entries per row, got shape {out.shape}")
+        return out
+
+    def number(
+        self,
+        key: str,
+        default: Any = _MISSING,
+        *,
+        low: float | None = None,
+        high: float | None = None,
+    ) -> float:
+        """A plain (dimensionless) number, optionally range-checked."""
+        value = self._get(key, default)
+        if value is default and default is not _MISSING:
+            return default
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self._err(key, f"expected a number, got {value!r}")
+        value = float(value)
+        if not np.isfinite(value):
+            raise self._err(key, "must be finite")
+        if low is not None and value < low:
+            raise self._err(key, f"must be >= {low}, got {value}")
+        if high is not None and value > high:
+            raise self._err(key, f"must be <= {high}, got {value}")
+        return value
+
+    def integer(self, key: str, default: Any = _MISSING, *, low: int | None = None) -> int:
+        """An integer, optionally with a lower bound."""
+        value = self._get(key, default)
+        if value is default and default is not _MISSING:
+            return default
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self._err(key, f"expected an integer, got {value!r}")
+        if low is not None and value < low:
+            raise self._err(key, f"must be >= {low}, got {value}")
+        return int(value)
+
+    def string(
+        self, key: str, default: Any = _MISSING, *, choices: Sequence[str] | None = None
+    ) -> str:
+        """A string, optionally one of ``choices``."""
+        value = self._get(key, default)
+        if value is default and default is not _MISSING:
+            return default
+        if not isinstance(value, str):
+            raise self._err(key, f"expected a string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise self._err(key, f"{value!r} is not one of: {', '.join(choices)}")
+        return value
+
+    def boolean(self, key: str, default: Any = _MISSING) -> bool:
+        """A boolean."""
+        value = self._get(key, default)
+        if not isinstance(value, bool):
+            raise self._err(key, f"expected true or false, got {value!r}")
+        return value
+
+    def integers(self, key: str, default: Any = _MISSING) -> list[int]:
+        """A list of integers."""
+        value = self._get(key, default)
+        if value is default and default is not _MISSING:
+            return default
+        if not isinstance(value, list) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        ):
+            raise self._err(key, f"expected a list of integers, got {value!r}")
+        return list(value)
+
+    def table(self, key: str, default: Any = _MISSING) -> CardReader:
+        """A sub-table, as its own reader (call ``finish`` on it too)."""
+        value = self._get(key, default)
+        if value is default and default is not _MISSING:
+            value = {} if default is None else default
+        return CardReader(value, where=f"{self.where} [{key}]")
+
+    def tables(self, key: str) -> list[CardReader]:
+        """An array of tables (``[[key]]`` in TOML), as readers."""
+        value = self._get(key, [])
+        if not isinstance(value, list):
+            raise self._err(key, "expected an array of tables ([[...]] in TOML)")
+        return [CardReader(v, where=f"{self.where} [[{key}]] #{i}") for i, v in enumerate(value)]
+
+    def raw(self, key: str, default: Any = _MISSING) -> Any:
+        """The value as TOML gave it, for handlers that validate it themselves."""
+        return self._get(key, default)
+
+    def finish(self) -> None:
+        """Raise if the table holds keys nobody read (typos, unsupported options)."""
+        unknown = sorted(set(self._table) - self._used)
+        if unknown:
+            known = ", ".join(sorted(self._used)) or "none"
+            raise ConfigError(f"{self.where}: unknown key(s) {', '.join(unknown)}; known: {known}")
+
+
+def _flat_numbers(values: Any, err: Callable[[str, str], ConfigError], key: str) -> list[float]:
+    arr = np.asarray(values, dtype=object).ravel()
+    out = []
+    for v in arr:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise err(key, f"values must be numbers, got {v!r}")
+        out.append(float(v))
+    return out
+
+
+def load_card(source: str | Path | Mapping[str, Any]) -> Card:
+    """Read and check a card's header.
+
+    Parameters
+    ----------
+    source : str, pathlib.Path or Mapping
+        A TOML file path, or an already parsed mapping.
+
+    Returns
+    -------
+    Card
+        The card, with its kind checked against :data:`CARD_KINDS`.
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or not TOML, or ``[card]`` is missing or wrong.
+    """
+    path: Path | None = None
+    if isinstance(source, Mapping):
+        data = dict(source)
+        where = "<card>"
+    else:
+        path = Path(source)
+        where = str(path)
+        if not path.is_file():
+            raise ConfigError(f"card {where!r} does not exist (looked in {Path.cwd()})")
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{where}: not valid TOML: {exc}") from exc
+    if "card" not in data:
+        raise ConfigError(f"{where}: missing the [card] table (with kind = ...)")
+    head = CardReader(data.pop("card"), where=f"{where} [card]")
+    kind = head.string("kind", choices=sorted(CARD_KINDS))
+    name = head.string("name", path.stem if path else "card")
+    description = head.string("description", "")
+    head.finish()
+    return Card(kind=kind, name=name, description=description, path=path, data=data)
+
+
+def open_card(source: str | Path | Mapping[str, Any] | Card) -> CardHandler:
+    """Load a card and build the handler of its kind.
+
+    Parameters
+    ----------
+    source : str, pathlib.Path, Mapping or Card
+        The card.
+
+    Returns
+    -------
+    CardHandler
+        E.g. an ``AllocationCard``, with ``inspect()`` and ``run(out_dir)``.
+    """
+    card = source if isinstance(source, Card) else load_card(source)
+    module_name, _, class_name = CARD_KINDS[card.kind].partition(":")
+    handler = getattr(importlib.import_module(module_name), class_name)
+    return handler.from_card(card)

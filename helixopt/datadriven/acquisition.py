@@ -1,0 +1,623 @@
+"""The paper's data-acquisition protocol (§V-B) run through the simulated bench.
+
+Protocol
+--------
+The field's rotation axis is set, one set after the other, to angles equally spaced in
+(−π, π] and taken clockwise (π, π − Δ, ..., −π + Δ, Δ = 2π/n_sets). For each set the lab side
+generates the rotating field with :func:`helixopt.hardware.coils.rotating_field` and turns it into coil
+currents with :func:`helixopt.solvers.allocator.allocate` and the lab's MODEL coils (never the plant's
+hidden true coils); the plant integrates; after a settling time the robot's barycentre is
+sampled every ``dt`` = 0.01 s (the paper's 20000 points in 62 sets by default) with an optional
+tracking noise. Each set's motion direction is the least-squares fit of ``x(t)`` and ``y(t)``
+by straight lines (the velocity's direction; its magnitude is the set's speed).
+
+Files
+-----
+:class:`Dataset` round-trips through NPZ (``allow_pickle=False``; SI arrays named with their
+unit, plus a JSON metadata string) and CSV (one row per point, units in the column names:
+``set, t_s, command_angle_rad, x_um, y_um, stepped_out, in_dish, stuck``; metadata in a
+``# meta: {...}`` comment line). Loading validates names, shapes, finiteness and the set
+structure and recomputes the per-set fits.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from helixopt.core.exceptions import ConfigError
+from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
+from helixopt.hardware.robot import Robot
+from helixopt.sim.plant import Disturbances, Plant, PlantTrace
+from helixopt.solvers.allocator import allocate
+
+__all__ = [
+    "Dataset",
+    "acquire",
+    "drive",
+    "fit_direction",
+    "protocol_angles",
+    "CSV_COLUMNS",
+]
+
+#: Column names of the CSV format, units in the names.
+CSV_COLUMNS = ("set", "t_s", "command_angle_rad", "x_um", "y_um", "stepped_out", "in_dish", "stuck")
+_CSV_MAGIC = "# helixopt acquisition dataset v1"
+_NPZ_KEYS = (
+    "set_command_angle_rad",
+    "set_index",
+    "t_s",
+    "x_m",
+    "y_m",
+    "status",
+    "meta_json",
+)
+_META_KEYS = {"robot", "dt_s", "frequency_hz", "magnitude_t", "disturbances", "seed", "settle_s"}
+
+
+def _wrap(a: ArrayLike) -> NDArray[np.float64]:
+    return np.angle(np.exp(1j * np.asarray(a, dtype=float)))
+
+
+def protocol_angles(n_sets: int) -> NDArray[np.float64]:
+    """Field-axis angles of the protocol: equally spaced in (−π, π], clockwise from π.
+
+    Parameters
+    ----------
+    n_sets : int
+        Number of sets (≥ 2).
+
+    Returns
+    -------
+    ndarray (n_sets,)
+        ``π − 2πk/n_sets`` for k = 0..n_sets−1, rad.
+    """
+    if isinstance(n_sets, bool) or not isinstance(n_sets, int | np.integer) or n_sets < 2:
+        raise ConfigError(f"n_sets must be an integer ≥ 2, got {n_sets!r}")
+    return math.pi - 2.0 * math.pi * np.arange(int(n_sets)) / int(n_sets)
+
+
+def fit_direction(t: ArrayLike, x: ArrayLike, y: ArrayLike) -> tuple[float, float, float]:
+    """Least-squares straight-line fit of one set of trajectory points.
+
+    Parameters
+    ----------
+    t, x, y : array_like (n,)
+        Times (s) and positions (m), n ≥ 2.
+
+    Returns
+    -------
+    angle : float
+        Direction of the fitted velocity, rad in (−π, π].
+    speed : float
+        Its magnitude, m/s.
+    residual : float
+        RMS distance of the points from the fitted line, m.
+    """
+    tt, xx, yy = (np.asarray(v, dtype=float) for v in (t, x, y))
+    if not (tt.ndim == xx.ndim == yy.ndim == 1 and tt.shape == xx.shape == yy.shape):
+        raise ConfigError("t, x and y must be 1-D arrays of the same length")
+    if tt.shape[0] < 2 or np.ptp(tt) <= 0:
+        raise ConfigError("a direction fit needs at least two points at distinct times")
+    if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(xx)) and np.all(np.isfinite(yy))):
+        raise ConfigError("t, x and y must be finite")
+    tc = tt - tt.mean()
+    den = float(tc @ tc)
+    vx = float(tc @ (xx - xx.mean())) / den
+    vy = float(tc @ (yy - yy.mean())) / den
+    angle = math.atan2(vy, vx)
+    # residual: distance from the fitted line through the centroid along the velocity
+    nx, ny = -math.sin(angle), math.cos(angle)
+    d = (xx - xx.mean()) * nx + (yy - yy.mean()) * ny
+    return angle, math.hypot(vx, vy), float(np.sqrt(np.mean(d * d)))
+
+
+@dataclass(frozen=True, eq=False)
+class Dataset:
+    """Acquired trajectories and their per-set direction fits (SI units).
+
+    Attributes
+    ----------
+    command_angle : ndarray (n_sets,)
+        Field rotation-axis angle of each set, rad.
+    motion_angle : ndarray (n_sets,)
+        Least-squares motion direction of each set, rad.
+    speed : ndarray (n_sets,)
+        Fitted speed of each set, m/s.
+    residual : ndarray (n_sets,)
+        RMS distance of the set's points from its fitted line, m.
+    set_index : ndarray of int (n_points,)
+        Set of each point (0..n_sets−1, non-decreasing).
+    t, x, y : ndarray (n_points,)
+        Sample time (s) and measured barycentre (m).
+    status : ndarray of int8 (n_points,)
+        Bits: 1 stepped out, 2 in dish, 4 stuck.
+    meta : dict
+        ``robot, dt_s, frequency_hz, magnitude_t, disturbances, seed, settle_s``.
+    """
+
+    command_angle: NDArray[np.float64]
+    motion_angle: NDArray[np.float64]
+    speed: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    set_index: NDArray[np.int64]
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    status: NDArray[np.int8]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_points(
+        cls,
+        set_command_angle: ArrayLike,
+        set_index: ArrayLike,
+        t: ArrayLike,
+        x: ArrayLike,
+        y: ArrayLike,
+        status: ArrayLike | None = None,
+        meta: dict[str, Any] | None = None,
+    ) -> Dataset:
+        """Validate the raw points and fit every set.
+
+        Raises
+        ------
+        ConfigError
+            Inconsistent shapes, non-finite values, sets out of order or with < 2 points.
+        """
+        cmd = np.asarray(set_command_angle, dtype=float)
+        idx = np.asarray(set_index)
+        tt, xx, yy = (np.asarray(v, dtype=float) for v in (t, x, y))
+        if cmd.ndim != 1 or cmd.size < 1:
+            raise ConfigError("set command angles must be a non-empty 1-D array (rad)")
+        n = tt.shape[0] if tt.ndim == 1 else -1
+        for name, arr in (("set_index", idx), ("t", tt), ("x", xx), ("y", yy)):
+            if arr.ndim != 1 or arr.shape[0] != n:
+                raise ConfigError(
+                    f"{name} must be 1-D with one entry per point ({n}), got {arr.shape}"
+                )
+        if not np.issubdtype(idx.dtype, np.integer):
+            if not np.all(np.isfinite(idx)) or np.any(idx != np.round(idx)):
+                raise ConfigError("set_index must hold integers")
+        idx = idx.astype(np.int64)
+        st = np.full(n, 2, np.int8) if status is None else np.asarray(status)
+        if st.shape != (n,) or np.any((st < 0) | (st > 7)):
+            raise ConfigError("status must be one integer 0..7 per point")
+        st = st.astype(np.int8)
+        for name, arr in (("command angles", cmd), ("t", tt), ("x", xx), ("y", yy)):
+            if not np.all(np.isfinite(arr)):
+                raise ConfigError(f"{name} contain NaN or Inf")
+        if np.any(np.diff(idx) < 0) or (n and (idx[0] != 0)):
+            raise ConfigError("set_index must start at 0 and be non-decreasing")
+        counts = np.bincount(idx, minlength=cmd.size)
+        if counts.size != cmd.size or np.any(counts < 2):
+            raise ConfigError(
+                f"every one of the {cmd.size} sets needs ≥ 2 points; counts {counts.tolist()}"
+            )
+        bounds = np.concatenate([[0], np.cumsum(counts)])
+        fits = [
+            fit_direction(tt[a:b], xx[a:b], yy[a:b])
+            for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+        ]
+        arr = np.array(fits)
+        meta = dict(meta or {})
+        return cls(
+            command_angle=cmd,
+            motion_angle=arr[:, 0],
+            speed=arr[:, 1],
+            residual=arr[:, 2],
+            set_index=idx,
+            t=tt,
+            x=xx,
+            y=yy,
+            status=st,
+            meta=meta,
+        )
+
+    # ------------------------------------------------------------------ views
+    @property
+    def n_sets(self) -> int:
+        """Number of sets."""
+        return int(self.command_angle.shape[0])
+
+    @property
+    def n_points(self) -> int:
+        """Number of trajectory points."""
+        return int(self.t.shape[0])
+
+    @property
+    def miss(self) -> NDArray[np.float64]:
+        """Open-loop miss per set: wrap(motion_angle − command_angle), rad."""
+        return _wrap(self.motion_angle - self.command_angle)
+
+    @property
+    def point_command_angle(self) -> NDArray[np.float64]:
+        """Command angle of each point, rad."""
+        return self.command_angle[self.set_index]
+
+    @property
+    def valid_sets(self) -> NDArray[np.bool_]:
+        """Sets in which the robot stayed in the dish, synchronous and free (status == 2)."""
+        ok = np.ones(self.n_sets, bool)
+        bad = self.status != 2
+        ok[np.unique(self.set_index[bad])] = False
+        return ok
+
+    def trajectory(self, i: int) -> tuple[NDArray[np.float64], ...]:
+        """``(t, x, y)`` of set ``i``."""
+        if not 0 <= int(i) < self.n_sets:
+            raise ConfigError(f"set {i} does not exist (0..{self.n_sets - 1})")
+        sel = self.set_index == int(i)
+        return self.t[sel], self.x[sel], self.y[sel]
+
+    # ------------------------------------------------------------------ files
+    def to_npz(self, path: str | Path) -> Path:
+        """Write an NPZ file (no pickled objects). Returns the path."""
+        path = Path(path)
+        np.savez(
+            path,
+            set_command_angle_rad=self.command_angle,
+            set_index=self.set_index,
+            t_s=self.t,
+            x_m=self.x,
+            y_m=self.y,
+            status=self.status,
+            meta_json=np.array(json.dumps(self.meta, sort_keys=True)),
+        )
+        return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+
+    @classmethod
+    def from_npz(cls, path: str | Path) -> Dataset:
+        """Load and validate an NPZ written by :meth:`to_npz`.
+
+        Raises
+        ------
+        ConfigError
+            Missing or unexpected arrays, or invalid contents.
+        """
+        try:
+            with np.load(Path(path), allow_pickle=False) as z:
+                keys = set(z.files)
+                missing = set(_NPZ_KEYS) - keys
+                extra = keys - set(_NPZ_KEYS)
+                if missing or extra:
+                    raise ConfigError(
+                        f"{path}: not a helixopt dataset (missing {sorted(missing)}, "
+                        f"unexpected {sorted(extra)})"
+                    )
+                data = {k: z[k] for k in _NPZ_KEYS}
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"cannot read dataset {path}: {exc}") from exc
+        meta = _parse_meta(str(data["meta_json"]), str(path))
+        return cls.from_points(
+            data["set_command_angle_rad"],
+            data["set_index"],
+            data["t_s"],
+            data["x_m"],
+            data["y_m"],
+            data["status"],
+            meta,
+        )
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write a CSV file, one row per point, µm for positions. Returns the path."""
+        path = Path(path)
+        st = self.status.astype(int)
+        with path.open("w", newline="") as fh:
+            fh.write(_CSV_MAGIC + "\n")
+            fh.write("# meta: " + json.dumps(self.meta, sort_keys=True) + "\n")
+            w = csv.writer(fh)
+            w.writerow(CSV_COLUMNS)
+            for i in range(self.n_points):
+                s = int(self.set_index[i])
+                w.writerow(
+                    [
+                        s,
+                        repr(float(self.t[i])),
+                        repr(float(self.command_angle[s])),
+                        repr(float(self.x[i] * 1e6)),
+                        repr(float(self.y[i] * 1e6)),
+                        st[i] & 1,
+                        (st[i] >> 1) & 1,
+                        (st[i] >> 2) & 1,
+                    ]
+                )
+        return path
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> Dataset:
+        """Load and validate a CSV written by :meth:`to_csv` (or by hand in that format).
+
+        Raises
+        ------
+        ConfigError
+            Wrong header or columns, non-numeric cells, inconsistent command angles in a set.
+        """
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise ConfigError(f"cannot read dataset {path}: {exc}") from exc
+        lines = text.splitlines()
+        if not lines or lines[0].strip() != _CSV_MAGIC:
+            raise ConfigError(f"{path}: first line must be {_CSV_MAGIC!r}")
+        if len(lines) < 3 or not lines[1].startswith("# meta: "):
+            raise ConfigError(f"{path}: second line must be '# meta: {{json}}'")
+        meta = _parse_meta(lines[1][len("# meta: ") :], str(path))
+        reader = csv.reader(io.StringIO("\n".join(lines[2:])))
+        header = next(reader)
+        if tuple(h.strip() for h in header) != CSV_COLUMNS:
+            raise ConfigError(f"{path}: columns must be {','.join(CSV_COLUMNS)}, got {header}")
+        rows = [r for r in reader if r]
+        if not rows:
+            raise ConfigError(f"{path}: no data rows")
+        try:
+            arr = np.array([[float(c) for c in r] for r in rows])
+        except ValueError as exc:
+            raise ConfigError(f"{path}: non-numeric cell: {exc}") from exc
+        if arr.shape[1] != len(CSV_COLUMNS):
+            raise ConfigError(f"{path}: every row needs {len(CSV_COLUMNS)} cells")
+        idx = arr[:, 0]
+        if np.any(idx != np.round(idx)) or np.any(idx < 0):
+            raise ConfigError(f"{path}: 'set' must hold non-negative integers")
+        idx = idx.astype(np.int64)
+        n_sets = int(idx.max()) + 1 if idx.size else 0
+        cmd = np.full(n_sets, np.nan)
+        for s in range(n_sets):
+            vals = arr[idx == s, 2]
+            if vals.size == 0:
+                raise ConfigError(f"{path}: set {s} has no rows")
+            if np.any(vals != vals[0]):
+                raise ConfigError(f"{path}: set {s} has more than one command_angle_rad")
+            cmd[s] = vals[0]
+        flags = arr[:, 5:8]
+        if np.any((flags != 0) & (flags != 1)):
+            raise ConfigError(f"{path}: status columns must be 0 or 1")
+        status = (flags[:, 0] + 2 * flags[:, 1] + 4 * flags[:, 2]).astype(np.int8)
+        return cls.from_points(
+            cmd, idx, arr[:, 1], arr[:, 3] * 1e-6, arr[:, 4] * 1e-6, status, meta
+        )
+
+    def summary(self) -> str:
+        """Human-readable summary: sizes and open-loop miss statistics (degrees)."""
+        miss = np.degrees(np.abs(self.miss))
+        return (
+            f"{self.meta.get('robot', '?')}: {self.n_sets} sets, {self.n_points} points, "
+            f"open-loop miss max {miss.max():.1f}°, mean {miss.mean():.1f}°, "
+            f"mean speed {np.mean(self.speed) * 1e6:.1f} µm/s"
+        )
+
+
+def _parse_meta(text: str, where: str) -> dict[str, Any]:
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{where}: metadata is not valid JSON: {exc}") from exc
+    if not isinstance(meta, dict):
+        raise ConfigError(f"{where}: metadata must be a JSON object")
+    missing = _META_KEYS - set(meta)
+    if missing:
+        raise ConfigError(f"{where}: metadata lacks {sorted(missing)}")
+    return meta
+
+
+def _positive(name: str, v: Any) -> float:
+    if (
+        isinstance(v, bool)
+        or not isinstance(v, int | float | np.floating)
+        or not (math.isfinite(v) and v > 0)
+    ):
+        raise ConfigError(f"{name} must be a positive finite number, got {v!r}")
+    return float(v)
+
+
+def drive(
+    plant: Plant,
+    command_angle: float,
+    *,
+    frequency: float,
+    magnitude: float = 10e-3,
+    duration: float,
+    field_rate: float = 1000.0,
+    policy: str = "raise",
+    sample_every: int = 1,
+) -> PlantTrace:
+    """Open-loop drive: rotate the field about the in-plane axis ``command_angle``.
+
+    The lab side only: the field is generated by :func:`rotating_field` at the plant's absolute
+    time (phase continuous across calls) and allocated with the plant's MODEL coils.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant to drive.
+    command_angle : float
+        Field rotation-axis angle in the plane, rad.
+    frequency : float
+        Rotation frequency, Hz (> 0).
+    magnitude : float, optional
+        Field magnitude, T (> 0).
+    duration : float
+        Seconds to drive (> 0).
+    field_rate : float, optional
+        Field/current sample rate, Hz.
+    policy : str, optional
+        Allocation policy beyond reach (see :func:`helixopt.solvers.allocator.allocate`).
+    sample_every : int, optional
+        Passed to :meth:`Plant.simulate`.
+
+    Returns
+    -------
+    PlantTrace
+    """
+    if not isinstance(plant, Plant):
+        raise ConfigError(f"plant must be a Plant, got {type(plant).__name__}")
+    if isinstance(command_angle, bool) or not math.isfinite(float(command_angle)):
+        raise ConfigError(f"command_angle must be a finite angle in rad, got {command_angle!r}")
+    f = _positive("frequency", frequency)
+    b = _positive("magnitude", magnitude)
+    dur = _positive("duration", duration)
+    rate = _positive("field_rate", field_rate)
+    n = max(1, int(round(dur * rate)))
+    _, B = rotating_field(in_plane_axis(float(command_angle)), f, b, rate=rate, n=n, t0=plant.t)
+    currents = allocate(plant.coils, B, policy=policy)
+    return plant.simulate(currents, 1.0 / rate, sample_every=sample_every)
+
+
+def acquire(
+    robot: Robot | str = "TS",
+    *,
+    n_sets: int = 62,
+    points: int = 20000,
+    dt: float = 0.01,
+    disturbances: Disturbances | str = "bench",
+    seed: int = 0,
+    frequency: float = 5.0,
+    magnitude: float = 10e-3,
+    settle: float = 0.5,
+    field_rate: float = 1000.0,
+    coils: EightCoilSystem | None = None,
+    policy: str = "raise",
+    measurement_noise: float = 0.3e-6,
+    start: tuple[float, float] = (0.0, 0.0),
+    plant: Plant | None = None,
+) -> Dataset:
+    """Run the paper's acquisition protocol (§V-B) through the plant.
+
+    Parameters
+    ----------
+    robot : Robot or str, optional
+        Robot or preset name.
+    n_sets : int, optional
+        Number of field-axis angles (sets), default 62.
+    points : int, optional
+        Total number of recorded points (default 20000), spread as evenly as possible.
+    dt : float, optional
+        Sampling period of the barycentre, s (default 0.01 s); a multiple of the plant step.
+    disturbances : Disturbances or str, optional
+        Plant disturbances (default ``"bench"``).
+    seed : int, optional
+        Seed of the plant and of the tracking noise.
+    frequency : float, optional
+        Field rotation frequency, Hz (default 5 Hz, ≈ 45 µm/s for TS).
+    magnitude : float, optional
+        Field magnitude, T (default 10 mT).
+    settle : float, optional
+        Time after each change of axis before recording, s (the robot's axis lags).
+    field_rate : float, optional
+        Field/current sample rate, Hz.
+    coils : EightCoilSystem, optional
+        The lab's model coils (default ``EightCoilSystem()``).
+    policy : str, optional
+        Allocation policy.
+    measurement_noise : float, optional
+        s.d. of the tracking noise added to the barycentre, m (0 for perfect tracking).
+    start : tuple of float, optional
+        Start position, m.
+    plant : Plant, optional
+        Use this plant (its robot, disturbances, seed and coils) instead of building one.
+
+    Returns
+    -------
+    Dataset
+
+    Raises
+    ------
+    ConfigError
+        Bad arguments (e.g. frequency ≤ 0, dt not a multiple of the plant step).
+    """
+    if isinstance(points, bool) or not isinstance(points, int | np.integer):
+        raise ConfigError(f"points must be an integer, got {points!r}")
+    angles = protocol_angles(n_sets)
+    if points < 2 * n_sets:
+        raise ConfigError(f"points ({points}) must give every set at least 2 points")
+    f = _positive("frequency", frequency)
+    b = _positive("magnitude", magnitude)
+    dt = _positive("dt", dt)
+    rate = _positive("field_rate", field_rate)
+    if isinstance(settle, bool) or not math.isfinite(float(settle)) or settle < 0:
+        raise ConfigError(f"settle must be a time ≥ 0 s, got {settle!r}")
+    if not math.isfinite(float(measurement_noise)) or measurement_noise < 0:
+        raise ConfigError(f"measurement_noise must be ≥ 0 m, got {measurement_noise!r}")
+    if plant is None:
+        x0, y0 = (float(v) for v in start)
+        plant = Plant(robot, disturbances, seed=seed, coils=coils, start=(x0, y0, angles[0]))
+    elif not isinstance(plant, Plant):
+        raise ConfigError(f"plant must be a Plant, got {type(plant).__name__}")
+    step = min(plant.dt, 1.0 / rate)
+    every = dt / step
+    if abs(every - round(every)) > 1e-6 or round(every) < 1:
+        raise ConfigError(f"dt ({dt} s) must be a multiple of the integration step ({step} s)")
+    every = int(round(every))
+    per = np.full(n_sets, points // n_sets)
+    per[: points % n_sets] += 1
+    settle_n = int(round(settle / dt))
+    noise = np.random.default_rng([int(seed), 0x7AC3])
+    ts, xs, ys, sts, idx = [], [], [], [], []
+    for k, ang in enumerate(angles):
+        n_rec = int(per[k])
+        dur = (settle_n + n_rec) * dt
+        trace = drive(
+            plant,
+            float(ang),
+            frequency=f,
+            magnitude=b,
+            duration=dur,
+            field_rate=rate,
+            policy=policy,
+            sample_every=every,
+        )
+        sl = slice(len(trace) - n_rec, len(trace))
+        ts.append(trace.t[sl])
+        xs.append(trace.x[sl] + measurement_noise * noise.standard_normal(n_rec))
+        ys.append(trace.y[sl] + measurement_noise * noise.standard_normal(n_rec))
+        st = (
+            trace.stepped_out[sl].astype(np.int8)
+            + 2 * trace.in_dish[sl].astype(np.int8)
+            + 4 * trace.stuck[sl].astype(np.int8)
+        )
+        sts.append(st)
+        idx.append(np.full(n_rec, k, np.int64))
+    meta = {
+        "robot": plant.robot.name,
+        "dt_s": dt,
+        "frequency_hz": f,
+        "magnitude_t": b,
+        "disturbances": plant.disturbance_name,
+        "seed": int(seed),
+        "settle_s": float(settle),
+        "measurement_noise_m": float(measurement_noise),
+    }
+    return Dataset.from_points(
+        angles,
+        np.concatenate(idx),
+        np.concatenate(ts),
+        np.concatenate(xs),
+        np.concatenate(ys),
+        np.concatenate(sts),
+        meta,
+    )
+
+
+def _main() -> None:  # pragma: no cover - a reporting entry point
+    """Print the open-loop miss of the default protocol for TS and HS (``python -m``)."""
+    import sys
+
+    seed = int(sys.argv[1]) if len(sys.argv) > 1 else 0
+    for name in ("TS", "HS"):
+        ds = acquire(name, seed=seed)
+        miss = np.degrees(ds.miss)
+        print(ds.summary())
+        print("  miss per set (deg):", " ".join(f"{m:.0f}" for m in miss))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _main()

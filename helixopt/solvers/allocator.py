@@ -1,0 +1,465 @@
+"""The real-time coil allocation path: the same currents as the cvxpy problem, fast.
+
+For a request ``B`` (T) at a fixed point ``p`` the allocation problem is the small QP
+
+    minimise  Σ R_k I_k²   subject to  G I = B,  |I_k| <= I_max,k,  I_k = 0 for failed coils.
+
+Without binding limits its solution is the weighted least-norm current
+``I = W Gᵀ (G W Gᵀ)⁻¹ B`` with ``W = diag(1/R)`` (eq. 2 written for the 3×8, under-determined G;
+eq. 2 as printed is the over-determined form), precomputed once as an 8×3 matrix. When a current
+limit binds, the dense QP over the healthy coils is solved
+
+* for a single sample, by DAQP (a dual active-set solver, exact to round-off at this size);
+* for a batch, by a vectorised primal-dual active-set method (:meth:`Allocator._active_set`)
+  whose answers are accepted only when they pass a KKT check — the QP is strictly convex, so a
+  KKT point is *the* solution — and DAQP takes any sample it does not settle.
+
+The choice was made by measurement on the saturated samples of ``benchmarks/allocation.py``
+(a loaded 2-core machine, µs per saturated sample): DAQP 7–20, quadprog 14–39, OSQP called
+directly 36–111; all three agree to 1e-14 A. DAQP is a runtime dependency of helixopt and
+quadprog is not. In batch, the vectorised active set serves 10 000 samples with 12 % saturated
+at 0.2–0.3 µs per sample, against 1.1–1.6 µs for a per-sample DAQP loop.
+
+Requests beyond reach follow the same named policies as :class:`helixopt.convex.allocation.
+CoilAllocation`: ``"raise"`` (:class:`~helixopt.core.exceptions.OutOfReachError` naming the binding
+limit and the reachable magnitude), ``"scale"`` (the largest ``s <= 1`` with ``G I = s B``; the
+reach along a direction is computed exactly from the facets of the reachable zonotope) and
+``"least_squares"`` (delegated to the cvxpy problem, which is not a real-time path).
+
+Examples
+--------
+>>> from helixopt.hardware.coils import EightCoilSystem
+>>> alloc = Allocator(EightCoilSystem())
+>>> I = alloc([0.0, 0.0, 10e-3])
+>>> I.shape
+(8,)
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+from typing import Any
+
+import daqp
+import numpy as np
+from numpy.typing import ArrayLike
+
+from helixopt.core.exceptions import ConfigError, OutOfReachError, SolverError
+from helixopt.hardware.coils import EightCoilSystem
+
+__all__ = ["Allocator", "AllocationResult", "allocate", "POLICIES", "SCALE_BACKOFF"]
+
+POLICIES = ("raise", "scale", "least_squares")
+
+#: Relative margin taken off the largest feasible scale factor, so that the min-power QP at the
+#: scaled target stays strictly feasible (at 30 mT the implied field error is below 3 nT).
+SCALE_BACKOFF = 1e-7
+
+#: Relative tolerance on the current box and on reach decisions.
+_BOX_RTOL = 1e-12
+
+_MT = 1e3  # rows of the QP are scaled to mT so that DAQP's absolute tolerances are meaningful
+
+
+@dataclass(frozen=True)
+class AllocationResult:
+    """Currents for a batch of requests and what the policy did.
+
+    Attributes
+    ----------
+    currents : numpy.ndarray (n, 8)
+        Coil currents in A.
+    scale : numpy.ndarray (n,)
+        Applied scale ``s`` (1 where the request was within reach).
+    saturated : numpy.ndarray of bool (n,)
+        True where a current limit bound (the QP path was used).
+    reach : numpy.ndarray (n,)
+        Largest reachable magnitude along each request's direction, in T (field limit included).
+    """
+
+    currents: np.ndarray
+    scale: np.ndarray
+    saturated: np.ndarray
+    reach: np.ndarray
+
+
+class Allocator:
+    """Precomputed real-time allocator for one coil system at one point.
+
+    Parameters
+    ----------
+    system : EightCoilSystem
+        The coils and their limits.
+    p : array_like (3,), optional
+        The point in m where the field is requested (default the centre).
+    policy : {"raise", "scale", "least_squares"}, optional
+        What to do with requests beyond reach (default ``"raise"``).
+    batch_method : {"active_set", "daqp"}, optional
+        How a batch's saturated samples are solved: a vectorised primal-dual active-set method
+        whose answers are KKT-verified (DAQP takes any sample it does not settle), or DAQP one
+        sample at a time. Single samples always use DAQP.
+
+    Notes
+    -----
+    ``__call__`` takes ``B`` of shape (3,) or (n, 3) in T and returns currents of shape (8,) or
+    (n, 8) in A, equal (to ≤ 1e-6 A) to ``CoilAllocation(system, p=p).solve(B)``.
+    """
+
+    def __init__(
+        self,
+        system: EightCoilSystem,
+        p: ArrayLike | None = None,
+        *,
+        policy: str = "raise",
+        batch_method: str = "active_set",
+    ) -> None:
+        if batch_method not in ("active_set", "daqp"):
+            raise ConfigError(f"batch_method must be 'active_set' or 'daqp', got {batch_method!r}")
+        self.batch_method = batch_method
+        if not isinstance(system, EightCoilSystem):
+            raise ConfigError(f"system must be an EightCoilSystem, got {type(system).__name__}")
+        if policy not in POLICIES:
+            raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
+        self.system = system
+        self.policy = policy
+        self.p = None if p is None else np.asarray(p, dtype=float)
+        if self.p is not None and self.p.shape != (3,):
+            raise ConfigError(f"p must be a single point of shape (3,) in m, got {self.p.shape}")
+        G = system.field_matrix(self.p)
+        self.G = G
+        h = system.healthy
+        self._healthy = np.flatnonzero(h)
+        Gh = G[:, h]
+        self._Gh = Gh
+        self._imax = system.max_current[h].copy()
+        R = system.resistance[h]
+        Winv = 1.0 / R
+        M = (Gh * Winv) @ Gh.T
+        if np.linalg.matrix_rank(M) < 3:
+            raise ConfigError(
+                f"the healthy coils {self._healthy.tolist()} span fewer than 3 field directions; "
+                "this allocator needs full rank"
+            )
+        P = (Winv[:, None] * Gh.T) @ np.linalg.inv(M)
+        self._P = P  # healthy least-norm map (m, 3)
+        full = np.zeros((8, 3))
+        full[h] = P
+        self.pinv = full
+        self._normals, self._offsets = system.reach_facets(self.p)
+        self._scaled_normals = self._normals / self._offsets[:, None]
+        # DAQP data (scaled to mT): simple bounds first, then 3 equality rows.
+        m = len(self._healthy)
+        self._H = np.diag(R).astype(float)
+        self._f = np.zeros(m)
+        self._A = np.ascontiguousarray(Gh * _MT)
+        self._bu = np.concatenate([self._imax, np.zeros(3)])
+        self._bl = np.concatenate([-self._imax, np.zeros(3)])
+        self._sense = np.concatenate([np.zeros(m), 5 * np.ones(3)]).astype(np.intc)
+        self._fallback: Any = None
+        self._imax_full = system.max_current.copy()
+        self._bmax2 = system.max_field**2
+
+    # -- reach ---------------------------------------------------------------------------------
+    def reach(self, directions: ArrayLike) -> np.ndarray:
+        """Largest reachable magnitude along each direction, field limit included (T).
+
+        Parameters
+        ----------
+        directions : array_like (3,) or (n, 3)
+            Directions (normalised internally; zero rows give ``inf``).
+
+        Returns
+        -------
+        numpy.ndarray
+            Scalar or (n,) in T.
+        """
+        d = np.asarray(directions, dtype=float)
+        single = d.ndim == 1
+        d = np.atleast_2d(d)
+        nrm = np.sqrt(np.einsum("ij,ij->i", d, d))
+        # the zonotope's gauge max_f |n_f · d| / h_f; the reach along d is |d| / gauge
+        gauge = np.max(np.abs(d @ self._scaled_normals.T), axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rho = np.where(gauge > 0, nrm / gauge, np.inf)
+        rho = np.where(nrm > 0, np.minimum(rho, self.system.max_field), np.inf)
+        return rho[0] if single else rho
+
+    # -- solving -------------------------------------------------------------------------------
+    def _qp(self, b: np.ndarray) -> np.ndarray:
+        bu, bl = self._bu, self._bl  # reused buffers: an Allocator is not thread-safe
+        bu[-3:] = b * _MT
+        bl[-3:] = bu[-3:]
+        x, _, flag, _ = daqp.solve(
+            self._H, self._f, self._A, bu, bl, self._sense, primal_tol=1e-11, dual_tol=1e-12
+        )
+        if flag != 1:
+            raise SolverError(
+                f"DAQP failed (exit flag {flag}) on the saturated request B = {b.tolist()} T"
+            )
+        return np.asarray(x, dtype=float)
+
+    def _active_set(
+        self, b: np.ndarray, start: np.ndarray, max_iter: int = 20
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Vectorised primal-dual active-set method for a batch of saturated requests.
+
+        For a guess of the clamped coils (``I_k = ±I_max,k``) the free currents follow in closed
+        form, ``I_F = W_F G_Fᵀ (G_F W_F G_Fᵀ)⁻¹ (B - G_A I_A)`` with ``W = diag(1/(2R))``, and the
+        clamped coils' multipliers are ``μ_k = -(2 R_k I_k + g_kᵀ ν)``. The clamped set is then
+        updated by the primal-dual rule ``I_k + μ_k / (2 R_k) ≷ ±I_max,k`` (Hintermüller, Ito &
+        Kunisch 2002) until it repeats. A sample is accepted only when its final point satisfies
+        the KKT conditions (box within 1e-12 relative, multiplier signs) — then it is *the*
+        unique solution of the strictly convex QP; the rest are returned as not converged and
+        go to DAQP.
+
+        Returns
+        -------
+        currents : numpy.ndarray (n, m)
+        converged : numpy.ndarray of bool (n,)
+        """
+        G = self._A  # rows in mT/A, so M is O(1) and its determinant test is relative
+        b = b * _MT
+        imax = self._imax
+        two_r = 2.0 * np.diag(self._H)
+        n = b.shape[0]
+        upper = start > imax
+        lower = start < -imax
+        cur = start.copy()
+        done = np.zeros(n, dtype=bool)
+        ok = np.zeros(n, dtype=bool)
+        active = np.arange(n)
+        for _ in range(max_iter):
+            up, lo = upper[active], lower[active]
+            clamped = up | lo
+            free = ~clamped
+            fixed = np.where(up, imax, 0.0) - np.where(lo, imax, 0.0)
+            r = b[active] - fixed @ G.T
+            w = free / two_r
+            M = np.einsum("ik,nk,jk->nij", G, w, G)
+            det = np.linalg.det(M)
+            good = np.abs(det) > 1e-12
+            nu = np.zeros((len(active), 3))
+            if np.any(good):
+                nu[good] = -np.linalg.solve(M[good], r[good][..., None])[..., 0]
+            x = np.where(free, -w * (nu @ G), fixed)
+            mu = -(two_r * x + nu @ G)
+            mu = np.where(clamped, mu, 0.0)
+            trial = x + mu / two_r
+            new_up = trial > imax
+            new_lo = trial < -imax
+            same = np.all(new_up == up, axis=1) & np.all(new_lo == lo, axis=1) & good
+            tol = 1e-12 * imax
+            kkt = (
+                np.all(np.abs(x) <= imax + tol, axis=1)
+                & np.all(np.where(up, mu, 0.0) >= -1e-12, axis=1)
+                & np.all(np.where(lo, -mu, 0.0) >= -1e-12, axis=1)
+                & good
+            )
+            finished = same | ~good
+            cur[active] = x
+            ok[active[finished]] = kkt[finished]
+            done[active[finished]] = True
+            upper[active], lower[active] = new_up, new_lo
+            active = active[~finished]
+            if len(active) == 0:
+                break
+        return cur, ok & done
+
+    def solve(self, B: ArrayLike, *, policy: str | None = None) -> AllocationResult:
+        """Allocate a batch and report scale, saturation and reach.
+
+        Parameters
+        ----------
+        B : array_like (3,) or (n, 3)
+            Requested fields in T.
+        policy : str, optional
+            Override the allocator's policy for this call.
+
+        Returns
+        -------
+        AllocationResult
+            Always batch-shaped ((n, 8) currents).
+
+        Raises
+        ------
+        ConfigError
+            ``B`` has the wrong shape or contains NaN/Inf, or the policy is unknown.
+        OutOfReachError
+            With ``policy="raise"``, for the first request beyond reach.
+        """
+        policy = self.policy if policy is None else policy
+        if policy not in POLICIES:
+            raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
+        return self._run(_check_fields(B), policy, full_reach=True)
+
+    def _run(self, Bb: np.ndarray, policy: str, *, full_reach: bool) -> AllocationResult:
+        n = Bb.shape[0]
+        nb = np.sqrt(np.einsum("ij,ij->i", Bb, Bb))
+        Ih = Bb @ self._P.T
+        over = np.any(np.abs(Ih) > self._imax * (1.0 + _BOX_RTOL), axis=1)
+        # least-norm within the box and |B| within the field limit: within reach, no limit binds
+        check = over | (nb > self.system.max_field)
+        if full_reach:
+            reach = self.reach(Bb)
+        else:
+            reach = np.full(n, np.nan)
+            reach[check] = self.reach(Bb[check])
+        out_of_reach = check & (nb > reach * (1.0 + _BOX_RTOL))
+        scale = np.ones(n)
+        target = Bb
+        sat = over
+        if np.any(out_of_reach):
+            k = int(np.flatnonzero(out_of_reach)[0])
+            if policy == "raise":
+                raise self._out_of_reach(Bb[k], k, int(out_of_reach.sum()), n, float(reach[k]))
+            if policy == "scale":
+                scale[out_of_reach] = reach[out_of_reach] / nb[out_of_reach] * (1 - SCALE_BACKOFF)
+                target = Bb * scale[:, None]
+                Ih[out_of_reach] = target[out_of_reach] @ self._P.T
+                sat = np.any(np.abs(Ih) > self._imax * (1.0 + _BOX_RTOL), axis=1)
+            else:  # least squares: those samples go to the cvxpy problem below
+                sat = over & ~out_of_reach
+        idx = np.flatnonzero(sat)
+        if len(idx):
+            if self.batch_method == "active_set" and len(idx) > 1:
+                sol, ok = self._active_set(target[idx], Ih[idx])
+                Ih[idx[ok]] = sol[ok]
+                idx = idx[~ok]
+            for k in idx:
+                Ih[k] = self._qp(target[k])
+        currents = np.zeros((n, 8))
+        currents[:, self._healthy] = Ih
+        if policy == "least_squares" and np.any(out_of_reach):
+            prob = self._least_squares_problem()
+            for k in np.flatnonzero(out_of_reach):
+                rep = prob.solve(Bb[k], policy="least_squares")
+                currents[k] = rep.primal["currents"]
+                scale[k] = float("nan")
+        return AllocationResult(currents=currents, scale=scale, saturated=sat, reach=reach)
+
+    def __call__(self, B: ArrayLike) -> np.ndarray:
+        """Currents (A) for ``B`` (T): (3,) -> (8,), (n, 3) -> (n, 8)."""
+        arr = np.asarray(B, dtype=float)
+        if arr.shape == (3,):
+            # fast single-sample path; NaN/Inf fail these comparisons and reach solve()'s checks
+            out = self.pinv @ arr
+            nb2 = arr @ arr
+            if (np.abs(out) <= self._imax_full).all() and nb2 <= self._bmax2:
+                return out
+            if nb2 <= self._bmax2 and np.isfinite(nb2):
+                # inside the reachable zonotope iff |n_f · B| <= h_f for every facet
+                if (np.abs(self._normals @ arr) <= self._offsets * (1.0 + _BOX_RTOL)).all():
+                    out = np.zeros(8)  # within reach, a limit binds: the dense QP
+                    out[self._healthy] = self._qp(arr)
+                    return out
+            return self.solve(arr).currents[0]
+        if arr.ndim == 2 and arr.shape[1:] == (3,) and arr.shape[0] > 0:
+            # fast batch path: when no sample needs a limit, the least-norm currents are the
+            # allocation (NaN/Inf fail these comparisons and reach _check_fields)
+            out = arr @ self.pinv.T
+            if (np.abs(out) <= self._imax_full).all() and (
+                np.einsum("ij,ij->i", arr, arr) <= self._bmax2
+            ).all():
+                return out
+        return self._run(_check_fields(arr), self.policy, full_reach=False).currents
+
+    def _out_of_reach(
+        self, b: np.ndarray, k: int, count: int, n: int, reach: float
+    ) -> OutOfReachError:
+        nb = float(np.linalg.norm(b))
+        cur = self.reach_current_only(b)
+        if self.system.max_field <= cur:
+            limit = f"the field limit max_field = {self.system.max_field * 1e3:g} mT"
+        else:
+            imax = np.array2string(self.system.max_current, precision=3)
+            limit = (
+                f"the current limits (|I_k| <= {imax} A"
+                + (f", failed coils {list(self.system.failed)}" if self.system.failed else "")
+                + ")"
+            )
+        where = f"request {k} of {n} ({count} beyond reach)" if n > 1 else "the request"
+        return OutOfReachError(
+            f"{where} |B| = {nb * 1e3:.4g} mT is beyond reach: at most {reach * 1e3:.4g} mT is "
+            f"reachable in this direction, bound by {limit}. Lower the magnitude, or use "
+            "policy='scale' or 'least_squares'.",
+            reachable=reach,
+            requested=nb,
+        )
+
+    def reach_current_only(self, direction: ArrayLike) -> float:
+        """Reach along ``direction`` under the current limits only (no field cap), in T."""
+        u = np.asarray(direction, dtype=float)
+        u = u / np.linalg.norm(u)
+        dots = np.abs(self._normals @ u)
+        with np.errstate(divide="ignore"):
+            return float(np.min(np.where(dots > 1e-15, self._offsets / dots, np.inf)))
+
+    def _least_squares_problem(self) -> Any:
+        if self._fallback is None:
+            from helixopt.convex.allocation import CoilAllocation
+
+            self._fallback = CoilAllocation(self.system, p=self.p, policy="least_squares")
+        return self._fallback
+
+
+def _check_fields(B: ArrayLike) -> np.ndarray:
+    try:
+        arr = np.asarray(B, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"B must be numbers in T of shape (3,) or (n, 3): {exc}") from exc
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ConfigError(f"B must have shape (3,) or (n, 3) in T, got {np.shape(B)}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+        raise ConfigError(f"B contains NaN or Inf (first at row {bad}); give finite fields in T")
+    return arr
+
+
+_CACHE: weakref.WeakKeyDictionary[EightCoilSystem, dict[tuple, Allocator]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def allocate(
+    system: EightCoilSystem, B: ArrayLike, *, p: ArrayLike | None = None, policy: str = "raise"
+) -> np.ndarray:
+    """Currents for requested fields, equal to the cvxpy allocation (≤ 1e-6 A).
+
+    Parameters
+    ----------
+    system : EightCoilSystem
+        The coils (model) and their limits.
+    B : array_like (3,) or (n, 3)
+        Requested fields in T.
+    p : array_like (3,), optional
+        Point in m (default the centre).
+    policy : {"raise", "scale", "least_squares"}, optional
+        Behaviour beyond reach.
+
+    Returns
+    -------
+    numpy.ndarray
+        (8,) or (n, 8) currents in A.
+
+    Raises
+    ------
+    ConfigError
+        Bad shapes, NaN/Inf, unknown policy.
+    OutOfReachError
+        ``policy="raise"`` and a request is beyond reach.
+    """
+    key = (None if p is None else tuple(np.asarray(p, dtype=float).ravel().tolist()), policy)
+    try:
+        per = _CACHE.setdefault(system, {})
+    except TypeError as exc:  # not weak-referenceable
+        raise ConfigError(
+            f"system must be an EightCoilSystem, got {type(system).__name__}"
+        ) from exc
+    alloc = per.get(key)
+    if alloc is None:
+        alloc = Allocator(system, p=p, policy=policy)
+        per[key] = alloc
+    return alloc(B)

@@ -1,0 +1,166 @@
+"""The ``helixopt`` command line.
+
+Sub-commands::
+
+    helixopt inspect CARD              print a card's formulation, checks and solve report
+    helixopt run CARD --out DIR        run a card, write metrics.json, trajectories, report
+    helixopt demo [--out DIR]          the default design study, end to end
+    helixopt sweep CARD --runs N       Monte Carlo over seeds and disturbance levels
+    helixopt track VIDEO --um-per-px X --out FILE   track a robot in a video
+    helixopt compare BEFORE AFTER      list the metrics that differ between two study runs
+
+Each sub-command imports what it needs only when it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from helixopt.core.exceptions import HelixoptError
+
+__all__ = ["main", "build_parser"]
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from helixopt.core.cards import open_card
+
+    print(open_card(args.card).inspect())
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from helixopt.core.cards import open_card
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = open_card(args.card).run(out, progress=not args.quiet)
+    print(json.dumps(metrics, indent=2, default=float))
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from helixopt.studies.experiments import demo
+
+    metrics = demo(Path(args.out), fast=args.fast, progress=not args.quiet)
+    print(json.dumps(metrics, indent=2, default=float))
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from helixopt.studies.experiments import sweep
+
+    result = sweep(
+        args.card,
+        runs=args.runs,
+        n_jobs=args.jobs,
+        scheduler=args.scheduler,
+        out_dir=Path(args.out) if args.out else None,
+        progress=not args.quiet,
+    )
+    print(json.dumps(result, indent=2, default=float))
+    return 0
+
+
+def _cmd_track(args: argparse.Namespace) -> int:
+    from helixopt.vision.tracker import track_video
+
+    summary = track_video(
+        args.video,
+        um_per_px=args.um_per_px,
+        fps=args.fps,
+        out=Path(args.out),
+        progress=not args.quiet,
+    )
+    print(json.dumps(summary, indent=2, default=float))
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from helixopt.studio.compare import compare_metrics
+
+    diffs = compare_metrics(args.before, args.after, rtol=args.rtol)
+    for key, a, b in diffs:
+        print(f"{key}: {a!r} -> {b!r}")
+    print(f"{len(diffs)} metric(s) differ" if diffs else "identical (wall times aside)")
+    return 1 if diffs else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the argument parser of the ``helixopt`` command.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser with its sub-commands.
+    """
+    parser = argparse.ArgumentParser(
+        prog="helixopt",
+        description="Design, inspect and validate D²-OIC controllers for helical microrobots.",
+    )
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("inspect", help="print a card's problem, checks and solve report")
+    p.add_argument("card", help="a problem card (TOML), e.g. problems/allocation_30mT.toml")
+    p.set_defaults(func=_cmd_inspect)
+
+    p = sub.add_parser("run", help="run a card and write its results")
+    p.add_argument("card")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("demo", help="the default design study: TS design, validation, HS transfer")
+    p.add_argument("--out", default="helixopt-demo", help="output folder (default helixopt-demo)")
+    p.add_argument("--fast", action="store_true", help="a smaller workload, for smoke tests")
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("sweep", help="Monte Carlo over seeds and disturbance levels")
+    p.add_argument("card")
+    p.add_argument("--runs", type=int, required=True)
+    p.add_argument("--jobs", type=int, default=-1, help="local worker processes (default all)")
+    p.add_argument("--scheduler", default=None, help="a Dask scheduler address (tcp://host:port)")
+    p.add_argument("--out", default=None, help="folder for the aggregated results")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("track", help="track a robot in a microscope video")
+    p.add_argument("video")
+    p.add_argument("--um-per-px", type=float, required=True, help="image scale, µm per pixel")
+    p.add_argument("--fps", type=float, default=None, help="frame rate (default: from the file)")
+    p.add_argument("--out", required=True, help="trajectory file (.csv or .npz)")
+    p.set_defaults(func=_cmd_track)
+
+    p = sub.add_parser("compare", help="list the metrics that differ between two study runs")
+    p.add_argument("before", help="a metrics.json, or the folder holding it")
+    p.add_argument("after", help="a metrics.json, or the folder holding it")
+    p.add_argument("--rtol", type=float, default=0.0, help="relative tolerance (default 0)")
+    p.set_defaults(func=_cmd_compare)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``helixopt`` command.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 on success, 2 on a helixopt error (bad card, infeasible problem, ...).
+    """
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except HelixoptError as exc:
+        print(f"helixopt {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

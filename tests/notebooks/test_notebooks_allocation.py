@@ -1,0 +1,34 @@
+"""Execute notebooks/allocation_limits.py (small workload) and check what it produced."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+NOTEBOOK = ROOT / "notebooks" / "allocation_limits.py"
+
+
+@pytest.mark.notebook
+def test_allocation_notebook_runs(tmp_path: Path) -> None:
+    env = dict(os.environ, HELIXOPT_FAST="1", MPLBACKEND="Agg", HELIXOPT_OUT=str(tmp_path))
+    code = f"import runpy; runpy.run_path({str(NOTEBOOK)!r}, run_name='__main__')"
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "allocation_limits_summary.json").read_text())
+    assert summary["dpp"] is True
+    # the hardest sample of the card binds current limits, reported with positive duals
+    assert summary["active_limits"]
+    assert all(lab.startswith("current_") and dual > 0 for lab, _, dual in summary["active_limits"])
+    # a failed coil lowers the isotropic reach and makes the scale policy act
+    assert summary["isotropic_reach_failed_T"] < summary["isotropic_reach_T"]
+    assert 0 < summary["scaled_fraction_failed"] < 1 and summary["min_scale_failed"] < 1
+    for png in ("allocation_reach_map.png", "allocation_failed_coil.png"):
+        assert (tmp_path / png).stat().st_size > 1000

@@ -1,0 +1,38 @@
+"""Execute notebooks/svr_inverse_model.py with the small workload and check what it produced."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.notebook
+def test_svr_inverse_model_notebook_runs(tmp_path) -> None:
+    env = dict(os.environ, HELIXOPT_FAST="1", MPLBACKEND="Agg", HELIXOPT_OUT=str(tmp_path))
+    code = "import runpy; runpy.run_path('notebooks/svr_inverse_model.py', run_name='__main__')"
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "svr_inverse_model.json").read_text())
+    assert summary["fast"] is True and summary["data"].startswith("helixopt.datadriven.acquisition")
+    rmse = {k: v["test_rmse_deg"] for k, v in summary["kernels"].items()}
+    assert set(rmse) == {"rbf", "sigmoid"} and all(0 < v < 90 for v in rmse.values())
+    transfer = summary["transfer_hs_rmse_deg"]
+    assert {"TS only", "1:1", "4:6", "3:7", "1:9"} <= set(transfer)
+    # retraining with HS data weighted in must beat the TS-only model on HS test data
+    assert min(transfer[k] for k in ("1:1", "4:6", "3:7", "1:9")) < transfer["TS only"]
+    assert (tmp_path / "svr_fig8_kernels.png").stat().st_size > 0
+    assert (tmp_path / "svr_fig14_transfer.png").stat().st_size > 0
