@@ -60,9 +60,9 @@ def _load(path: str | Path) -> dict[str, Any]:
 
 
 def _equal(a: Any, b: Any, rtol: float) -> bool:
-    if isinstance(a, bool) or isinstance(b, bool) or not (
-        isinstance(a, int | float) and isinstance(b, int | float)
-    ):
+    if isinstance(a, bool) or isinstance(b, bool):
+        return type(a) is type(b) and a == b
+    if not (isinstance(a, int | float) and isinstance(b, int | float)):
         return a == b
     if math.isnan(a) and math.isnan(b):
         return True
