@@ -6,7 +6,7 @@ plant. Timed side by side in one run:
 
 * vision off, the loop's fast path (inlined in-plane rotating field) — target ≥ 100× real
   time; the allocator takes its own least-norm path for batches where no limit binds;
-* vision off, the reference path (``helixopt.hardware.coils.rotating_field`` every period) — the peer
+* vision off, the reference path (``hardware.coils.rotating_field`` every period) — the peer
   the fast path must equal;
 * vision on, 320 × 240 px at 1 µm/px (the loop's default camera) and 640 × 480 px at
   0.5 µm/px (the renderer's default; same field of view) — target ≥ 20× real time;

@@ -4,7 +4,7 @@
 # The feedforward controller of D²-OIC is an inverse model: given the direction the robot
 # should move in, which field rotation-axis angle to command (eq. 18). We
 #
-# 1. acquire the paper's protocol through the simulated plant (`helixopt.datadriven.acquisition.acquire`:
+# 1. acquire the paper's protocol through the simulated plant (`datadriven.acquisition.acquire`:
 #    62 field-axis angles equally spaced in (−π, π], the motion direction of each set by least
 #    squares) for the TS robot,
 # 2. fit `DirectionInverseMap` (a two-output weighted ε-SVR on (cos, sin)) with an 80/20

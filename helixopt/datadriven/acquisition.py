@@ -4,8 +4,8 @@ Protocol
 --------
 The field's rotation axis is set, one set after the other, to angles equally spaced in
 (−π, π] and taken clockwise (π, π − Δ, ..., −π + Δ, Δ = 2π/n_sets). For each set the lab side
-generates the rotating field with :func:`helixopt.hardware.coils.rotating_field` and turns it into coil
-currents with :func:`helixopt.solvers.allocator.allocate` and the lab's MODEL coils (never the plant's
+generates the rotating field with :func:`hardware.coils.rotating_field` and turns it into coil
+currents with :func:`solvers.allocator.allocate` and the lab's MODEL coils (never the plant's
 hidden true coils); the plant integrates; after a settling time the robot's barycentre is
 sampled every ``dt`` = 0.01 s (the paper's 20000 points in 62 sets by default) with an optional
 tracking noise. Each set's motion direction is the least-squares fit of ``x(t)`` and ``y(t)``

@@ -4,7 +4,7 @@ One control period (``1/control_rate``, 10 ms by default) of :func:`simulate`:
 
 1. **Camera** (``camera_fps``, 30 fps): if a frame is due, it is taken of the plant's *current*
    state — rendered by :class:`helixopt.vision.tracker.MicroscopeRenderer` and read back by
-   :class:`helixopt.vision.tracker.RobotTracker` when ``vision=True``, otherwise the true position plus
+   :class:`vision.tracker.RobotTracker` when ``vision=True``, otherwise the true position plus
    Gaussian noise of ``position_noise`` (default 0.5 µm per axis ≈ 1 px at 0.5 µm/px, the order
    of the tracker's barycentre error). Frame ``k`` is due at ``k / camera_fps`` and taken at
    the first control tick at or after that time, stamped with that tick's time (so frames come
@@ -13,7 +13,7 @@ One control period (``1/control_rate``, 10 ms by default) of :func:`simulate`:
    the last ``heading_window`` seconds — a least-squares velocity fit (``heading_estimator=
    "ls"``, default) or the paper's two-point difference ``P_{j−2} → P_j`` of eq. 11
    (``"two_point"``). Never the plant's hidden state.
-3. **Outer loop**: :class:`helixopt.control.guidance.PathFollower` turns the measured position into the
+3. **Outer loop**: :class:`control.guidance.PathFollower` turns the measured position into the
    desired heading ``θ_r = n*`` (or ``θ_r`` comes from a heading schedule, for step tests).
 4. **Inner loop**: the heading controller gives the field rotation-axis angle ``u``.
 5. **Field and currents** (``field_rate``, 1 kHz): the samples of ``B(t) = R(e(u), 2π f t)

@@ -15,7 +15,7 @@ Stepped at ``dt`` ≈ 1 ms::
     ẏ = F(f, |B|) cos φ sin θ_R + v_roll,y + D_y + Brownian
     θ̇_R = wrap(θ_field − θ_R) / τ_lag + D_r + spin-top jitter
 
-``F`` is the robot's step-out law (:meth:`helixopt.hardware.robot.Robot.mean_speed`; the step-out rate
+``F`` is the robot's step-out law (:meth:`hardware.robot.Robot.mean_speed`; the step-out rate
 scales with the field magnitude actually present, so field lost to allocation limits can step
 the robot out), ``φ`` the elevation of the true field axis, ``θ_field`` its in-plane angle (the
 body axis is a line, so it turns the short way and the rotation sense picks the swim direction).

@@ -780,7 +780,7 @@ def run_vision_tracking(dsg: Design) -> dict[str, Any]:
     """Line tracking with the feedback measured through rendered frames and the OpenCV tracker.
 
     The same D²-OIC controller as :func:`run_tracking`, but the loop's position feedback comes
-    from :class:`helixopt.vision.tracker.RobotTracker` on :class:`helixopt.vision.tracker.MicroscopeRenderer`
+    from :class:`vision.tracker.RobotTracker` on :class:`vision.tracker.MicroscopeRenderer`
     frames at the camera rate (the paper's set-up) instead of a noisy direct measurement. The
     camera is 640×480 px at the finest scale (≥ 0.5 µm/px) that keeps the path in view.
 

@@ -2,7 +2,7 @@
 
 Each ``plot_*`` function takes the data and an optional ``ax=`` (python-control style) and
 returns the axes; :func:`study_report` assembles a :class:`~helixopt.studio.report.Report` from the
-output of :func:`helixopt.studies.experiments.run_study`. Lengths are shown in µm, angles in degrees.
+output of :func:`studies.experiments.run_study`. Lengths are shown in µm, angles in degrees.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Tests of helixopt.control.guidance: path geometry, eqs. 11-17, and the convex-smoothed planner."""
+"""Tests of control.guidance: path geometry, eqs. 11-17, and the convex-smoothed planner."""
 
 from __future__ import annotations
 

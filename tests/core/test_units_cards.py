@@ -1,4 +1,4 @@
-"""Quantities with units (helixopt.core.units) and the validated card reader (helixopt.core.cards)."""
+"""Quantities with units (core.units) and the validated card reader (helixopt.core.cards)."""
 
 from __future__ import annotations
 

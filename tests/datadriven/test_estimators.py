@@ -1,4 +1,4 @@
-"""Tests of helixopt.datadriven.svr: WeightedSVR vs sklearn.svm.SVR, inverse map, transfer weights."""
+"""Tests of datadriven.svr: WeightedSVR vs sklearn.svm.SVR, inverse map, transfer weights."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of the VRFT front end (helixopt.datadriven.vrft): known answers, pyvrft, python-control, IV."""
+"""Tests of the VRFT front end (datadriven.vrft): known answers, pyvrft, python-control, IV."""
 
 from __future__ import annotations
 

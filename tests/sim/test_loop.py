@@ -319,7 +319,7 @@ def test_simulate_input_checks() -> None:
         )
 
 
-# -- with the real plant (skipped until helixopt.sim.plant lands) -------------------------------------
+# -- with the real plant (skipped until sim.plant lands) -------------------------------------
 def _plant_module():
     return pytest.importorskip("helixopt.sim.plant")
 

@@ -1,4 +1,4 @@
-"""The paper's workflow on the simulated bench (helixopt.studies.experiments), in its fast configuration.
+"""The paper's workflow on the simulated bench (studies.experiments), in its fast configuration.
 
 The design runs once per session (module fixture, ~2 s); each test then checks one claim of
 the issue against numbers measured from plant data only.
