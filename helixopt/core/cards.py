@@ -29,6 +29,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from helixopt.core.datafiles import DataTable, read_table, resolve_data_path
 from helixopt.core.exceptions import ConfigError
 from helixopt.core.units import parse_quantity
 
@@ -70,7 +71,8 @@ class Card:
 
     def reader(self) -> CardReader:
         """Return a :class:`CardReader` over the card's tables."""
-        return CardReader(dict(self.data), where=str(self.path or self.name))
+        base = self.path.parent if self.path is not None else None
+        return CardReader(dict(self.data), where=str(self.path or self.name), base=base)
 
 
 class CardHandler(Protocol):
@@ -99,14 +101,17 @@ class CardReader:
         The TOML table.
     where : str
         A location prefix for error messages, e.g. ``"problems/x.toml [coils]"``.
+    base : pathlib.Path, optional
+        The card's folder: data-file paths (:meth:`data_file`) are relative to it.
     """
 
-    def __init__(self, table: Mapping[str, Any], *, where: str) -> None:
+    def __init__(self, table: Mapping[str, Any], *, where: str, base: Path | None = None) -> None:
         if not isinstance(table, Mapping):
             raise ConfigError(f"{where}: expected a table, got {type(table).__name__}")
         self._table = dict(table)
         self._used: set[str] = set()
         self.where = where
+        self.base = base
 
     def __contains__(self, key: str) -> bool:
         return key in self._table
@@ -229,14 +234,29 @@ class CardReader:
         value = self._get(key, default)
         if value is default and default is not _MISSING:
             value = {} if default is None else default
-        return CardReader(value, where=f"{self.where} [{key}]")
+        return CardReader(value, where=f"{self.where} [{key}]", base=self.base)
 
     def tables(self, key: str) -> list[CardReader]:
         """An array of tables (``[[key]]`` in TOML), as readers."""
         value = self._get(key, [])
         if not isinstance(value, list):
             raise self._err(key, "expected an array of tables ([[...]] in TOML)")
-        return [CardReader(v, where=f"{self.where} [[{key}]] #{i}") for i, v in enumerate(value)]
+        return [
+            CardReader(v, where=f"{self.where} [[{key}]] #{i}", base=self.base)
+            for i, v in enumerate(value)
+        ]
+
+    def data_file(self, key: str, default: Any = _MISSING) -> DataTable | None:
+        """A data table (CSV or NPZ) named by ``key``, its path relative to the card's folder.
+
+        Returns ``default`` (e.g. ``None``) when the key is absent and a default is given.
+        Errors name the card table, the key and the file (see :mod:`helixopt.core.datafiles`).
+        """
+        value = self._get(key, default)
+        if value is default and default is not _MISSING:
+            return default
+        path = resolve_data_path(value, self.base, where=self.where, key=key)
+        return read_table(path, where=f"{self.where} {key} = {value!r}")
 
     def raw(self, key: str, default: Any = _MISSING) -> Any:
         """The value as TOML gave it, for handlers that validate it themselves."""

@@ -1,0 +1,170 @@
+"""The data-file layer (helixopt.core.datafiles): CSV/NPZ, units in column names, validation."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helixopt.core.cards import CardReader, load_card
+from helixopt.core.datafiles import (
+    column_unit,
+    read_table,
+    resolve_data_path,
+    sha256_file,
+    split_unit,
+    write_table,
+)
+from helixopt.core.exceptions import ConfigError
+
+
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [
+        ("t_s", ("t", "s", "time")),
+        ("t_ms", ("t", "ms", "time")),
+        ("x_um", ("x", "um", "length")),
+        ("i7_A", ("i7", "A", "current")),
+        ("axis_angle_rad", ("axis_angle", "rad", "angle")),
+        ("heading_deg", ("heading", "deg", "angle")),
+        ("frequency_Hz", ("frequency", "Hz", "frequency")),
+        ("field_T", ("field", "T", "magnetic_flux_density")),
+        ("omega_rad_per_s", ("omega", "rad/s", "frequency")),
+        ("gradient_T_per_m", ("gradient", "T/m", "field_gradient")),
+        ("u_V", ("u", "V", "voltage")),
+        # no unit: the whole name, taken as written; "min" is never read as minutes
+        ("u", ("u", None, None)),
+        ("current_min", ("current_min", None, None)),
+        ("status", ("status", None, None)),
+        ("s", ("s", None, None)),
+    ],
+)
+def test_split_unit(name: str, expected: tuple) -> None:
+    assert split_unit(name) == expected
+
+
+def test_column_unit_label() -> None:
+    assert column_unit("x_um") == "um"
+    assert column_unit("y") == "as written"
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_round_trip_exact_and_si(tmp_path: Path, suffix: str, rng: np.random.Generator) -> None:
+    t = np.arange(50) * 0.01
+    x = rng.normal(size=50) * 1e3
+    path = write_table(tmp_path / f"log{suffix}", {"t_s": t, "x_um": x, "u": -x})
+    tab = read_table(path)
+    assert tab.names == ("t_s", "x_um", "u") and len(tab) == 50
+    np.testing.assert_array_equal(tab.column("x_um"), x)  # repr round-trips exactly
+    np.testing.assert_allclose(tab.column("x_um", dimension="length"), x * 1e-6, rtol=1e-15)
+    np.testing.assert_array_equal(tab.column("u"), -x)
+    assert tab.sampling_step("t_s") == 0.01
+    assert tab.sha256 == hashlib.sha256(path.read_bytes()).hexdigest() == sha256_file(path)
+
+
+def test_csv_comments_text_columns_and_lines(tmp_path: Path) -> None:
+    p = tmp_path / "track.csv"
+    p.write_text("# made by hand\nframe,t_ms,status\n0,0,ok\n\n# gap\n1,33.3,lost\n")
+    tab = read_table(p)
+    assert tab.strings("status").tolist() == ["ok", "lost"]
+    np.testing.assert_allclose(tab.column("t_ms", dimension="time"), [0.0, 0.0333])
+    with pytest.raises(ConfigError, match=r"column 'status'.*non-numeric cell 'ok' at line 3"):
+        tab.column("status")
+
+
+def test_missing_column_names_file_key_and_columns(tmp_path: Path) -> None:
+    p = write_table(tmp_path / "d.csv", {"t_s": [0.0, 1.0], "u": [1.0, 2.0]})
+    tab = read_table(p, where="card.toml [data]")
+    with pytest.raises(ConfigError) as err:
+        tab.column("y", key="output")
+    msg = str(err.value)
+    assert "card.toml [data]" in msg and "output" in msg and "'y'" in msg and str(p) in msg
+    assert "t_s, u" in msg
+    with pytest.raises(ConfigError, match=r"lacks the column\(s\) y, w"):
+        read_table(p, required=["u", "y", "w"])
+
+
+def test_nan_rows_raise_with_line_or_drop_across_columns(tmp_path: Path) -> None:
+    p = tmp_path / "d.csv"
+    p.write_text("t_s,u,y\n0,1,2\n1,,3\n2,4,nan\n3,5,6\n")
+    tab = read_table(p)
+    with pytest.raises(ConfigError, match=r"column 'u'.*1 NaN or empty cell\(s\).*line 3"):
+        tab.column("u", key="input")
+    cols, dropped = tab.columns({"u": "input", "y": "output"}, nan="drop")
+    assert dropped == 2
+    np.testing.assert_array_equal(cols["u"], [1.0, 5.0])
+    np.testing.assert_array_equal(cols["y"], [2.0, 6.0])
+    assert np.isnan(tab.column("u", nan="keep")[1])
+    p.write_text("t_s,u\n0,1\n1,inf\n")
+    with pytest.raises(ConfigError, match="infinite value at line 3"):
+        read_table(p).column("u")
+
+
+def test_units_in_names_are_checked(tmp_path: Path) -> None:
+    tab = read_table(write_table(tmp_path / "d.csv", {"t": [0.0, 1.0], "x_mT": [1.0, 2.0]}))
+    with pytest.raises(ConfigError, match=r"column 't'.*must say its unit in its name"):
+        tab.sampling_step("t", key="time")
+    with pytest.raises(ConfigError, match=r"'x_mT'.*in mT \(magnetic flux density\).*length"):
+        tab.column("x_mT", dimension="length")
+
+
+def test_sampling_step_rejects_gaps(tmp_path: Path) -> None:
+    t = np.r_[np.arange(10) * 0.01, 0.2]
+    tab = read_table(write_table(tmp_path / "d.csv", {"t_s": t}))
+    with pytest.raises(ConfigError, match="not uniformly sampled.*line 12"):
+        tab.sampling_step("t_s")
+    tab = read_table(write_table(tmp_path / "e.csv", {"t_s": [0.0, 0.0, 0.0]}))
+    with pytest.raises(ConfigError, match="must increase"):
+        tab.sampling_step("t_s")
+
+
+def test_bad_files(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no such data file"):
+        read_table(tmp_path / "none.csv")
+    with pytest.raises(ConfigError, match=r"\.csv or \.npz"):
+        read_table(tmp_path / "x.txt")
+    p = tmp_path / "d.csv"
+    for text, match in (
+        ("", "empty"),
+        ("a,b\n", "no data rows"),
+        ("a,b\n1,2,3\n", "line 2 has 3 cells"),
+        ("a,a\n1,2\n", "appears twice"),
+        ("a,\n1,2\n", "column 2 of the header has no name"),
+    ):
+        p.write_text(text)
+        with pytest.raises(ConfigError, match=match):
+            read_table(p)
+    # an NPZ with an object array is refused, never unpickled
+    q = tmp_path / "obj.npz"
+    np.savez(q, a=np.array([{"x": 1}], dtype=object))
+    with pytest.raises(ConfigError, match="no pickled objects"):
+        read_table(q)
+    np.savez(q, a=np.zeros(3), b=np.zeros(4))
+    with pytest.raises(ConfigError, match="different lengths"):
+        read_table(q)
+    np.savez(q, a=np.zeros((3, 2)))
+    with pytest.raises(ConfigError, match="columns are 1-D"):
+        read_table(q)
+    with pytest.raises(ConfigError, match="one length"):
+        write_table(tmp_path / "w.csv", {"a": [1, 2], "b": [1]})
+
+
+def test_card_reader_data_file_relative_to_the_card(tmp_path: Path) -> None:
+    (tmp_path / "data").mkdir()
+    write_table(tmp_path / "data" / "exp.csv", {"t_s": [0.0, 0.5], "u": [0.0, 1.0]})
+    card_path = tmp_path / "c.toml"
+    card_path.write_text(
+        '[card]\nkind = "allocation"\n[data]\nfile = "data/exp.csv"\nother = "data/no.csv"\n'
+    )
+    r = load_card(card_path).reader().table("data")
+    tab = r.data_file("file")
+    assert tab.path == tmp_path / "data" / "exp.csv" and tab.sampling_step("t_s") == 0.5
+    with pytest.raises(ConfigError, match=r"\[data\]: other = 'data/no.csv': no such file"):
+        r.data_file("other")
+    assert r.data_file("absent", None) is None
+    with pytest.raises(ConfigError, match="expected a file path"):
+        resolve_data_path(3, tmp_path, where="w", key="file")
+    with pytest.raises(ConfigError, match="missing required key 'file'"):
+        CardReader({}, where="t").data_file("file")
