@@ -112,12 +112,12 @@ def main() -> dict:
         ]
     )
     prob = CoilAllocation(system)
-    prob.solve(B[0])  # compile once
+    prob.allocate(B[0])  # compile once
     dev_cvxpy = 0.0
     t0 = time.perf_counter()
     I_cv = []
     for k in pick:
-        I_cv.append(prob.solve(B[k]).primal["currents"])
+        I_cv.append(prob.allocate(B[k]).primal["currents"])
     cvxpy_s = (time.perf_counter() - t0) / len(pick)
     I_cv = np.array(I_cv)
     # the bare cvxpy re-solve (Parameter update + Problem.solve), without the report building

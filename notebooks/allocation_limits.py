@@ -29,7 +29,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from helixopt.convex.allocation import isotropic_reach, reach_table, rotating_reach
+from helixopt.convex.reach import isotropic_reach, reach_table, rotating_reach
 from helixopt.core.cards import open_card
 from helixopt.hardware.coils import in_plane_axis
 from helixopt.solvers.allocator import Allocator
@@ -63,7 +63,7 @@ print("labels:", list(prob.constraints), " DPP:", prob.is_dpp())
 alloc = Allocator(system, policy=card.policy)
 ratio = np.max(np.abs(B @ alloc.pinv.T) / system.max_current, axis=1)
 k = int(np.argmax(ratio))
-report = prob.solve(B[k], solver=card.solver)
+report = prob.allocate(B[k], solver=card.solver)
 print(report.summary())
 print("currents [A]:", np.round(report.primal["currents"], 4))
 active = prob.active_limits(report)
@@ -118,7 +118,7 @@ a2.plot(t, np.linalg.norm(B, axis=1) * res.scale * 1e3, label="allocated (scale)
 a2.set(xlabel="t [s]", ylabel="|B| [mT]", xlim=(0, min(0.2, t[-1])))
 a2.legend()
 fig.savefig(OUT / "allocation_failed_coil.png", dpi=90, bbox_inches="tight")
-rep_f = card.problem(failed).solve(B[int(np.argmin(res.scale))], solver=card.solver)
+rep_f = card.problem(failed).allocate(B[int(np.argmin(res.scale))], solver=card.solver)
 print(
     f"coil 3 failed: isotropic reach {isotropic_reach(failed, field_limit=False) * 1e3:.2f} mT,"
     f" {np.mean(res.scale < 1) * 100:.1f} % of samples scaled, min scale {res.scale.min():.4f}"

@@ -38,7 +38,7 @@ __all__ = ["Card", "CardReader", "CardHandler", "CARD_KINDS", "load_card", "open
 #: Card kind -> ``"module:Class"`` of its handler, imported only when a card of that kind is
 #: opened (so ``helixopt inspect`` on an allocation card never imports OpenCV).
 CARD_KINDS: dict[str, str] = {
-    "allocation": "helixopt.convex.allocation:AllocationCard",
+    "allocation": "helixopt.studies.allocation_card:AllocationCard",
     "experiment": "helixopt.studies.experiments:ExperimentCard",
 }
 

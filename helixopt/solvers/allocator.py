@@ -24,7 +24,10 @@ Requests beyond reach follow the same named policies as :class:`helixopt.convex.
 CoilAllocation`: ``"raise"`` (:class:`~helixopt.core.exceptions.OutOfReachError` naming the binding
 limit and the reachable magnitude), ``"scale"`` (the largest ``s <= 1`` with ``G I = s B``; the
 reach along a direction is computed exactly from the facets of the reachable zonotope) and
-``"least_squares"`` (delegated to the cvxpy problem, which is not a real-time path).
+``"least_squares"`` (the reachable field closest to ``B``: the projection of ``B`` onto the
+zonotope intersected with the field-limit ball, by DAQP in the three field coordinates and a
+bisection on the ball's multiplier, then the min-power currents for it). This module imports only
+numpy and daqp: the cvxpy problems check it, it never calls them.
 
 Examples
 --------
@@ -39,7 +42,6 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
-from typing import Any
 
 import daqp
 import numpy as np
@@ -156,7 +158,6 @@ class Allocator:
         self._bu = np.concatenate([self._imax, np.zeros(3)])
         self._bl = np.concatenate([-self._imax, np.zeros(3)])
         self._sense = np.concatenate([np.zeros(m), 5 * np.ones(3)]).astype(np.intc)
-        self._fallback: Any = None
         self._imax_full = system.max_current.copy()
         self._bmax2 = system.max_field**2
 
@@ -331,10 +332,9 @@ class Allocator:
         currents = np.zeros((n, 8))
         currents[:, self._healthy] = Ih
         if policy == "least_squares" and np.any(out_of_reach):
-            prob = self._least_squares_problem()
             for k in np.flatnonzero(out_of_reach):
-                rep = prob.solve(Bb[k], policy="least_squares")
-                currents[k] = rep.primal["currents"]
+                f_star = self.closest_field(Bb[k]) * (1 - SCALE_BACKOFF)
+                currents[k, self._healthy] = self._min_power(f_star)
                 scale[k] = float("nan")
         return AllocationResult(currents=currents, scale=scale, saturated=sat, reach=reach)
 
@@ -395,12 +395,65 @@ class Allocator:
         with np.errstate(divide="ignore"):
             return float(np.min(np.where(dots > 1e-15, self._offsets / dots, np.inf)))
 
-    def _least_squares_problem(self) -> Any:
-        if self._fallback is None:
-            from helixopt.convex.allocation import CoilAllocation
+    def _min_power(self, b: np.ndarray) -> np.ndarray:
+        """Min-power healthy currents for a reachable ``b`` (least norm, or the dense QP)."""
+        x = self._P @ b
+        if np.all(np.abs(x) <= self._imax * (1.0 + _BOX_RTOL)):
+            return x
+        return self._qp(b)
 
-            self._fallback = CoilAllocation(self.system, p=self.p, policy="least_squares")
-        return self._fallback
+    def _project_zonotope(self, y: np.ndarray) -> np.ndarray:
+        """The point of the reachable zonotope closest to ``y`` (T), by DAQP in 3 variables."""
+        bu = np.ascontiguousarray(self._offsets * _MT)
+        x, _, flag, _ = daqp.solve(
+            np.eye(3),
+            -y * _MT,
+            np.ascontiguousarray(self._normals),
+            bu,
+            -bu,
+            np.zeros(len(bu), dtype=np.intc),
+            primal_tol=1e-12,
+            dual_tol=1e-12,
+        )
+        if flag != 1:
+            raise SolverError(f"DAQP failed (exit flag {flag}) projecting {y.tolist()} T")
+        return np.asarray(x, dtype=float) / _MT
+
+    def closest_field(self, B: ArrayLike) -> np.ndarray:
+        """The reachable field closest to ``B`` (T): current limits and field limit.
+
+        The projection onto ``Z ∩ {|f| <= max_field}`` (``Z`` the reachable zonotope) is
+        ``f(μ) = Proj_Z(B / (1 + μ))`` at the multiplier ``μ >= 0`` of the ball; ``|f(μ)|`` does not
+        increase with ``μ`` (the dual function is concave), so ``μ`` is found by bisection to
+        ``|f| = max_field`` whenever the projection onto ``Z`` alone lies outside the ball.
+
+        Parameters
+        ----------
+        B : array_like (3,)
+            Requested field in T.
+
+        Returns
+        -------
+        numpy.ndarray (3,)
+            The closest reachable field in T.
+        """
+        b = _check_fields(B)[0]
+        bmax = self.system.max_field
+        f = self._project_zonotope(b)
+        if f @ f <= bmax**2:
+            return f
+        lo, hi = 0.0, max(float(np.linalg.norm(b)) / bmax - 1.0, 0.0)
+        f_hi = self._project_zonotope(b / (1.0 + hi))
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            f = self._project_zonotope(b / (1.0 + mid))
+            if f @ f > bmax**2:
+                lo = mid
+            else:
+                hi, f_hi = mid, f
+            if hi - lo <= 1e-15 * (1.0 + hi):
+                break
+        return f_hi
 
 
 def _check_fields(B: ArrayLike) -> np.ndarray:

@@ -8,20 +8,20 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, lsq_linear
 
-from helixopt.convex.allocation import (
-    AllocationCard,
-    CoilAllocation,
+from helixopt.convex.allocation import CoilAllocation
+from helixopt.convex.base import COMPARISON_TOL
+from helixopt.convex.reach import (
     FieldReach,
     isotropic_reach,
     max_field_along,
     reach_table,
     rotating_reach,
 )
-from helixopt.convex.base import COMPARISON_TOL
 from helixopt.core.cards import load_card, open_card
 from helixopt.core.exceptions import ConfigError, InfeasibleError, OutOfReachError
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.solvers.allocator import SCALE_BACKOFF
+from helixopt.studies.allocation_card import AllocationCard
 
 NOMINAL = EightCoilSystem()
 WEIGHTED = EightCoilSystem(
@@ -80,7 +80,7 @@ def test_least_norm_closed_form_when_nothing_binds(weighted: CoilAllocation, sol
     W = np.diag(1 / WEIGHTED.resistance)
     closed = W @ G.T @ np.linalg.inv(G @ W @ G.T)  # weighted least norm, Gᵀ(GGᵀ)⁻¹ for R = 1
     for b in ([0.0, 0.0, 10e-3], [5e-3, -3e-3, 2e-3], [-12e-3, 4e-3, 8e-3]):
-        rep = weighted.solve(b, solver=solver)
+        rep = weighted.allocate(b, solver=solver)
         assert rep.ok and rep.info["scale"] == 1.0
         tol = COMPARISON_TOL[solver]
         np.testing.assert_allclose(rep.primal["currents"], closed @ np.asarray(b), atol=tol)
@@ -98,13 +98,13 @@ def test_kkt_when_limits_bind(weighted: CoilAllocation) -> None:
     ln = W @ G.T @ np.linalg.solve(G @ W @ G.T, b)
     assert np.max(np.abs(ln) / WEIGHTED.max_current) > 1
     assert _lp_reach(WEIGHTED, _unit(b)) > 28e-3
-    rep = weighted.solve(b)
+    rep = weighted.allocate(b)
     assert rep.ok
     assert {"current_upper", "current_lower"} & set(rep.active())
     _kkt(WEIGHTED, rep, COMPARISON_TOL["CLARABEL"])
     np.testing.assert_allclose(G @ rep.primal["currents"], b, atol=1e-11)
     # second solver on the same saturated request
-    rep2 = weighted.solve(b, solver="OSQP")
+    rep2 = weighted.allocate(b, solver="OSQP")
     np.testing.assert_allclose(
         rep2.primal["currents"], rep.primal["currents"], atol=COMPARISON_TOL["OSQP"]
     )
@@ -115,8 +115,8 @@ def test_kkt_when_limits_bind(weighted: CoilAllocation) -> None:
 def test_problem_is_labelled_dpp_and_resolves_without_recompiling(alloc: CoilAllocation) -> None:
     assert alloc.is_dcp() and alloc.is_dpp()
     assert list(alloc.constraints) == ["field", "current_upper", "current_lower"]
-    first = alloc.solve([0, 0, 1e-3])
-    second = alloc.solve([1e-3, 0, 0])
+    first = alloc.allocate([0, 0, 1e-3])
+    second = alloc.allocate([1e-3, 0, 0])
     assert second.ok and not second.recompiled
     assert first.primal["currents"][0] != second.primal["currents"][0]
     full = CoilAllocation(
@@ -146,7 +146,7 @@ def test_feasible_requests_meet_limits_and_field(alloc: CoilAllocation, req: tup
     u = _unit(req[:3])
     reach = min(reach_table(NOMINAL, u[None])[0], NOMINAL.max_field)
     b = u * reach * req[3]
-    rep = alloc.solve(b)
+    rep = alloc.allocate(b)
     assert rep.ok and rep.info["scale"] == 1.0
     cur = rep.primal["currents"]
     assert np.all(np.abs(cur) <= NOMINAL.max_current + 1e-7)
@@ -170,12 +170,12 @@ def test_policies_beyond_reach(req: tuple) -> None:
     b = u * exact * req[3]
     # raise: typed error with the reachable magnitude and the binding limit named
     with pytest.raises(OutOfReachError, match="binding limit") as err:
-        prob.solve(b, policy="raise")
+        prob.allocate(b, policy="raise")
     assert err.value.reachable == pytest.approx(exact, rel=1e-6)
     assert err.value.requested == pytest.approx(np.linalg.norm(b))
     assert "current_" in str(err.value) or "field_limit" in str(err.value)
     # scale: direction kept, s = reach / |B| (1 - backoff), limits hold
-    rep = prob.solve(b, policy="scale")
+    rep = prob.allocate(b, policy="scale")
     s = rep.info["scale"]
     assert s == pytest.approx(exact / np.linalg.norm(b) * (1 - SCALE_BACKOFF), rel=1e-7)
     cur = rep.primal["currents"]
@@ -184,7 +184,7 @@ def test_policies_beyond_reach(req: tuple) -> None:
     assert np.all(np.abs(cur) <= FAILED2.max_current + 1e-7)
     assert np.all(cur[[2, 5]] == pytest.approx(0, abs=1e-9))
     # least squares: the closest reachable field, compared with scipy's bounded least squares
-    rep = prob.solve(b, policy="least_squares")
+    rep = prob.allocate(b, policy="least_squares")
     G = FAILED2.field_matrix()
     lb = np.where(FAILED2.healthy, -FAILED2.max_current, -1e-12)
     ub = np.where(FAILED2.healthy, FAILED2.max_current, 1e-12)
@@ -200,10 +200,10 @@ def test_field_limit_binds_and_is_named(alloc: CoilAllocation) -> None:
     b = 32e-3 * _unit([0.0, 0.0, 1.0])  # within current reach (33.9 mT) but above 30 mT
     assert _lp_reach(NOMINAL, _unit(b)) > 32e-3
     with pytest.raises(OutOfReachError, match="field_limit") as err:
-        alloc.solve(b)
+        alloc.allocate(b)
     assert err.value.reachable == pytest.approx(30e-3, rel=1e-7)
     assert isinstance(err.value, InfeasibleError) and isinstance(err.value, ValueError)
-    rep = alloc.solve(b, policy="scale")
+    rep = alloc.allocate(b, policy="scale")
     assert rep.info["scale"] == pytest.approx(30 / 32 * (1 - SCALE_BACKOFF), rel=1e-9)
     assert rep.info["binding"] == ["field_limit"]
 
@@ -228,7 +228,7 @@ def test_failed_coils_reduce_reach_but_every_direction_stays_reachable(failed: l
     # a request at 95 % of the isotropic reach is served in every direction, failed coils at 0
     prob = CoilAllocation(system)
     for d in dirs[:4]:
-        rep = prob.solve(0.95 * iso * d)
+        rep = prob.allocate(0.95 * iso * d)
         assert rep.ok
         np.testing.assert_allclose(rep.primal["currents"][failed], 0, atol=1e-9)
         _kkt(system, rep, COMPARISON_TOL["CLARABEL"])
@@ -242,7 +242,7 @@ def test_too_many_failures_report_unreachable_directions() -> None:
     assert r[0] == pytest.approx(0.0, abs=1e-9)
     assert r[1] > 5e-3
     with pytest.raises(OutOfReachError, match="beyond reach"):
-        CoilAllocation(system).solve(1e-3 * _unit(plane_normal))
+        CoilAllocation(system).allocate(1e-3 * _unit(plane_normal))
 
 
 def test_reach_functions_against_lp() -> None:
@@ -270,7 +270,7 @@ def test_reach_functions_against_lp() -> None:
 def test_gradient_modes_and_slew() -> None:
     zero = CoilAllocation(NOMINAL, gradient="zero")
     b = np.array([3e-3, 0.0, 0.0])
-    rep = zero.solve(b)
+    rep = zero.allocate(b)
     assert rep.ok
     cur = rep.primal["currents"]
     np.testing.assert_allclose(NOMINAL.gradient_matrix() @ cur, 0, atol=1e-9)
@@ -279,9 +279,9 @@ def test_gradient_modes_and_slew() -> None:
     r0 = max_field_along(NOMINAL, _unit(b), gradient="zero")
     assert r0 < 0.6 * max_field_along(NOMINAL, _unit(b), field_limit=False)
     with pytest.raises(OutOfReachError, match="current_"):
-        zero.solve(_unit(b) * r0 * 1.05)
+        zero.allocate(_unit(b) * r0 * 1.05)
     bounded = CoilAllocation(NOMINAL, gradient="bounded", policy="scale")
-    rep = bounded.solve(_unit([1, 0, 0.2]) * 28e-3)
+    rep = bounded.allocate(_unit([1, 0, 0.2]) * 28e-3)
     assert np.all(
         np.abs(NOMINAL.gradient_matrix() @ rep.primal["currents"]) <= NOMINAL.max_gradient + 1e-7
     )
@@ -289,26 +289,26 @@ def test_gradient_modes_and_slew() -> None:
     step = NOMINAL.max_current_step(1e-3)
     slew = CoilAllocation(NOMINAL, slew=step, policy="scale")
     prev = np.zeros(8)
-    rep = slew.solve([0, 0, 25e-3], previous=prev)
+    rep = slew.allocate([0, 0, 25e-3], previous=prev)
     assert np.all(np.abs(rep.primal["currents"] - prev) <= step + 1e-7)
     assert rep.info["scale"] < 1 and "slew" in rep.info["binding"]
     with pytest.raises(ConfigError, match="previous"):
-        slew.solve([0, 0, 1e-3])
+        slew.allocate([0, 0, 1e-3])
 
 
 def test_bad_inputs_raise_typed_errors(alloc: CoilAllocation) -> None:
     with pytest.raises(ConfigError, match="NaN"):
-        alloc.solve([np.nan, 0, 0])
+        alloc.allocate([np.nan, 0, 0])
     with pytest.raises(ConfigError, match="NaN"):
-        alloc.solve([np.inf, 0, 0])
+        alloc.allocate([np.inf, 0, 0])
     with pytest.raises(ConfigError, match=r"B must have shape \(3,\)"):
-        alloc.solve([0.0, 1e-3])
+        alloc.allocate([0.0, 1e-3])
     with pytest.raises(ConfigError, match="unknown keyword"):
-        alloc.solve([0, 0, 1e-3], tolerance=1e-3)
+        alloc.allocate([0, 0, 1e-3], tolerance=1e-3)
     with pytest.raises(ConfigError, match="policy"):
-        alloc.solve([0, 0, 1e-3], policy="clip")
+        alloc.allocate([0, 0, 1e-3], policy="clip")
     with pytest.raises(ConfigError, match="previous"):
-        alloc.solve([0, 0, 1e-3], previous=np.zeros(8))
+        alloc.allocate([0, 0, 1e-3], previous=np.zeros(8))
     with pytest.raises(ConfigError, match="outside the workspace"):
         CoilAllocation(NOMINAL, p=[0.0, 0.0, 0.03])
     with pytest.raises(ConfigError, match="p must be a single point"):
@@ -322,16 +322,16 @@ def test_bad_inputs_raise_typed_errors(alloc: CoilAllocation) -> None:
     with pytest.raises(TypeError, match="tolerance"):
         CoilAllocation(NOMINAL, tolerance=1e-3)  # type: ignore[call-arg]
     with pytest.raises(ConfigError, match="solver"):
-        alloc.solve([0, 0, 1e-3], solver="GUROBI_NOT_INSTALLED")
+        alloc.allocate([0, 0, 1e-3], solver="GUROBI_NOT_INSTALLED")
     with pytest.raises(ConfigError, match="direction"):
-        FieldReach(NOMINAL).solve([0, 0, 0])
+        FieldReach(NOMINAL).reach([0, 0, 0])
 
 
 def test_off_centre_point_uses_its_own_matrix() -> None:
     p = np.array([8e-3, -5e-3, 0.0])
     prob = CoilAllocation(NOMINAL, p=p)
     b = np.array([5e-3, 5e-3, 5e-3])
-    rep = prob.solve(b)
+    rep = prob.allocate(b)
     np.testing.assert_allclose(NOMINAL.field_matrix(p) @ rep.primal["currents"], b, atol=1e-11)
     assert not np.allclose(NOMINAL.field_matrix() @ rep.primal["currents"], b, atol=1e-6)
 
@@ -401,3 +401,13 @@ def test_card_run_with_gradient_rows_and_raise_policy(card_path, tmp_path) -> No
     assert nominal["max_abs_current_A"] <= 8 + 1e-7
     # with coils 3 and 6 failed and zero gradient the request is beyond reach: recorded
     assert metrics["failed_3_6"]["error"].startswith("OutOfReachError")
+
+
+def test_a_requested_solver_is_used_or_refused() -> None:
+    prob = CoilAllocation(FAILED2, policy="least_squares")
+    b = np.array([0.0, 0.0, 60e-3])  # beyond reach: the least-squares stage is a cone program
+    with pytest.raises(ConfigError, match="OSQP cannot solve it"):
+        prob.allocate(b, solver="OSQP")
+    rep = CoilAllocation(NOMINAL).allocate([0.0, 0.0, 10e-3], solver="OSQP")
+    assert rep.solver == "OSQP"
+    assert CoilAllocation(NOMINAL).solve("CLARABEL", B_target_mT=[0, 0, 10]).solver == "CLARABEL"

@@ -7,10 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from helixopt.convex.allocation import CoilAllocation, reach_table
+from helixopt.convex.allocation import CoilAllocation
+from helixopt.convex.reach import reach_table
 from helixopt.core.exceptions import ConfigError, OutOfReachError
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
-from helixopt.solvers.allocator import Allocator, allocate
+from helixopt.solvers.allocator import SCALE_BACKOFF, Allocator, allocate
 
 NOMINAL = EightCoilSystem()
 
@@ -48,7 +49,7 @@ def test_matches_cvxpy_including_saturated_samples(case: str) -> None:
     assert (res.scale < 1).sum() >= 3  # and the scale policy
     prob = CoilAllocation(system, p=p, policy="scale")
     for k in range(len(B)):
-        rep = prob.solve(B[k])
+        rep = prob.allocate(B[k])
         assert rep.ok
         np.testing.assert_allclose(res.currents[k], rep.primal["currents"], atol=1e-6, rtol=0)
         assert res.scale[k] == pytest.approx(rep.info["scale"], rel=1e-7)
@@ -78,8 +79,20 @@ def test_least_squares_policy_matches_cvxpy() -> None:
     B = _requests(system, 6, seed=5, lo=1.05, hi=1.3)
     out = allocate(system, B, policy="least_squares")
     prob = CoilAllocation(system, policy="least_squares")
+    alloc = Allocator(system, policy="least_squares")
     for k in range(len(B)):
-        np.testing.assert_allclose(out[k], prob.solve(B[k]).primal["currents"], atol=1e-6)
+        rep = prob.allocate(B[k])
+        # stage 1, the closest reachable field: the interior point's cone solve is accurate to
+        # ~1e-8 T; the projection is at least as close to the request and within its limits
+        f_rt = alloc.closest_field(B[k])
+        f_cv = rep.info["least_squares_field"] / (1 - SCALE_BACKOFF)
+        np.testing.assert_allclose(f_rt, f_cv, atol=1e-7)
+        assert np.linalg.norm(f_rt - B[k]) <= np.linalg.norm(f_cv - B[k]) + 1e-12
+        assert np.linalg.norm(f_rt) <= system.max_field * (1 + 1e-12)
+        # stage 2, the min-power currents for that field, against cvxpy given the same field
+        same = prob.solve(B_target_mT=f_rt * (1 - SCALE_BACKOFF) * 1e3)
+        np.testing.assert_allclose(out[k], same.primal["currents"], atol=1e-6)
+        np.testing.assert_allclose(system.field(out[k]), f_rt * (1 - SCALE_BACKOFF), atol=1e-11)
 
 
 def test_rotating_field_batch_matches_singles() -> None:
@@ -191,3 +204,19 @@ def test_property_policies_beyond_reach(v: tuple, over: float) -> None:
 
 
 _ALLOC = Allocator(NOMINAL)
+
+
+def test_solvers_never_import_cvxpy() -> None:
+    """The rig runtime imports solvers/: it must load without cvxpy (even lazily)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "from helixopt.hardware.coils import EightCoilSystem\n"
+        "from helixopt.solvers.allocator import Allocator\n"
+        "a = Allocator(EightCoilSystem().with_failed([2, 5]), policy='least_squares')\n"
+        "a(np.array([[0.0, 0.0, 40e-3], [0.03, 0.0, 0.0]]))\n"
+        "assert 'cvxpy' not in sys.modules, 'cvxpy was imported'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
