@@ -36,7 +36,6 @@ NOT_YET_SPLIT: set[str] = {
     "convex/svr.py",
     "datadriven/vrft.py",
     "control/guidance.py",
-    "sim/loop.py",
     "sim/plant.py",
     "vision/tracker.py",
     "studies/experiments.py",

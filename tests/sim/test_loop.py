@@ -20,12 +20,12 @@ from helixopt.control.guidance import Path, wrap_angle
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.hardware.robot import Robot
+from helixopt.runtime.heading import motion_headings
+from helixopt.runtime.runtime import in_plane_field
 from helixopt.sim.loop import (
     MEAS_STATUS,
     LoopConfig,
     TrajectoryRecord,
-    _fast_in_plane_field,
-    motion_headings,
     simulate,
     step_metrics,
     step_test,
@@ -117,9 +117,7 @@ def test_fast_field_equals_rotating_field() -> None:
     for angle in (-3.0, -1.0, 0.0, 0.7, math.pi):
         t0 = 12.345
         t, B = rotating_field(in_plane_axis(angle), 4.25, 10e-3, rate=1000.0, n=10, t0=t0)
-        np.testing.assert_allclose(
-            _fast_in_plane_field(angle, 4.25, 10e-3, t), B, atol=1e-15, rtol=0
-        )
+        np.testing.assert_allclose(in_plane_field(angle, 4.25, 10e-3, t), B, atol=1e-15, rtol=0)
 
 
 def test_motion_headings_on_known_motion() -> None:

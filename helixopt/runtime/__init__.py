@@ -1,0 +1,8 @@
+"""The controller bundle and the runtime that drives a rig with it (numpy, scipy and daqp only).
+
+A bundle (:mod:`helixopt.runtime.bundle`) is the designed controller as files; the
+:class:`~helixopt.runtime.runtime.Runtime` turns camera positions into coil currents at the
+control rate, on a lab's rig or on the simulated bench. ``runtime`` may import ``core``,
+``hardware``, ``solvers`` and ``control``, and of third-party packages only numpy, scipy and daqp
+(a test checks that loading a bundle imports no cvxpy, scikit-learn, OpenCV or matplotlib).
+"""

@@ -1,0 +1,117 @@
+"""The run log: one CSV row per control tick, written by :meth:`Runtime.write_log`.
+
+Format (``format_version`` 1), SI values, units in the column names:
+
+=======================  ==========================================================
+``t_s``                  tick time, s
+``frame``                1 when a camera position came on this tick, else 0
+``x_m``, ``y_m``         the last measured position, m (``nan`` before the first frame)
+``heading_rad``          measured motion direction fed back, rad (``nan`` until two frames)
+``desired_heading_rad``  ``θ_r``, rad
+``command_angle_rad``    field rotation-axis angle ``u``, rad
+``u_nl_rad``             feedforward part of ``u``, rad
+``u_lin_rad``            feedback part of ``u``, rad
+``distance_m``           signed distance error the guidance saw, m (``nan`` off a path)
+``i0_A`` … ``i{N−1}_A``  coil currents of the period's first field sample, A
+``current_peak_A``       largest ``|I|`` over the coils and samples of the period, A
+=======================  ==========================================================
+
+The first line is a comment ``# helixopt run log {json}`` with the format version, the rates,
+the coil count and what the runtime was built from. Floats are written so that they read back
+exactly. The file is written under a temporary name and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from helixopt.core.exceptions import ConfigError
+
+__all__ = [
+    "LOG_FORMAT",
+    "LOG_FORMAT_VERSION",
+    "LOG_COLUMNS",
+    "current_columns",
+    "log_columns",
+    "write_log",
+    "write_csv",
+]
+
+LOG_FORMAT = "helixopt run log"
+LOG_FORMAT_VERSION = 1
+
+#: The run log's columns before the per-coil currents, in file order.
+LOG_COLUMNS = (
+    "t_s",
+    "frame",
+    "x_m",
+    "y_m",
+    "heading_rad",
+    "desired_heading_rad",
+    "command_angle_rad",
+    "u_nl_rad",
+    "u_lin_rad",
+    "distance_m",
+)
+
+
+def current_columns(n_coils: int) -> list[str]:
+    """The current columns ``i0_A … i{N−1}_A`` of ``n_coils`` coils."""
+    return [f"i{k}_A" for k in range(int(n_coils))]
+
+
+def log_columns(
+    rows: Sequence[tuple[float, ...]], currents: Sequence[np.ndarray], n_coils: int
+) -> dict[str, np.ndarray]:
+    """Named columns of a run from the runtime's per-tick rows and first-sample currents."""
+    n = len(rows)
+    table = np.array(rows, dtype=float).reshape(n, len(LOG_COLUMNS) + 1)
+    out = {name: table[:, j] for j, name in enumerate(LOG_COLUMNS)}
+    cur = np.array(currents, dtype=float).reshape(n, n_coils)
+    for k, name in enumerate(current_columns(n_coils)):
+        out[name] = cur[:, k]
+    out["current_peak_A"] = table[:, -1]
+    return out
+
+
+def _cell(v: float) -> str:
+    return repr(float(v))
+
+
+def write_csv(
+    path: str | Path, columns: Mapping[str, Any], *, comments: Sequence[str] = ()
+) -> Path:
+    """Write equal-length columns as CSV atomically (temporary name, then rename).
+
+    Floats are written with ``repr`` so that they read back bit-identical.
+    """
+    path = Path(path)
+    arrays = {k: np.asarray(v) for k, v in columns.items()}
+    lengths = {a.shape for a in arrays.values()}
+    if len(lengths) != 1 or len(next(iter(lengths))) != 1:
+        raise ConfigError(f"{path}: columns must be 1-D of one length, got {sorted(lengths)}")
+    lines = [f"# {c}" for c in comments]
+    lines.append(",".join(arrays))
+    cols = [
+        [_cell(v) for v in a.tolist()] if a.dtype.kind == "f" else [str(v) for v in a.tolist()]
+        for a in arrays.values()
+    ]
+    lines.extend(",".join(r) for r in zip(*cols, strict=True))
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+def write_log(path: str | Path, columns: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> Path:
+    """Write a run log (see the module docstring) and return its path."""
+    if not columns or len(columns["t_s"]) == 0:
+        raise ConfigError(f"{path}: the run has no ticks to log; call step() first")
+    head = {"format": LOG_FORMAT, "format_version": LOG_FORMAT_VERSION, **meta}
+    return write_csv(path, columns, comments=[f"{LOG_FORMAT} {json.dumps(head, sort_keys=True)}"])
