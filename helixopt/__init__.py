@@ -32,6 +32,9 @@ _EXPORTS: dict[str, str] = {
     "SolveReport": "helixopt.convex.base",
     "load_card": "helixopt.core.cards",
     "open_card": "helixopt.core.cards",
+    "read_table": "helixopt.core.datafiles",
+    "write_table": "helixopt.core.datafiles",
+    "load_vrft_controller": "helixopt.studies.vrft_output",
     # coils and allocation
     "EightCoilSystem": "helixopt.hardware.coils",
     "rotating_field": "helixopt.hardware.coils",

@@ -40,6 +40,7 @@ __all__ = ["Card", "CardReader", "CardHandler", "CARD_KINDS", "load_card", "open
 CARD_KINDS: dict[str, str] = {
     "allocation": "helixopt.studies.allocation_card:AllocationCard",
     "experiment": "helixopt.studies.experiments:ExperimentCard",
+    "vrft": "helixopt.studies.vrft_card:VRFTCard",
 }
 
 _MISSING = object()

@@ -37,7 +37,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = open_card(args.card).run(out, progress=not args.quiet)
+    handler = open_card(args.card)
+    kwargs = {}
+    if getattr(handler, "draws_figures", False):  # vrft/svr cards describe figures as data
+        from helixopt.studio.card_plots import draw_figure
+
+        kwargs["figures"] = draw_figure
+    metrics = handler.run(out, progress=not args.quiet, **kwargs)
     print(json.dumps(metrics, indent=2, default=float))
     return 0
 
