@@ -36,7 +36,7 @@ import numpy as np
 from scipy import signal
 
 from helixopt.convex.vrft import VRFTProblem
-from helixopt.datadriven.vrft import ExtendedPID, Stability, vrft
+from helixopt.datadriven.vrft import ExtendedPID, Stability, prepare, vrft
 
 
 def _import_pyvrft():
@@ -102,12 +102,8 @@ def main() -> None:
     diff = float(np.max(np.abs(np.asarray(theta_peer) - res_unc.theta)))
 
     # the uncompressed form, once (build + solve)
-    from helixopt.datadriven.vrft import _filters, _lfilter
-
-    filt = _filters("standard", M, 1.0, u[:n])
-    b = _lfilter(filt.t_num, filt.t_den, u[:n])
-    fy = _lfilter(filt.f_num, filt.f_den, y[:n])
-    Phi = np.column_stack([_lfilter(nb, db, fy) for nb, db in pid.polys()])
+    data = prepare(u[:n], y[:n], M, pid)
+    b, Phi = data.b, data.Phi
     t0 = time.perf_counter()
     full = VRFTProblem(order + 1, n_samples=n)
     rep_full = full.solve(Phi=Phi, b=b)

@@ -25,14 +25,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 from sklearn.model_selection import GridSearchCV, KFold, train_test_split
 
+from helixopt.core.checks import wrap_angle
 from helixopt.datadriven.acquisition import acquire
-from helixopt.datadriven.svr import (
-    TRANSFER_RATIOS,
-    DirectionInverseMap,
-    WeightedSVR,
-    transfer_weights,
-    wrap_angle,
-)
+from helixopt.datadriven.inverse_model import DirectionInverseMap
+from helixopt.datadriven.svr import WeightedSVR
+from helixopt.datadriven.transfer import TRANSFER_RATIOS, transfer_weights
 
 FAST = os.environ.get("HELIXOPT_FAST", "0") == "1"
 OUT = Path(os.environ.get("HELIXOPT_OUT", "notebooks/_output"))

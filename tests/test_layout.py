@@ -33,8 +33,6 @@ MAX_FUNCTION_LINES = 120
 
 #: Modules and functions still waiting to be cut; this list only shrinks.
 NOT_YET_SPLIT: set[str] = {
-    "convex/svr.py",
-    "datadriven/vrft.py",
     "control/guidance.py",
     "sim/plant.py",
     "vision/tracker.py",

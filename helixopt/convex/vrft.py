@@ -54,6 +54,7 @@ import cvxpy as cp
 import numpy as np
 
 from helixopt.convex.base import ConvexProblem
+from helixopt.core.checks import positive_int
 from helixopt.core.exceptions import ConfigError
 
 __all__ = ["VRFTProblem", "compress_least_squares"]
@@ -149,7 +150,7 @@ class VRFTProblem(ConvexProblem):
         gain_sign: int = 1,
         n_magnitude: int = 0,
     ) -> None:
-        p = _positive_int(n_params, "n_params")
+        p = positive_int(n_params, "n_params")
         theta = cp.Variable(p, name="theta")
         params: dict[str, cp.Parameter] = {}
         cons: dict[str, cp.Constraint] = {}
@@ -161,7 +162,7 @@ class VRFTProblem(ConvexProblem):
             objective = cp.Minimize(cp.sum_squares(c - R @ theta) + r2)
             self.compressed = True
         else:
-            n = _positive_int(n_samples, "n_samples")
+            n = positive_int(n_samples, "n_samples")
             Phi = cp.Parameter((n, p), name="Phi")
             b = cp.Parameter(n, name="b")
             params.update(Phi=Phi, b=b)
@@ -244,9 +245,3 @@ class VRFTProblem(ConvexProblem):
         if status.startswith("unbounded"):
             return "the regressors are rank deficient (too little excitation)"
         return ""
-
-
-def _positive_int(value: object, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < 1:
-        raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)

@@ -1,22 +1,16 @@
-"""A scikit-learn compatible weighted ε-SVR, the direction inverse map and TS→HS transfer weights.
+"""A scikit-learn compatible weighted ε-SVR on helixopt's explicit cvxpy problems.
 
-:class:`WeightedSVR` solves the explicit cvxpy problems of :mod:`helixopt.convex.svr` and
-behaves as ``sklearn.svm.SVR`` does with ``fit(X, y, sample_weight=w)`` (per-sample
-``C_i = w_i·C``, eq. 27; samples of weight 0 dropped; ``gamma="scale"`` computed on all of X),
-with multi-output targets fitted as one model per output (eq. 18 maps a 2-D motion direction to
-a 2-D field direction). :class:`DirectionInverseMap` regresses the command direction on the
-motion direction through (cos, sin) pairs and returns angles with ``atan2``, so the (−π, π]
-wrap causes no jump. :func:`transfer_weights` builds the weighted TS+HS data set of eqs. 26-27
-and Fig. 6.
-
-Angles are in rad.
+:class:`WeightedSVR` solves the problems of :mod:`helixopt.convex.svr` and behaves as
+``sklearn.svm.SVR`` does with ``fit(X, y, sample_weight=w)`` (per-sample ``C_i = w_i·C``,
+eq. 27; samples of weight 0 dropped; ``gamma="scale"`` computed on all of X), with multi-output
+targets fitted as one model per output (eq. 18 maps a 2-D motion direction to a 2-D field
+direction). The inverse map built on it is :mod:`helixopt.datadriven.inverse_model`, the TS→HS
+transfer weights :mod:`helixopt.datadriven.transfer`.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
-from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any
 
@@ -24,42 +18,23 @@ import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from helixopt.convex.svr import (
+from helixopt.convex.svr import WeightedSVRDual, WeightedSVRPrimal
+from helixopt.core.exceptions import ConfigError
+from helixopt.solvers.kernels import (
     FACTOR_METHODS,
     KERNELS,
     Kernel,
     KernelFactor,
-    WeightedSVRDual,
-    WeightedSVRPrimal,
     feature_map,
     kernel_factor,
     resolve_gamma,
 )
-from helixopt.core.exceptions import ConfigError
 
-__all__ = [
-    "WeightedSVR",
-    "DirectionInverseMap",
-    "TransferSet",
-    "transfer_weights",
-    "transfer_alpha",
-    "wrap_angle",
-    "TRANSFER_RATIOS",
-]
-
-#: The TS:HS weight ratios of the paper's Fig. 14 (a)-(d).
-TRANSFER_RATIOS: tuple[tuple[int, int], ...] = ((1, 1), (4, 6), (3, 7), (1, 9))
+__all__ = ["WeightedSVR"]
 
 _APPROXIMATIONS = ("auto", *FACTOR_METHODS, "rff")
 #: Dual coefficients smaller than this fraction of max C_i are not kept as support vectors.
 _SV_TOL = 1e-9
-
-
-def wrap_angle(a: Any) -> np.ndarray:
-    """Wrap angles to (−π, π] (rad)."""
-    a = np.asarray(a, dtype=float)
-    w = np.mod(a + np.pi, 2 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
 
 
 class WeightedSVR(RegressorMixin, BaseEstimator):
@@ -91,7 +66,7 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
     solver : str, default="CLARABEL"
         cvxpy solver; ``"OSQP"`` also works (the problems are QPs), less accurately;
         ``"LOWRANK_IPM"`` solves the same problem with helixopt's structured interior point
-        (:func:`helixopt.convex.svr.lowrank_ipm`), the fast path for large n with a
+        (:func:`helixopt.solvers.lowrank_ipm.lowrank_ipm`), the fast path for large n with a
         low-rank factor (``rank=60`` at n = 20000: ≈5× faster than libsvm, see
         ``benchmarks/svr.py``).
     approximation : str, default="auto"
@@ -374,298 +349,3 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
         tags.target_tags.multi_output = True
         tags.target_tags.single_output = True
         return tags
-
-
-# ---------------------------------------------------------------------------------------------
-# direction inverse map
-# ---------------------------------------------------------------------------------------------
-class DirectionInverseMap:
-    """Inverse motion model θ_motion → θ_command (eq. 18) through direction cosines.
-
-    Fits a two-output :class:`WeightedSVR` from (cos θ_m, sin θ_m) to (cos θ_c, sin θ_c) and
-    returns ``atan2`` of the prediction, so the (−π, π] wrap causes no jump.
-
-    Parameters
-    ----------
-    **svr_params
-        Hyper-parameters of :class:`WeightedSVR` (kernel, C, epsilon, gamma, ...).
-
-    Raises
-    ------
-    ConfigError
-        On an unknown hyper-parameter name.
-    """
-
-    def __init__(self, **svr_params: Any) -> None:
-        known = set(WeightedSVR().get_params())
-        unknown = set(svr_params) - known
-        if unknown:
-            raise ConfigError(
-                f"unknown WeightedSVR parameter(s) {sorted(unknown)}; known: {sorted(known)}"
-            )
-        self.svr_params = dict(svr_params)
-
-    @staticmethod
-    def _angles(a: Any, name: str) -> np.ndarray:
-        a = np.asarray(a, dtype=float)
-        if a.ndim == 2 and a.shape[1] == 1:
-            a = a[:, 0]
-        if a.ndim != 1 or a.size == 0:
-            raise ConfigError(f"{name} must be a non-empty 1-D array of angles in rad")
-        if not np.all(np.isfinite(a)):
-            raise ConfigError(f"{name} contains NaN or inf")
-        return a
-
-    @staticmethod
-    def features(angle: Any) -> np.ndarray:
-        """(cos, sin) of angles, shape (n, 2)."""
-        a = np.asarray(angle, dtype=float).reshape(-1)
-        return np.column_stack([np.cos(a), np.sin(a)])
-
-    def fit(
-        self, motion_angle: Any, command_angle: Any, sample_weight: Any = None
-    ) -> DirectionInverseMap:
-        """Fit the inverse map.
-
-        Parameters
-        ----------
-        motion_angle : array-like of shape (n,)
-            Observed motion directions (rad).
-        command_angle : array-like of shape (n,)
-            Field rotation-axis (command) angles that produced them (rad).
-        sample_weight : array-like of shape (n,), optional
-            Per-sample weights (e.g. from :func:`transfer_weights`).
-
-        Returns
-        -------
-        DirectionInverseMap
-            ``self``.
-        """
-        m = self._angles(motion_angle, "motion_angle")
-        c = self._angles(command_angle, "command_angle")
-        if m.size != c.size:
-            raise ConfigError(f"motion_angle has {m.size} samples but command_angle has {c.size}")
-        self.model_ = WeightedSVR(**self.svr_params).fit(
-            self.features(m), self.features(c), sample_weight=sample_weight
-        )
-        return self
-
-    def predict_vector(self, desired_motion_angle: Any) -> np.ndarray:
-        """The raw (cos, sin) prediction, shape (n, 2) (its norm shows the model's confidence)."""
-        if not hasattr(self, "model_"):
-            from helixopt.core.exceptions import NotFittedError
-
-            raise NotFittedError("DirectionInverseMap is not fitted; call fit() first")
-        a = self._angles(np.atleast_1d(desired_motion_angle), "desired_motion_angle")
-        return self.model_.predict(self.features(a))
-
-    def predict(self, desired_motion_angle: Any) -> np.ndarray | float:
-        """Command angle (rad, in (−π, π]) for each desired motion angle.
-
-        Parameters
-        ----------
-        desired_motion_angle : float or array-like of shape (n,)
-            Desired motion directions (rad).
-
-        Returns
-        -------
-        float or numpy.ndarray
-            Command angles, same shape as the input.
-        """
-        scalar = np.ndim(desired_motion_angle) == 0
-        v = self.predict_vector(desired_motion_angle)
-        out = wrap_angle(np.arctan2(v[:, 1], v[:, 0]))
-        return float(out[0]) if scalar else out
-
-
-# ---------------------------------------------------------------------------------------------
-# transfer weights
-# ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class TransferSet:
-    """A weighted old+new data set for adaptive transfer (eqs. 26-27, Fig. 6).
-
-    Unpacks as ``X, y, weights = transfer_weights(...)``.
-
-    Attributes
-    ----------
-    X : numpy.ndarray
-        Old samples (those kept) followed by all new samples.
-    y : numpy.ndarray or None
-        Targets in the same order (None if none were given).
-    weights : numpy.ndarray
-        α for new samples, 1 − α for old samples in a new sample's vicinity, and the
-        ``outside`` rule's weight for the other old samples.
-    is_new : numpy.ndarray of bool
-        True for the new-robot rows.
-    in_vicinity : numpy.ndarray of bool
-        True for old rows within ``radius`` of some new sample (False for new rows).
-    alpha : float
-        Weight of the new samples.
-    radius : float
-        Vicinity radius used (units of X; rad for ``metric="angle"``).
-    n_dropped : int
-        Old samples removed (``outside="drop"``).
-    """
-
-    X: np.ndarray
-    y: np.ndarray | None
-    weights: np.ndarray
-    is_new: np.ndarray
-    in_vicinity: np.ndarray
-    alpha: float
-    radius: float
-    n_dropped: int
-
-    def __iter__(self) -> Iterator[Any]:
-        return iter((self.X, self.y, self.weights))
-
-
-def transfer_alpha(ratio: tuple[float, float] | float) -> float:
-    """α of a TS:HS ratio: ``(old, new) -> new / (old + new)``; a float in (0, 1) is α itself."""
-    if isinstance(ratio, Real) and not isinstance(ratio, bool):
-        a = float(ratio)
-    else:
-        try:
-            old, new = (float(v) for v in ratio)  # type: ignore[union-attr]
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(
-                f"ratio must be (old, new) or alpha in (0, 1), got {ratio!r}"
-            ) from exc
-        if old < 0 or new <= 0 or not (np.isfinite(old) and np.isfinite(new)):
-            raise ConfigError(f"ratio (old, new) needs old >= 0 and new > 0, got {ratio!r}")
-        a = new / (old + new)
-    if not (0 < a <= 1):
-        raise ConfigError(f"alpha must be in (0, 1], got {a}")
-    return a
-
-
-def _as_points(X: Any, name: str, metric: str) -> np.ndarray:
-    X = np.asarray(X, dtype=float)
-    if metric == "angle":
-        if X.ndim == 2 and X.shape[1] == 1:
-            X = X[:, 0]
-        if X.ndim != 1:
-            raise ConfigError(f"{name} must be 1-D angles (rad) for metric='angle'")
-    else:
-        if X.ndim == 1:
-            X = X[:, None]
-        if X.ndim != 2:
-            raise ConfigError(f"{name} must be a 2-D array (n_samples, n_features)")
-    if X.shape[0] == 0:
-        raise ConfigError(f"{name} is empty")
-    if not np.all(np.isfinite(X)):
-        raise ConfigError(f"{name} contains NaN or inf")
-    return X
-
-
-def _distances(A: np.ndarray, B: np.ndarray, metric: str) -> np.ndarray:
-    if metric == "angle":
-        return np.abs(wrap_angle(A[:, None] - B[None, :]))
-    sq = (A**2).sum(1)[:, None] + (B**2).sum(1)[None, :] - 2 * A @ B.T
-    return np.sqrt(np.maximum(sq, 0.0))
-
-
-def transfer_weights(
-    old_X: Any,
-    new_X: Any,
-    ratio: tuple[float, float] | float = (4, 6),
-    radius: float | None = None,
-    *,
-    old_y: Any = None,
-    new_y: Any = None,
-    metric: str = "euclidean",
-    outside: str = "keep",
-) -> TransferSet:
-    """Weighted data set for transferring an inverse model from an old robot to a new one.
-
-    Implements the paper's rule (Section IV-D, eqs. 26-27, Fig. 6): a new sample weighs α, an
-    old sample in the vicinity of a new sample weighs 1 − α; ``C_i = α(i)·C0``. The ratio is
-    given as TS:HS = old:new, so (4, 6) → α = 0.6; the paper tries (1, 1), (4, 6), (3, 7),
-    (1, 9) and picks (4, 6).
-
-    Parameters
-    ----------
-    old_X : array-like of shape (n_old, d) or (n_old,)
-        Old-robot (TS) inputs.
-    new_X : array-like of shape (n_new, d) or (n_new,)
-        New-robot (HS) inputs.
-    ratio : (old, new) or float, default=(4, 6)
-        The TS:HS weight ratio, or α directly.
-    radius : float or None, default=None
-        Vicinity radius (units of X; rad for ``metric="angle"``). Default: the median
-        nearest-neighbour distance among the new samples (for evenly spaced new data, one
-        spacing, so the vicinity covers the range the new data spans without gaps); with a
-        single new sample, π/4 rad for angles or 1.0 otherwise.
-    old_y, new_y : array-like, optional
-        Targets, stacked in the same order.
-    metric : {"euclidean", "angle"}, default="euclidean"
-        ``"angle"`` treats 1-D inputs as angles and measures the wrapped difference.
-    outside : {"keep", "scale", "drop"}, default="keep"
-        What happens to old samples outside every new sample's vicinity. The paper only fixes
-        the weights near new data. Default ``"keep"``: they keep the weight 1 they had when the
-        old model was trained -- where the new robot has given no evidence, the old model's
-        knowledge is the best available, and down-weighting it there would only let the
-        regulariser flatten the map. ``"scale"``: weight 1 − α like the vicinity;
-        ``"drop"``: removed (counted in ``n_dropped``).
-
-    Returns
-    -------
-    TransferSet
-        ``X``, ``y``, ``weights`` (unpackable as a tuple) plus bookkeeping.
-
-    Raises
-    ------
-    ConfigError
-        Bad shapes, NaN, a bad ratio or radius, or an unknown ``outside``/``metric``.
-    """
-    if metric not in ("euclidean", "angle"):
-        raise ConfigError(f"metric must be 'euclidean' or 'angle', got {metric!r}")
-    if outside not in ("keep", "scale", "drop"):
-        raise ConfigError(f"outside must be 'keep', 'scale' or 'drop', got {outside!r}")
-    Xo = _as_points(old_X, "old_X", metric)
-    Xn = _as_points(new_X, "new_X", metric)
-    if metric == "euclidean" and Xo.shape[1] != Xn.shape[1]:
-        raise ConfigError(f"old_X has {Xo.shape[1]} features but new_X has {Xn.shape[1]}")
-    alpha = transfer_alpha(ratio)
-    if radius is None:
-        if len(Xn) > 1:
-            D = _distances(Xn, Xn, metric)
-            np.fill_diagonal(D, np.inf)
-            radius = float(np.median(D.min(axis=1)))
-        else:
-            radius = math.pi / 4 if metric == "angle" else 1.0
-    radius = float(radius)
-    if not (np.isfinite(radius) and radius >= 0):
-        raise ConfigError(f"radius must be a finite number >= 0, got {radius!r}")
-    near = (_distances(Xo, Xn, metric) <= radius).any(axis=1)
-    w_old = np.where(near, 1.0 - alpha, 1.0 if outside == "keep" else 1.0 - alpha)
-    keep_old = near | (outside != "drop")
-    yo = yn = None
-    if (old_y is None) != (new_y is None):
-        raise ConfigError("give both old_y and new_y, or neither")
-    if old_y is not None:
-        yo = np.asarray(old_y, dtype=float)
-        yn = np.asarray(new_y, dtype=float)
-        if yo.shape[0] != len(Xo) or yn.shape[0] != len(Xn):
-            raise ConfigError(
-                f"old_y has {yo.shape[0]} rows for {len(Xo)} old samples and new_y has "
-                f"{yn.shape[0]} rows for {len(Xn)} new samples"
-            )
-        if not (np.all(np.isfinite(yo)) and np.all(np.isfinite(yn))):
-            raise ConfigError("old_y or new_y contains NaN or inf")
-    X = np.concatenate([Xo[keep_old], Xn], axis=0)
-    y = None if yo is None else np.concatenate([yo[keep_old], yn], axis=0)
-    weights = np.concatenate([w_old[keep_old], np.full(len(Xn), alpha)])
-    is_new = np.concatenate([np.zeros(int(keep_old.sum()), bool), np.ones(len(Xn), bool)])
-    in_vic = np.concatenate([near[keep_old], np.zeros(len(Xn), bool)])
-    return TransferSet(
-        X=X,
-        y=y,
-        weights=weights,
-        is_new=is_new,
-        in_vicinity=in_vic,
-        alpha=alpha,
-        radius=radius,
-        n_dropped=int((~keep_old).sum()),
-    )

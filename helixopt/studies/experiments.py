@@ -420,7 +420,7 @@ def fit_inverse_map(
     """
     from sklearn.model_selection import KFold
 
-    from helixopt.datadriven.svr import DirectionInverseMap
+    from helixopt.datadriven.inverse_model import DirectionInverseMap
 
     motion = np.asarray(motion, dtype=float)
     command = np.asarray(command, dtype=float)
@@ -851,7 +851,8 @@ def run_transfer(dsg: Design, *, progress: Callable[[str], None] | None = None) 
         ``ratios`` (test RMSE and step metrics per ratio), ``baselines`` (open loop, the old
         robot's map, the new robot's own map), ``tracking`` (line/curve metrics), ``records``.
     """
-    from helixopt.datadriven.svr import DirectionInverseMap, transfer_weights
+    from helixopt.datadriven.inverse_model import DirectionInverseMap
+    from helixopt.datadriven.transfer import transfer_weights
 
     cfg = dsg.config
     say = progress or (lambda _m: None)

@@ -21,7 +21,7 @@ def _bias(a):
 
 
 class InverseMapStandIn:
-    """Duck-typed stand-in for helixopt.datadriven.svr.DirectionInverseMap: exact inverse of _bias.
+    """Stand-in for datadriven.inverse_model.DirectionInverseMap: exact inverse of _bias.
 
     The plant maps a command u to a heading u + _bias(u); the inverse is found by fixed-point
     iteration (a contraction because |_bias'| < 1).

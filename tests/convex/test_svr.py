@@ -8,18 +8,14 @@ from sklearn.svm import SVR
 
 from helixopt.convex.base import COMPARISON_TOL
 from helixopt.convex.svr import (
-    LOWRANK_IPM,
-    Kernel,
     WeightedSVRDual,
     WeightedSVRPrimal,
-    feature_map,
-    kernel_factor,
-    lowrank_ipm,
-    resolve_gamma,
     svr_bias,
     weight_error_bound,
 )
 from helixopt.core.exceptions import ConfigError
+from helixopt.solvers.kernels import Kernel, feature_map, kernel_factor, resolve_gamma
+from helixopt.solvers.lowrank_ipm import LOWRANK_IPM, lowrank_ipm
 
 C0, EPS = 2.0, 0.1
 

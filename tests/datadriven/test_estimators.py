@@ -1,4 +1,4 @@
-"""Tests of datadriven.svr: WeightedSVR vs sklearn.svm.SVR, inverse map, transfer weights."""
+"""Tests of datadriven.svr, .inverse_model and .transfer: WeightedSVR vs sklearn.svm.SVR."""
 
 from __future__ import annotations
 
@@ -10,15 +10,11 @@ from sklearn.model_selection import GridSearchCV, KFold
 from sklearn.svm import SVR
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
+from helixopt.core.checks import wrap_angle
 from helixopt.core.exceptions import ConfigError
-from helixopt.datadriven.svr import (
-    TRANSFER_RATIOS,
-    DirectionInverseMap,
-    WeightedSVR,
-    transfer_alpha,
-    transfer_weights,
-    wrap_angle,
-)
+from helixopt.datadriven.inverse_model import DirectionInverseMap
+from helixopt.datadriven.svr import WeightedSVR
+from helixopt.datadriven.transfer import TRANSFER_RATIOS, transfer_alpha, transfer_weights
 
 # scikit-learn marks exactly this check as an expected failure for its own SVR
 # (sklearn/utils/_test_common/instance_generator.py, PER_ESTIMATOR_XFAIL_CHECKS[SVR]); the

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import control as ct
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from helixopt.core.exceptions import ConfigError, InfeasibleError, TimebaseError
 from helixopt.datadriven.vrft import (
     DEFAULTS,
     ARXInstrument,
+    AutoPrefilter,
     ExtendedPID,
     LinearBasis,
     Stability,
@@ -20,6 +23,7 @@ from helixopt.datadriven.vrft import (
     virtual_reference,
     vrft,
 )
+from helixopt.datadriven.vrft_signals import ar_inverse_spectral_factor
 
 # The published PythonVRFT / pyvrft example: P = 0.5/(z - 0.9), M = 0.6/(z - 0.4); the ideal
 # controller C* = M / ((1 - M) P) = 1.2 (z - 0.9)/(z - 1) is a PI: chi = (1.2, -1.08).
@@ -111,9 +115,7 @@ def test_auto_prefilter_ar_model_and_exact_recovery(rng: np.random.Generator) ->
     res = vrft(u, simulate(P, u), M, ExtendedPID(1), prefilter="auto")
     np.testing.assert_allclose(res.theta, THETA_STAR, atol=1e-8)
     assert "auto" in res.certificate.prefilter
-    from helixopt.datadriven.vrft import _ar_inverse_spectral_factor
-
-    a, sigma = _ar_inverse_spectral_factor(u, 8)
+    a, sigma = ar_inverse_spectral_factor(u, 8)
     # Yule-Walker coefficients have standard errors ≈ 1/sqrt(N) ≈ 0.016: allow 5 of them
     np.testing.assert_allclose(a[:2], [1.0, -0.8], atol=0.08)
     np.testing.assert_allclose(a[2:], 0.0, atol=0.08)
@@ -377,5 +379,11 @@ def test_more_typed_errors_and_options(rng: np.random.Generator) -> None:
     assert not res.certificate.grid.flags.writeable
 
 
-def test_defaults_are_documented() -> None:
-    assert DEFAULTS["fir_length"] == 100 and DEFAULTS["n_freq"] == 200
+def test_defaults_are_one_immutable_source() -> None:
+    assert DEFAULTS.fir_length == 100 and DEFAULTS.n_freq == 200
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        DEFAULTS.n_freq = 10  # type: ignore[misc]
+    # the options take their defaults from it
+    assert Stability(0.5).n_freq == DEFAULTS.n_freq
+    assert AutoPrefilter().ar_order == DEFAULTS.ar_order
+    assert (ARXInstrument().na, ARXInstrument().nb, ARXInstrument().nk) == DEFAULTS.arx_order

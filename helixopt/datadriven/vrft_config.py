@@ -1,0 +1,227 @@
+"""The options of the VRFT front end: defaults, stability constraint, bounds, prefilter, IV.
+
+:data:`DEFAULTS` is the one source of the front end's default numbers. It is a frozen
+dataclass instance: every option below takes its default from it when the class is defined, and
+:func:`helixopt.datadriven.vrft.vrft` reads it only through these options, so the defaults cannot
+drift apart. Each option checks its own arguments in ``__post_init__`` (a
+:class:`~helixopt.core.exceptions.ConfigError` naming the argument); the checks that need the
+data (the number of parameters, the sampling time) are made when ``vrft`` runs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from helixopt.core.checks import finite, positive_int
+from helixopt.core.exceptions import ConfigError
+
+__all__ = ["DEFAULTS", "VRFTDefaults", "ARXInstrument", "AutoPrefilter", "Stability", "VRFTBounds"]
+
+
+@dataclass(frozen=True)
+class VRFTDefaults:
+    """The documented defaults of the VRFT front end (immutable).
+
+    Attributes
+    ----------
+    fir_length : int
+        Samples of the FIR estimate δ̂ when none is given (capped at N // 10).
+    n_freq : int
+        Frequencies of the stability grid, linear in [0, π] rad/sample.
+    dense_grid : int
+        FFT points used to report ‖δ̂‖∞ in the certificate.
+    ar_order : int
+        AR order of the input-spectrum model for ``prefilter="auto"``.
+    arx_order : tuple of int
+        (na, nb, nk) of the ARX model for ``iv="arx"``.
+    rank_tol : float
+        Relative singular-value threshold for rank-deficient regressors.
+    binding_tol : float
+        Relative slack below which a constraint counts as binding.
+    """
+
+    fir_length: int = 100
+    n_freq: int = 200
+    dense_grid: int = 8192
+    ar_order: int = 8
+    arx_order: tuple[int, int, int] = (2, 2, 1)
+    rank_tol: float = 1e-10
+    binding_tol: float = 1e-6
+
+
+#: The one source of the front end's defaults.
+DEFAULTS = VRFTDefaults()
+
+
+def default_fir_length(n_samples: int) -> int:
+    """The FIR length ℓ used when none is given: ``min(DEFAULTS.fir_length, N // 10)``."""
+    return min(DEFAULTS.fir_length, n_samples // 10)
+
+
+@dataclass(frozen=True)
+class Stability:
+    """The data-driven small-gain stability constraint.
+
+    Parameters
+    ----------
+    delta_n : float
+        Bound δ_N ∈ (0, 1) on |δ̂(e^{jω}, θ)| over the grid; 1 − δ_N is the robustness margin
+        left for the FIR estimation error.
+    fir_length : int, optional
+        Length ℓ (samples) of the FIR estimate δ̂; default ``min(100, N // 10)``. It must cover
+        the settling of δ(θ) = M − C(θ)(1 − M) G, i.e. of the plant and the reference model.
+    n_freq : int, optional
+        Number K of grid frequencies, linearly spaced over [0, π/dt] rad/s (default 200).
+        K ≥ 2ℓ resolves the FIR's frequency response well.
+    freqs : array_like, optional
+        Explicit grid in rad/s (in [0, π/dt]); overrides ``n_freq``.
+
+    Raises
+    ------
+    ConfigError
+        δ_N outside (0, 1), ℓ < 2, K < 1, or a grid with negative or non-finite entries.
+    """
+
+    delta_n: float
+    fir_length: int | None = None
+    n_freq: int = DEFAULTS.n_freq
+    freqs: ArrayLike | None = None
+
+    def __post_init__(self) -> None:
+        d = finite(self.delta_n, "stability delta_n")
+        if not 0.0 < d < 1.0:
+            raise ConfigError(
+                f"stability delta_n must be a number in (0, 1) (the small-gain bound "
+                f"‖δ‖∞ ≤ δ_N < 1), got {self.delta_n!r}"
+            )
+        if self.fir_length is not None:
+            positive_int(self.fir_length, "fir_length", minimum=2)
+        if self.freqs is None:
+            positive_int(self.n_freq, "n_freq")
+        else:
+            grid = np.asarray(self.freqs, dtype=float).reshape(-1)
+            if grid.size == 0 or np.any(~np.isfinite(grid)) or grid.min() < 0:
+                raise ConfigError(
+                    "Stability freqs must be a non-empty array of finite frequencies >= 0 rad/s"
+                )
+
+    def grid(self, dt: float) -> np.ndarray:
+        """The constraint grid in rad/sample, in [0, π].
+
+        Parameters
+        ----------
+        dt : float
+            Sampling time in s.
+
+        Returns
+        -------
+        numpy.ndarray
+            Normalised frequencies ω·dt.
+
+        Raises
+        ------
+        ConfigError
+            If an explicit frequency exceeds the Nyquist frequency π/dt.
+        """
+        if self.freqs is None:
+            return np.linspace(0.0, np.pi, int(self.n_freq))
+        grid = np.asarray(self.freqs, dtype=float).reshape(-1) * dt
+        if grid.max() > np.pi * (1 + 1e-12):
+            raise ConfigError(
+                f"Stability freqs must be finite and in [0, π/dt] = [0, {np.pi / dt:.6g}] rad/s"
+            )
+        return grid
+
+
+@dataclass(frozen=True)
+class VRFTBounds:
+    """Gain boxes, controller-zero location and controller-magnitude limits.
+
+    Parameters
+    ----------
+    lower, upper : float or array_like, optional
+        Bounds on θ (scalar → all parameters); ±inf entries mean no bound. Units: those of
+        the controller gains (input units per output unit).
+    zero_radius : float, optional
+        Extended PID class only: all controller zeros in |z| ≤ ``zero_radius`` (≤ 1). Exact
+        for order 1 and 2 (the stability triangle), a sufficient (Rouché) condition for
+        order ≥ 3.
+    gain_sign : {1, -1}, optional
+        Sign of the leading gain χ₀ assumed by ``zero_radius`` (default +1).
+    magnitude : sequence of (float, float), optional
+        Pairs (ω in rad/s, c): |C(e^{jω dt})| ≤ c. ω must lie in (0, π/dt] when the class
+        contains an integrator.
+
+    Raises
+    ------
+    ConfigError
+        NaN bounds, lower above upper, a radius outside (0, 1], a sign other than ±1, or
+        magnitude limits that are not (ω ≥ 0, c > 0) pairs of finite numbers.
+    """
+
+    lower: float | ArrayLike | None = None
+    upper: float | ArrayLike | None = None
+    zero_radius: float | None = None
+    gain_sign: int = 1
+    magnitude: Sequence[tuple[float, float]] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("lower", "upper"):
+            v = getattr(self, name)
+            if v is not None and np.any(np.isnan(np.asarray(v, dtype=float))):
+                raise ConfigError(f"bounds.{name} contains NaN; use ±inf for 'no bound'")
+        if self.lower is not None and self.upper is not None:
+            lo, hi = np.asarray(self.lower, dtype=float), np.asarray(self.upper, dtype=float)
+            if lo.ndim == 0 or hi.ndim == 0 or lo.shape == hi.shape:
+                if np.any(lo > hi):
+                    raise ConfigError(f"bounds: lower {lo} exceeds upper {hi}")
+        if self.zero_radius is not None:
+            rho = finite(self.zero_radius, "bounds.zero_radius")
+            if not 0.0 < rho <= 1.0:
+                raise ConfigError(f"zero_radius must lie in (0, 1], got {self.zero_radius!r}")
+        if self.gain_sign not in (1, -1) or isinstance(self.gain_sign, bool):
+            raise ConfigError(f"gain_sign must be 1 or -1, got {self.gain_sign!r}")
+        for pair in self.magnitude:
+            try:
+                w, c = (float(v) for v in pair)
+            except (TypeError, ValueError):
+                raise ConfigError(
+                    f"bounds.magnitude needs (ω in rad/s, limit) pairs, got {pair!r}"
+                ) from None
+            if not (math.isfinite(w) and w >= 0):
+                raise ConfigError("bounds.magnitude frequencies must be finite and >= 0 rad/s")
+            if not (math.isfinite(c) and c > 0):
+                raise ConfigError("bounds.magnitude limits must be positive and finite")
+
+
+@dataclass(frozen=True)
+class AutoPrefilter:
+    """The prefilter L = (1 − M) M / S, S the spectral factor of an AR model of the input.
+
+    Parameters
+    ----------
+    ar_order : int, optional
+        Order of the Yule–Walker AR model of u (default 8). 1/S = A(q⁻¹)/σ is then an FIR.
+    """
+
+    ar_order: int = DEFAULTS.ar_order
+
+
+@dataclass(frozen=True)
+class ARXInstrument:
+    """Instrumental variables from an identified ARX model simulated on the input.
+
+    Parameters
+    ----------
+    na, nb, nk : int, optional
+        Orders of A(q⁻¹) y = B(q⁻¹) q^{-nk} u + e (default 2, 2, 1).
+    """
+
+    na: int = DEFAULTS.arx_order[0]
+    nb: int = DEFAULTS.arx_order[1]
+    nk: int = DEFAULTS.arx_order[2]
