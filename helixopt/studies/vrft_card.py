@@ -286,7 +286,7 @@ def _read_constraints(
     stab = None
     if "delta_n" in r:
         fir = r.integer("fir_length", None, low=2)
-        n_freq = r.integer("n_freq", DEFAULTS["n_freq"], low=1)
+        n_freq = r.integer("n_freq", DEFAULTS.n_freq, low=1)
         try:
             stab = Stability(r.number("delta_n"), fir_length=fir, n_freq=n_freq)
         except ConfigError as exc:
@@ -516,7 +516,7 @@ class VRFTCard:
         st, b = s.stability, s.bounds
         for label in prob.constraints:
             if label == "stability" and st is not None:
-                fir = st.fir_length or f"min({DEFAULTS['fir_length']}, N // 10)"
+                fir = st.fir_length or f"min({DEFAULTS.fir_length}, N // 10)"
                 out.append(
                     f"  stability: |δ̂(e^{{jω}}, θ)| <= δ_N = {st.delta_n:g} on "
                     f"{_grid_size(st)} frequencies in [0, {math.pi / s.data.dt:.4g} rad/s], "
