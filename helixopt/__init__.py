@@ -37,6 +37,9 @@ _EXPORTS: dict[str, str] = {
     "load_vrft_controller": "helixopt.studies.vrft_output",
     # coils and allocation
     "EightCoilSystem": "helixopt.hardware.coils",
+    "CoilSystem": "helixopt.hardware.system",
+    "MPEMSystem": "helixopt.hardware.mpem",
+    "MeasuredMatrixSystem": "helixopt.hardware.matrix",
     "rotating_field": "helixopt.hardware.coils",
     "rodrigues": "helixopt.hardware.coils",
     "in_plane_axis": "helixopt.hardware.coils",

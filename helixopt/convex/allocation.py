@@ -58,7 +58,7 @@ from helixopt.convex.limits import (
 )
 from helixopt.convex.reach import FieldReach
 from helixopt.core.exceptions import ConfigError, OutOfReachError
-from helixopt.hardware.coils import EightCoilSystem
+from helixopt.hardware.system import CoilSystem
 from helixopt.solvers.allocator import SCALE_BACKOFF
 
 __all__ = ["CoilAllocation", "GRADIENT_MODES"]
@@ -69,7 +69,7 @@ class CoilAllocation(ConvexProblem):
 
     Parameters
     ----------
-    system : EightCoilSystem
+    system : CoilSystem
         Coils, limits (``max_current``, ``max_field``, ``max_gradient``), resistances and failed
         coils.
     p : array_like (3,), optional
@@ -84,6 +84,7 @@ class CoilAllocation(ConvexProblem):
 
     Examples
     --------
+    >>> from helixopt.hardware.coils import EightCoilSystem
     >>> alloc = CoilAllocation(EightCoilSystem())
     >>> rep = alloc.allocate([0.0, 0.0, 20e-3])
     >>> rep.status, rep.primal["currents"].shape
@@ -94,7 +95,7 @@ class CoilAllocation(ConvexProblem):
 
     def __init__(
         self,
-        system: EightCoilSystem,
+        system: CoilSystem,
         *,
         p: ArrayLike | None = None,
         gradient: str | None = None,
@@ -323,7 +324,7 @@ class _LeastSquaresField(ConvexProblem):
 
     def __init__(
         self,
-        system: EightCoilSystem,
+        system: CoilSystem,
         *,
         p: np.ndarray | None,
         gradient: str | None,

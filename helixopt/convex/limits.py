@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.coils import EightCoilSystem
+from helixopt.hardware.system import CoilSystem
 from helixopt.solvers.allocator import POLICIES
 
 __all__ = ["GRADIENT_MODES", "ALLOCATION_SOLVER_OPTIONS", "LABEL_UNITS", "MT"]
@@ -66,14 +66,14 @@ def options(solver: str, kwargs: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def check_system(system: Any) -> EightCoilSystem:
+def check_system(system: Any) -> CoilSystem:
     """The coil system, or a ``ConfigError`` naming what was given."""
-    if not isinstance(system, EightCoilSystem):
-        raise ConfigError(f"system must be an EightCoilSystem, got {type(system).__name__}")
+    if not isinstance(system, CoilSystem):
+        raise ConfigError(f"system must be a CoilSystem, got {type(system).__name__}")
     return system
 
 
-def check_point(system: EightCoilSystem, p: ArrayLike | None) -> np.ndarray | None:
+def check_point(system: CoilSystem, p: ArrayLike | None) -> np.ndarray | None:
     """A single point (3,) in m inside the system's workspace, or ``None`` (the centre)."""
     if p is None:
         return None
@@ -143,7 +143,7 @@ def check_previous(previous: Any, slew: np.ndarray | None, n_coils: int) -> dict
 
 
 def limit_constraints(
-    system: EightCoilSystem,
+    system: CoilSystem,
     p: np.ndarray | None,
     gradient: str | None,
     slew: np.ndarray | None,

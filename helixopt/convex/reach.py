@@ -30,7 +30,8 @@ from helixopt.convex.limits import (
     options,
 )
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.coils import EightCoilSystem, rotating_field
+from helixopt.hardware.coils import rotating_field
+from helixopt.hardware.system import CoilSystem
 
 __all__ = ["FieldReach", "max_field_along", "isotropic_reach", "rotating_reach", "reach_table"]
 
@@ -40,7 +41,7 @@ class FieldReach(ConvexProblem):
 
     Parameters
     ----------
-    system : EightCoilSystem
+    system : CoilSystem
         Coils and limits.
     p : array_like (3,), optional
         Point in m (default the centre).
@@ -63,7 +64,7 @@ class FieldReach(ConvexProblem):
 
     def __init__(
         self,
-        system: EightCoilSystem,
+        system: CoilSystem,
         *,
         p: ArrayLike | None = None,
         gradient: str | None = None,
@@ -128,7 +129,7 @@ class FieldReach(ConvexProblem):
 
 
 def max_field_along(
-    system: EightCoilSystem,
+    system: CoilSystem,
     direction: ArrayLike,
     *,
     p: ArrayLike | None = None,
@@ -142,7 +143,7 @@ def max_field_along(
 
     Parameters
     ----------
-    system : EightCoilSystem
+    system : CoilSystem
         Coils and limits (failed coils included).
     direction : array_like (3,)
         Direction (any non-zero vector).
@@ -166,7 +167,7 @@ def max_field_along(
     return float(rep.info["reach"])
 
 
-def _facets(system: EightCoilSystem, p: ArrayLike | None) -> tuple[np.ndarray, np.ndarray] | None:
+def _facets(system: CoilSystem, p: ArrayLike | None) -> tuple[np.ndarray, np.ndarray] | None:
     try:
         return system.reach_facets(p)
     except ConfigError:
@@ -174,12 +175,12 @@ def _facets(system: EightCoilSystem, p: ArrayLike | None) -> tuple[np.ndarray, n
 
 
 def isotropic_reach(
-    system: EightCoilSystem, p: ArrayLike | None = None, *, field_limit: bool = True
+    system: CoilSystem, p: ArrayLike | None = None, *, field_limit: bool = True
 ) -> float:
     """The isotropic reach: the largest magnitude reachable in every direction (T).
 
     Exact: the in-radius of the reachable zonotope, ``min_f h_f`` over its facets (see
-    :meth:`EightCoilSystem.reach_facets`), capped at ``max_field`` if ``field_limit``.
+    :meth:`CoilSystem.reach_facets`), capped at ``max_field`` if ``field_limit``.
 
     Returns
     -------
@@ -195,7 +196,7 @@ def isotropic_reach(
 
 
 def rotating_reach(
-    system: EightCoilSystem,
+    system: CoilSystem,
     axis: ArrayLike,
     p: ArrayLike | None = None,
     *,
@@ -208,7 +209,7 @@ def rotating_reach(
 
     Parameters
     ----------
-    system : EightCoilSystem
+    system : CoilSystem
     axis : array_like (3,)
         Rotation axis (normalised internally).
     p : array_like (3,), optional
@@ -242,7 +243,7 @@ def rotating_reach(
 
 
 def reach_table(
-    system: EightCoilSystem,
+    system: CoilSystem,
     directions: ArrayLike,
     p: ArrayLike | None = None,
     *,

@@ -38,6 +38,7 @@ UNITS: dict[str, dict[str, float]] = {
     "frequency": {"Hz": 1.0, "kHz": 1e3, "rad/s": 1.0 / (2.0 * math.pi)},
     "angle": {"rad": 1.0, "deg": math.pi / 180.0, "°": math.pi / 180.0},
     "voltage": {"V": 1.0, "mV": 1e-3},
+    "power": {"W": 1.0, "kW": 1e3, "mW": 1e-3},
     "viscosity": {"Pa s": 1.0, "Pa*s": 1.0, "Pa·s": 1.0, "mPa s": 1e-3, "cP": 1e-3},
     "dimensionless": {"": 1.0, "1": 1.0, "%": 1e-2},
 }

@@ -17,8 +17,8 @@ at a *focus* that lies ``focus_depth`` below the dish plane ``z = 0``; the tips 
 field of coil ``k`` at the centre points from the coil towards the workspace.
 
 Four constants of the model were fitted once (by non-linear least squares, see
-``tests/test_coils.py::test_default_constants_are_the_fit``) to the reference design of
-``DESIGN.md``: the centre matrix (in mT/A) and the peak gradient ``max ∂xBx = 1.6 T/m`` at 8 A.
+``tests/hardware/test_coils.py::test_default_constants_are_the_fit``) to the reference design:
+the centre matrix (in mT/A) and the peak gradient ``max ∂xBx = 1.6 T/m`` at 8 A.
 The core length is fixed at 100 mm. The fit gives charges ``q_ring = 4.654e-6`` and
 ``q_upper = 3.740e-6`` T·m²/A, a focus 4.72 mm below the dish, an effective pole plane 7.98 mm
 behind the tip face (a finite pole face acts like a charge set back from it), and an upper-ring
@@ -46,14 +46,16 @@ Examples
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from helixopt.core.checks import finite, positive
 from helixopt.core.exceptions import ConfigError
+from helixopt.hardware.system import GRADIENT_ENTRIES, CoilSystem, per_coil
 
 __all__ = [
     "EightCoilSystem",
@@ -67,10 +69,8 @@ __all__ = [
 
 N_COILS = 8
 
-#: Order of the five independent gradient entries returned by ``gradient_matrix``.
-GRADIENT_ENTRIES = ("dBx/dx", "dBx/dy", "dBx/dz", "dBy/dy", "dBy/dz")
 
-#: The reference centre matrix of DESIGN.md, in T/A (rows x, y, z; coils 1..8).
+#: The reference centre matrix of the design note, in T/A (rows x, y, z; coils 1..8).
 REFERENCE_FIELD_MATRIX = 1e-3 * np.array(
     [
         [-1.44, 0.0, 1.44, 0.0, -0.70, 0.70, 0.70, -0.70],
@@ -90,39 +90,6 @@ _UPPER_ELEVATION = 0.8192142
 _POLE_RECESS = 7.977232e-03
 _CORE_LENGTH = 0.1
 _TIP_DISTANCE = 45e-3
-
-
-def _per_coil(
-    value: Any, name: str, *, positive: bool = True, allow_zero: bool = False
-) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(N_COILS, float(arr))
-    if arr.shape != (N_COILS,):
-        raise ConfigError(
-            f"{name} must be a scalar or a sequence of {N_COILS} values (one per coil), "
-            f"got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ConfigError(f"{name} contains NaN or Inf; give finite values in SI units")
-    if positive:
-        bad = arr < 0 if allow_zero else arr <= 0
-        if np.any(bad):
-            raise ConfigError(
-                f"{name} must be {'non-negative' if allow_zero else 'positive'}, got {arr.tolist()}"
-            )
-    arr = arr.copy()
-    arr.setflags(write=False)
-    return arr
-
-
-def _positive_scalar(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise ConfigError(f"{name} must be a number in SI units, got {value!r}")
-    value = float(value)
-    if not np.isfinite(value) or value <= 0:
-        raise ConfigError(f"{name} must be positive and finite, got {value}")
-    return value
 
 
 def _unit(v: ArrayLike, name: str) -> np.ndarray:
@@ -149,25 +116,16 @@ def _nominal_geometry(
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
-class EightCoilSystem:
+class EightCoilSystem(CoilSystem):
     """The paper's eight iron-core coils with their limits and a physical field model.
 
     Parameters
     ----------
-    max_current : float or array_like of 8, optional
-        Per-coil current limit ``I_max,k`` in A (default 8 A).
-    max_field : float, optional
-        Largest field magnitude the allocation may request, in T (default 30 mT).
-    max_gradient : float, optional
-        Bound on each gradient entry when gradients are bounded, in T/m (default 1.6 T/m).
-    failed : sequence of int, optional
-        Indices (0..7) of open-circuit coils.
-    resistance : float or array_like of 8, optional
-        Coil resistance in Ω; the allocation minimises the power ``Σ R_k I_k²``.
-    inductance : float or array_like of 8, optional
-        Coil inductance in H (default 10 mH); with ``supply_voltage`` it sets the slew rate.
-    supply_voltage : float, optional
-        Driver voltage head-room in V (default 24 V): ``max dI/dt = V / L``.
+    max_current, max_field, max_gradient, failed, resistance, inductance, supply_voltage
+        The limits, as in :class:`~helixopt.hardware.system.CoilSystem` (defaults 8 A per coil,
+        30 mT, 1.6 T/m, no failed coil, 1 Ω, 10 mH, 24 V).
+    max_power : float, optional
+        Total power cap in W (default none).
     workspace_radius : float, optional
         Radius of the spherical workspace around the dish centre, in m (default 15 mm).
     tip_distance, focus_depth, upper_elevation, pole_recess, core_length : float, optional
@@ -184,14 +142,7 @@ class EightCoilSystem:
         Always 8.
     """
 
-    max_current: Any = 8.0
-    max_field: float = 30e-3
-    max_gradient: float = 1.6
-    failed: Sequence[int] = ()
-    resistance: Any = 1.0
-    inductance: Any = 10e-3
-    supply_voltage: float = 24.0
-    workspace_radius: float = 15e-3
+    kind: ClassVar[str] = "eight_coil"
     tip_distance: float = _TIP_DISTANCE
     focus_depth: float = _FOCUS_DEPTH
     upper_elevation: float = _UPPER_ELEVATION
@@ -204,35 +155,16 @@ class EightCoilSystem:
 
     def __post_init__(self) -> None:
         s = object.__setattr__
-        s(self, "max_current", _per_coil(self.max_current, "max_current"))
-        s(self, "resistance", _per_coil(self.resistance, "resistance"))
-        s(self, "inductance", _per_coil(self.inductance, "inductance"))
-        for name in ("max_field", "max_gradient", "supply_voltage", "workspace_radius"):
-            s(self, name, _positive_scalar(getattr(self, name), name))
+        self._init_limits()
         for name in ("tip_distance", "core_length"):
-            s(self, name, _positive_scalar(getattr(self, name), name))
+            s(self, name, positive(getattr(self, name), name))
         for name in ("focus_depth", "upper_elevation", "pole_recess"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not np.isfinite(float(v)):
-                raise ConfigError(f"{name} must be a finite number, got {v!r}")
-            s(self, name, float(v))
-        failed = self.failed
-        if isinstance(failed, int | np.integer):
-            failed = (int(failed),)
-        try:
-            failed_t = tuple(sorted({int(k) for k in failed}))
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(
-                f"failed must be a sequence of coil indices 0..7, got {failed!r}"
-            ) from exc
-        if any(not 0 <= k < N_COILS for k in failed_t):
-            raise ConfigError(f"failed coil indices must be in 0..7, got {list(failed_t)}")
-        s(self, "failed", failed_t)
+            s(self, name, finite(getattr(self, name), name))
         if self.charges is None:
             charges = np.array([_Q_RING] * 4 + [_Q_UPPER] * 4)
         else:
             charges = self.charges
-        s(self, "charges", _per_coil(charges, "charges"))
+        s(self, "charges", per_coil(charges, "charges", N_COILS))
         tips0, axes0 = _nominal_geometry(self.tip_distance, self.focus_depth, self.upper_elevation)
         tips = tips0 if self.tips is None else np.asarray(self.tips, dtype=float)
         axes = axes0 if self.axes is None else np.asarray(self.axes, dtype=float)
@@ -259,48 +191,32 @@ class EightCoilSystem:
         return N_COILS
 
     @property
-    def healthy(self) -> np.ndarray:
-        """numpy.ndarray of bool (8,): True for coils that can carry current."""
-        mask = np.ones(N_COILS, dtype=bool)
-        mask[list(self.failed)] = False
-        return mask
+    def label(self) -> str:
+        """str: a one-line name of the system and its model."""
+        return "EightCoilSystem (magnetic-charge model of 8 iron-core coils)"
 
-    @property
-    def max_slew_rate(self) -> np.ndarray:
-        """numpy.ndarray (8,): largest current rate ``V / L`` per coil, in A/s."""
-        return self.supply_voltage / self.inductance
+    def _model_dict(self) -> dict[str, Any]:
+        return {
+            "charges_T_m2_per_A": self.charges.tolist(),
+            "tips_m": self.tips.tolist(),
+            "axes": self.axes.tolist(),
+            "pole_recess_m": self.pole_recess,
+            "core_length_m": self.core_length,
+        }
 
-    def max_current_step(self, dt: float) -> np.ndarray:
-        """Largest current change per sample of length ``dt`` (s), in A (8,)."""
-        dt = _positive_scalar(dt, "dt")
-        return self.max_slew_rate * dt
-
-    def with_failed(self, coils: Sequence[int] | int) -> EightCoilSystem:
-        """Return a copy with ``coils`` (indices 0..7) marked failed, in addition to current ones.
-
-        Parameters
-        ----------
-        coils : int or sequence of int
-            Coils to mark as open-circuit.
-
-        Returns
-        -------
-        EightCoilSystem
-        """
-        if isinstance(coils, int | np.integer):
-            coils = (int(coils),)
-        return replace(self, failed=tuple(self.failed) + tuple(coils))
-
-    def replace(self, **changes: Any) -> EightCoilSystem:
-        """Return a copy with some parameters changed (unknown names raise ``ConfigError``)."""
-        known = {f for f in self.__dataclass_fields__ if not f.startswith("_")}
-        unknown = set(changes) - known
-        if unknown:
-            raise ConfigError(
-                f"EightCoilSystem has no parameter(s) {', '.join(sorted(unknown))}; "
-                f"known: {', '.join(sorted(known))}"
-            )
-        return replace(self, **changes)
+    @classmethod
+    def _from_model_dict(cls, model: Mapping[str, Any]) -> dict[str, Any]:
+        keys = {
+            "charges_T_m2_per_A": "charges",
+            "tips_m": "tips",
+            "axes": "axes",
+            "pole_recess_m": "pole_recess",
+            "core_length_m": "core_length",
+        }
+        missing = set(keys) - set(model)
+        if missing:
+            raise ConfigError(f"eight_coil model: missing key(s) {', '.join(sorted(missing))}")
+        return {keys[k]: model[k] for k in keys}
 
     def perturbed(
         self,
@@ -333,8 +249,7 @@ class EightCoilSystem:
             ("axis_sigma", axis_sigma),
             ("position_sigma", position_sigma),
         ):
-            if not np.isfinite(v) or v < 0:
-                raise ConfigError(f"{name} must be non-negative and finite, got {v}")
+            positive(v, name, allow_zero=True)
         rng = np.random.default_rng(seed)
         gains = self.charges * np.clip(1.0 + gain_sigma * rng.standard_normal(N_COILS), 0.2, None)
         tilt = rng.standard_normal((N_COILS, 3)) * axis_sigma
@@ -344,35 +259,13 @@ class EightCoilSystem:
         return replace(self, charges=gains, tips=tips, axes=axes)
 
     # -- field model ----------------------------------------------------------------------------
-    def _points(self, p: ArrayLike | None, name: str = "p") -> tuple[np.ndarray, bool]:
-        if p is None:
-            return np.zeros((1, 3)), True
-        arr = np.asarray(p, dtype=float)
-        single = arr.ndim == 1
-        if arr.ndim == 1:
-            arr = arr[None, :]
-        if arr.ndim != 2 or arr.shape[1] != 3:
-            raise ConfigError(f"{name} must have shape (3,) or (n, 3) in m, got {np.shape(p)}")
-        if not np.all(np.isfinite(arr)):
-            raise ConfigError(f"{name} contains NaN or Inf")
-        r = np.linalg.norm(arr, axis=1)
-        if np.any(r > self.workspace_radius * (1 + 1e-9)):
-            worst = float(np.max(r))
-            raise ConfigError(
-                f"{name} lies outside the workspace: |p| = {worst * 1e3:.3f} mm > "
-                f"workspace_radius = {self.workspace_radius * 1e3:.3f} mm (positions are in m)"
-            )
-        return arr, single
-
-    def _field_and_jacobian(
-        self, pts: np.ndarray, jac: bool
-    ) -> tuple[np.ndarray, np.ndarray | None]:
+    def _model(self, pts: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
         # r: (n, 2, 8, 3) from each pole to each point
         r = pts[:, None, None, :] - self._poles[None, :, :, :]
         d2 = np.sum(r * r, axis=-1)
         inv3 = d2**-1.5
         sign = np.array([1.0, -1.0])[None, :, None]
-        w = sign * self.charges[None, None, :] * (self.healthy[None, None, :])
+        w = sign * self.charges[None, None, :] * (self._healthy_mask[None, None, :])
         B = np.einsum("npk,npki->nik", w * inv3, r)
         if not jac:
             return B, None
@@ -383,120 +276,6 @@ class EightCoilSystem:
             "npk,npki,npkj->nijk", w * inv5, r, r
         )
         return B, J
-
-    def field_matrix(self, p: ArrayLike | None = None) -> np.ndarray:
-        """Field per ampere ``G(p)``: ``B(p) = G(p) I``.
-
-        Parameters
-        ----------
-        p : array_like (3,) or (n, 3), optional
-            Point(s) in m inside the workspace (default the dish centre).
-
-        Returns
-        -------
-        numpy.ndarray
-            (3, 8) in T/A, or (n, 3, 8) for n points. Columns of failed coils are zero.
-
-        Raises
-        ------
-        ConfigError
-            ``p`` has the wrong shape, is not finite or lies outside the workspace.
-        """
-        pts, single = self._points(p)
-        B, _ = self._field_and_jacobian(pts, jac=False)
-        return B[0] if single else B
-
-    def field_jacobian(self, p: ArrayLike | None = None) -> np.ndarray:
-        """Full gradient ``∂B_i/∂x_j`` per ampere: (3, 3, 8) or (n, 3, 3, 8), in T/m/A."""
-        pts, single = self._points(p)
-        _, J = self._field_and_jacobian(pts, jac=True)
-        return J[0] if single else J
-
-    def gradient_matrix(self, p: ArrayLike | None = None) -> np.ndarray:
-        """The five independent gradient entries per ampere.
-
-        Parameters
-        ----------
-        p : array_like (3,) or (n, 3), optional
-            Point(s) in m inside the workspace (default the dish centre).
-
-        Returns
-        -------
-        numpy.ndarray
-            (5, 8) in T/m/A (rows in :data:`GRADIENT_ENTRIES` order), or (n, 5, 8).
-        """
-        J = self.field_jacobian(p)
-        idx = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2))
-        out = np.stack([J[..., i, j, :] for i, j in idx], axis=-2)
-        return out
-
-    def field(self, currents: ArrayLike, p: ArrayLike | None = None) -> np.ndarray:
-        """Flux density produced by ``currents`` (A, (8,) or (m, 8)) at ``p``, in T."""
-        cur = np.asarray(currents, dtype=float)
-        if cur.shape[-1:] != (N_COILS,) or cur.ndim > 2:
-            raise ConfigError(f"currents must have shape (8,) or (m, 8), got {cur.shape}")
-        if not np.all(np.isfinite(cur)):
-            raise ConfigError("currents contain NaN or Inf")
-        G = self.field_matrix(p)
-        return np.einsum("...ik,...k->...i", G, cur) if G.ndim == 3 else cur @ G.T
-
-    def reach_facets(self, p: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Facets of the reachable-field zonotope ``{G(p) I : |I_k| <= I_max,k}``.
-
-        The set of fields reachable under the current box is the zonotope generated by the
-        columns ``g_k I_max,k`` of the healthy coils. In 3-D each facet is spanned by a pair of
-        generators, so its unit normal is ``n = g_i × g_j / |g_i × g_j|`` and its support value is
-        ``h = Σ_k I_max,k |n · g_k|``; the zonotope is ``{B : |n_f · B| <= h_f for all f}``.
-
-        Parameters
-        ----------
-        p : array_like (3,), optional
-            A point in m (default the centre).
-
-        Returns
-        -------
-        normals : numpy.ndarray (m, 3)
-            Unit facet normals (one per ± pair).
-        offsets : numpy.ndarray (m,)
-            Support values in T (the distance of each facet pair from the origin).
-
-        Raises
-        ------
-        ConfigError
-            The healthy coils span fewer than 3 field directions (no 3-D zonotope).
-        """
-        G = self.field_matrix(p)
-        if G.ndim != 2:
-            raise ConfigError("reach_facets takes a single point p of shape (3,)")
-        gens = (G * self.max_current)[:, self.healthy]
-        if np.linalg.matrix_rank(gens, tol=1e-12 * max(np.abs(gens).max(), 1e-30)) < 3:
-            raise ConfigError(
-                f"the healthy coils {np.flatnonzero(self.healthy).tolist()} span fewer than 3 "
-                "field directions; some directions are unreachable"
-            )
-        m = gens.shape[1]
-        ii, jj = np.triu_indices(m, 1)
-        n = np.cross(gens[:, ii].T, gens[:, jj].T)
-        norm = np.linalg.norm(n, axis=1)
-        keep = norm > 1e-9 * norm.max()
-        n = n[keep] / norm[keep, None]
-        h = np.sum(np.abs(n @ gens), axis=1)
-        return n, h
-
-    def describe(self) -> str:
-        """A short text summary of the system (limits in display units)."""
-        G = self.field_matrix()
-        lines = [
-            "EightCoilSystem (magnetic-charge model of 8 iron-core coils)",
-            f"  max current  {np.array2string(self.max_current, precision=3)} A",
-            f"  max field    {self.max_field * 1e3:g} mT,  max gradient {self.max_gradient:g} T/m",
-            f"  failed coils {list(self.failed) or 'none'}",
-            f"  workspace    radius {self.workspace_radius * 1e3:g} mm",
-            "  G(0) [mT/A]",
-        ]
-        for axis, row in zip("xyz", G * 1e3, strict=True):
-            lines.append(f"    {axis}: " + " ".join(f"{v:6.3f}" for v in row))
-        return "\n".join(lines)
 
 
 # -- rotating fields ---------------------------------------------------------------------------
@@ -580,11 +359,11 @@ def rotating_field(
             raise ConfigError(f"{name} must be a finite number, got {v!r}")
     if magnitude < 0:
         raise ConfigError(f"magnitude must be non-negative (in T), got {magnitude}")
-    rate = _positive_scalar(rate, "rate")
+    rate = positive(rate, "rate")
     if (duration is None) == (n is None):
         raise ConfigError("give exactly one of duration (s) or n (samples)")
     if n is None:
-        duration = _positive_scalar(duration, "duration")
+        duration = positive(duration, "duration")
         n = int(round(duration * rate))
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
         raise ConfigError(f"n must be a positive integer, got {n!r}")

@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from helixopt.core.exceptions import ConfigError, OutOfReachError, SolverError
-from helixopt.hardware.coils import EightCoilSystem
+from helixopt.hardware.system import CoilSystem
 
 __all__ = ["Allocator", "AllocationResult", "allocate", "POLICIES", "SCALE_BACKOFF"]
 
@@ -70,7 +70,7 @@ class AllocationResult:
 
     Attributes
     ----------
-    currents : numpy.ndarray (n, 8)
+    currents : numpy.ndarray (n, N)
         Coil currents in A.
     scale : numpy.ndarray (n,)
         Applied scale ``s`` (1 where the request was within reach).
@@ -91,7 +91,7 @@ class Allocator:
 
     Parameters
     ----------
-    system : EightCoilSystem
+    system : CoilSystem
         The coils and their limits.
     p : array_like (3,), optional
         The point in m where the field is requested (default the centre).
@@ -104,13 +104,13 @@ class Allocator:
 
     Notes
     -----
-    ``__call__`` takes ``B`` of shape (3,) or (n, 3) in T and returns currents of shape (8,) or
-    (n, 8) in A, equal (to ≤ 1e-6 A) to ``CoilAllocation(system, p=p).solve(B)``.
+    ``__call__`` takes ``B`` of shape (3,) or (n, 3) in T and returns currents of shape (N,) or
+    (n, N) in A, equal (to ≤ 1e-6 A) to ``CoilAllocation(system, p=p).solve(B)``.
     """
 
     def __init__(
         self,
-        system: EightCoilSystem,
+        system: CoilSystem,
         p: ArrayLike | None = None,
         *,
         policy: str = "raise",
@@ -119,8 +119,8 @@ class Allocator:
         if batch_method not in ("active_set", "daqp"):
             raise ConfigError(f"batch_method must be 'active_set' or 'daqp', got {batch_method!r}")
         self.batch_method = batch_method
-        if not isinstance(system, EightCoilSystem):
-            raise ConfigError(f"system must be an EightCoilSystem, got {type(system).__name__}")
+        if not isinstance(system, CoilSystem):
+            raise ConfigError(f"system must be a CoilSystem, got {type(system).__name__}")
         if policy not in POLICIES:
             raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
         self.system = system
@@ -145,7 +145,7 @@ class Allocator:
             )
         P = (Winv[:, None] * Gh.T) @ np.linalg.inv(M)
         self._P = P  # healthy least-norm map (m, 3)
-        full = np.zeros((8, 3))
+        full = np.zeros((system.n_coils, 3))
         full[h] = P
         self.pinv = full
         self._normals, self._offsets = system.reach_facets(self.p)
@@ -280,7 +280,7 @@ class Allocator:
         Returns
         -------
         AllocationResult
-            Always batch-shaped ((n, 8) currents).
+            Always batch-shaped ((n, N) currents).
 
         Raises
         ------
@@ -329,7 +329,7 @@ class Allocator:
                 idx = idx[~ok]
             for k in idx:
                 Ih[k] = self._qp(target[k])
-        currents = np.zeros((n, 8))
+        currents = np.zeros((n, self.system.n_coils))
         currents[:, self._healthy] = Ih
         if policy == "least_squares" and np.any(out_of_reach):
             for k in np.flatnonzero(out_of_reach):
@@ -339,7 +339,7 @@ class Allocator:
         return AllocationResult(currents=currents, scale=scale, saturated=sat, reach=reach)
 
     def __call__(self, B: ArrayLike) -> np.ndarray:
-        """Currents (A) for ``B`` (T): (3,) -> (8,), (n, 3) -> (n, 8)."""
+        """Currents (A) for ``B`` (T): (3,) -> (N,), (n, 3) -> (n, N)."""
         arr = np.asarray(B, dtype=float)
         if arr.shape == (3,):
             # fast single-sample path; NaN/Inf fail these comparisons and reach solve()'s checks
@@ -350,7 +350,7 @@ class Allocator:
             if nb2 <= self._bmax2 and np.isfinite(nb2):
                 # inside the reachable zonotope iff |n_f · B| <= h_f for every facet
                 if (np.abs(self._normals @ arr) <= self._offsets * (1.0 + _BOX_RTOL)).all():
-                    out = np.zeros(8)  # within reach, a limit binds: the dense QP
+                    out = np.zeros(self.system.n_coils)  # within reach, a limit binds: the dense QP
                     out[self._healthy] = self._qp(arr)
                     return out
             return self.solve(arr).currents[0]
@@ -471,19 +471,17 @@ def _check_fields(B: ArrayLike) -> np.ndarray:
     return arr
 
 
-_CACHE: weakref.WeakKeyDictionary[EightCoilSystem, dict[tuple, Allocator]] = (
-    weakref.WeakKeyDictionary()
-)
+_CACHE: weakref.WeakKeyDictionary[CoilSystem, dict[tuple, Allocator]] = weakref.WeakKeyDictionary()
 
 
 def allocate(
-    system: EightCoilSystem, B: ArrayLike, *, p: ArrayLike | None = None, policy: str = "raise"
+    system: CoilSystem, B: ArrayLike, *, p: ArrayLike | None = None, policy: str = "raise"
 ) -> np.ndarray:
     """Currents for requested fields, equal to the cvxpy allocation (≤ 1e-6 A).
 
     Parameters
     ----------
-    system : EightCoilSystem
+    system : CoilSystem
         The coils (model) and their limits.
     B : array_like (3,) or (n, 3)
         Requested fields in T.
@@ -495,7 +493,7 @@ def allocate(
     Returns
     -------
     numpy.ndarray
-        (8,) or (n, 8) currents in A.
+        (N,) or (n, N) currents in A.
 
     Raises
     ------
@@ -508,9 +506,7 @@ def allocate(
     try:
         per = _CACHE.setdefault(system, {})
     except TypeError as exc:  # not weak-referenceable
-        raise ConfigError(
-            f"system must be an EightCoilSystem, got {type(system).__name__}"
-        ) from exc
+        raise ConfigError(f"system must be a CoilSystem, got {type(system).__name__}") from exc
     alloc = per.get(key)
     if alloc is None:
         alloc = Allocator(system, p=p, policy=policy)
