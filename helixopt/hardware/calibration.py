@@ -38,10 +38,9 @@ import numpy as np
 from helixopt.core.datafiles import read_table
 from helixopt.core.exceptions import ConfigError
 from helixopt.core.units import parse_quantity
-from helixopt.hardware import system as _system
 from helixopt.hardware.matrix import MeasuredMatrixSystem
 from helixopt.hardware.mpem import OFFSET_COIL, MPEMSystem
-from helixopt.hardware.system import CoilSystem
+from helixopt.hardware.system import _HOOKS, CoilSystem
 
 __all__ = ["load_system", "read_mpem", "read_matrix_table", "read_limits", "BUNDLED", "DATA_DIR"]
 
@@ -334,4 +333,4 @@ def load_system(path: str | Path, *, limits: Any = None, **keywords: Any) -> Coi
         raise ConfigError(f"{path}: {exc}") from exc
 
 
-_system._HOOKS["from_file"] = load_system
+_HOOKS["from_file"] = load_system
