@@ -121,7 +121,8 @@ def main() -> None:
         c = B @ pinv_t
         bool(np.all(np.abs(c) <= 8.0))
     lsq_ms = (time.perf_counter() - t0) / reps * 100 * 1e3
-    from helixopt.vision.tracker import MicroscopeRenderer, RobotTracker
+    from helixopt.sim.microscope import MicroscopeRenderer
+    from helixopt.vision.tracker import RobotTracker
 
     vis = {}
     for w, h, s in ((640, 480, 0.5), (320, 240, 1.0)):

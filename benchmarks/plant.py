@@ -33,7 +33,7 @@ from scipy.integrate import solve_ivp
 from helixopt.datadriven.acquisition import drive
 from helixopt.hardware.coils import in_plane_axis, rotating_field
 from helixopt.hardware.robot import TS
-from helixopt.sim import plant as plant_mod
+from helixopt.sim import kernels as plant_mod
 from helixopt.sim.plant import Disturbances, Plant
 from helixopt.solvers.allocator import allocate
 

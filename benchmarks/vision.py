@@ -33,7 +33,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from helixopt.vision.tracker import MicroscopeRenderer, RobotTracker  # noqa: E402
+from helixopt.sim.microscope import MicroscopeRenderer  # noqa: E402
+from helixopt.vision.tracker import RobotTracker  # noqa: E402
 
 W, H, UM_PER_PX, FPS = 640, 480, 0.5, 30.0
 

@@ -34,8 +34,6 @@ MAX_FUNCTION_LINES = 120
 #: Modules and functions still waiting to be cut; this list only shrinks.
 NOT_YET_SPLIT: set[str] = {
     "control/guidance.py",
-    "sim/plant.py",
-    "vision/tracker.py",
     "studies/experiments.py",
 }
 

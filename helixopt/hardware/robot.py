@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from helixopt.core.checks import finite, positive
 from helixopt.core.exceptions import ConfigError
 
 __all__ = [
@@ -67,16 +68,6 @@ __all__ = [
 
 #: Boltzmann constant, J/K.
 BOLTZMANN = 1.380649e-23
-
-
-def _positive(name: str, value: Any) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a positive number, got {value!r}") from None
-    if not math.isfinite(x) or x <= 0.0:
-        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
-    return x
 
 
 def mean_rotation_rate(omega: ArrayLike, omega_so: ArrayLike) -> NDArray[np.float64]:
@@ -157,7 +148,7 @@ class Robot:
             "wall_drag_factor",
             "reference_field",
         ):
-            object.__setattr__(self, field, _positive(field, getattr(self, field)))
+            object.__setattr__(self, field, positive(getattr(self, field), field))
         if self.filament_radius >= self.radius:
             raise ConfigError(
                 f"filament_radius ({self.filament_radius:.3g} m) must be below the helix radius "
@@ -221,8 +212,8 @@ class Robot:
             If the geometry swims slower in bulk than measured (the floor factor would be < 1),
             or an argument is invalid.
         """
-        f_so = _positive("step_out_frequency", step_out_frequency)
-        v_max = _positive("max_speed", max_speed)
+        f_so = positive(step_out_frequency, "step_out_frequency")
+        v_max = positive(max_speed, "max_speed")
         for bad in ("magnetic_moment", "wall_drag_factor"):
             if bad in geometry:
                 raise ConfigError(f"{bad} is solved by Robot.calibrated; do not pass it")
@@ -369,9 +360,8 @@ class Robot:
         tilt : float, optional
             Tilt of the moment out of the plane perpendicular to the axis, rad.
         """
-        b_mag = self.reference_field if field is None else float(field)
-        if not math.isfinite(b_mag) or b_mag < 0:
-            raise ConfigError(f"field must be a finite magnitude ≥ 0 T, got {field!r}")
+        b_mag = self.reference_field if field is None else positive(field, "field", allow_zero=True)
+        tilt = finite(tilt, "tilt")
         return self.magnetic_moment * b_mag * math.cos(tilt) / self.effective_rotational_drag
 
     @property
@@ -427,11 +417,12 @@ class Robot:
         field : float, optional
             Field magnitude, T.
         """
-        b_mag = self.reference_field if field is None else float(field)
-        psi = abs(float(tilt))
+        b_mag = self.reference_field if field is None else positive(field, "field", allow_zero=True)
+        tilt = finite(tilt, "tilt")
+        psi = abs(tilt)
         if psi == 0.0 or b_mag == 0.0:
             return 0.0
-        omega = 2 * math.pi * float(frequency)
+        omega = 2 * math.pi * positive(frequency, "frequency", allow_zero=True)
         k = omega * (self.transverse_drag()[1] - self.effective_rotational_drag)
         mb = self.magnetic_moment * b_mag
 
@@ -445,7 +436,7 @@ class Robot:
                 lo = mid
             else:
                 hi = mid
-        return math.copysign(0.5 * (lo + hi), float(tilt))
+        return math.copysign(0.5 * (lo + hi), tilt)
 
     # ------------------------------------------------------------------ thermal
     def diffusion(self, temperature: float = 298.15) -> tuple[float, float, float]:
@@ -457,7 +448,7 @@ class Robot:
             (D along the axis m²/s, D across the axis m²/s, rotational D about the vertical
             rad²/s).
         """
-        kt = BOLTZMANN * _positive("temperature", temperature)
+        kt = BOLTZMANN * positive(temperature, "temperature")
         mob = self.mobility_matrix()
         a_perp, c_perp = self.transverse_drag()
         return kt * mob[0, 0], kt / a_perp, kt / c_perp

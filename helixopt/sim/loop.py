@@ -244,7 +244,8 @@ class _Camera:
         self.plant = plant
         self.center = center
         if cfg.vision:
-            from helixopt.vision.tracker import MicroscopeRenderer, RobotTracker
+            from helixopt.sim.microscope import MicroscopeRenderer
+            from helixopt.vision.tracker import RobotTracker
 
             robot = plant.robot
             self._geom = {

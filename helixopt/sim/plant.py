@@ -61,20 +61,80 @@ controllers or learning code.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import zlib
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from helixopt.core.checks import finite, positive, positive_int, wrap_angle
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.hardware.robot import Robot
+from helixopt.sim.disturbances import DISTURBANCE_PRESETS, Disturbances
+from helixopt.sim.kernels import (
+    _ALPHA,
+    _E,
+    _HEAD,
+    _IND,
+    _NC,
+    _NC0,
+    _NPARAM,
+    _NSTATE,
+    _P_A,
+    _P_ANISO,
+    _P_APERP,
+    _P_B,
+    _P_BREF,
+    _P_C,
+    _P_CHI,
+    _P_CPERP,
+    _P_DIMP,
+    _P_DPAR,
+    _P_DPERP,
+    _P_DPR,
+    _P_DROT,
+    _P_DRS,
+    _P_DRTAU,
+    _P_DST,
+    _P_FLOWX,
+    _P_FLOWY,
+    _P_HS,
+    _P_KAPPA,
+    _P_KW,
+    _P_M,
+    _P_OUS,
+    _P_OUTAU,
+    _P_PSTICK,
+    _P_R,
+    _P_REGION,
+    _P_RMAX,
+    _P_TAU0,
+    _P_TAUF,
+    _P_TAUV,
+    _P_TEX,
+    _P_TILT,
+    _P_TSTICK,
+    _P_WSO_PER_T,
+    _P_X0,
+    _P_Y0,
+    _PHASE,
+    _Q,
+    _SENSE,
+    _SO,
+    _STEP,
+    _STUCKI,
+    _T,
+    _VXF,
+    _VYF,
+    _X,
+    _Y,
+    NOISE_EVERY,
+    _averaged_kernel,
+    _resolved_kernel,
+)
 
 __all__ = [
     "Disturbances",
@@ -90,279 +150,15 @@ MODES = ("averaged", "resolved")
 
 #: Time constant with which the robot "feels" the field's rotation axis, rate and magnitude, s.
 FIELD_FILTER_TIME = 10e-3
-#: Field rotation rates below this (rad/s) never count as a step-out.
-_MIN_RATE = 0.1
 #: Time constant of the reported speed / motion heading (a short velocity average), s.
 VELOCITY_FILTER_TIME = 20e-3
 #: The true field matrix is re-evaluated when the robot moved this far, m.
 FIELD_REFRESH_DISTANCE = 50e-6
 #: Longest block handed to the integrator between field-matrix refreshes, s.
 _CHUNK_TIME = 0.5
-
-_DEG = math.pi / 180.0
-
-
-# ====================================================================== disturbances
-RobotTable = tuple[tuple[str, float], ...]
-
-
-@dataclass(frozen=True)
-class Disturbances:
-    """Everything that makes the bench differ from the ideal model (SI units).
-
-    Every random quantity is drawn from the plant's ``seed``; the dish-level draws (texture,
-    flow direction, true coils, impurities) do not depend on the robot, so TS and HS with the
-    same seed sit in the same dish.
-
-    Parameters
-    ----------
-    name : str
-        Label.
-    coil_gain_sigma, coil_axis_sigma, coil_position_sigma : float
-        Calibration errors of the true coils: relative pole-strength s.d., axis tilt s.d. (rad),
-        tip position s.d. (m), passed to :meth:`EightCoilSystem.perturbed`.
-    field_noise : float
-        Gaussian noise per field component per sample, T (the bench's accuracy is 0.1 mT).
-    wall_rolling : tuple of (robot name, float)
-        Rolling efficiency κ on the floor, per robot: fraction of the no-slip rolling speed
-        ``ω R`` that the robot drifts sideways (to the right of the field's rotation axis).
-    wall_rolling_default : float
-        κ of robots not named in ``wall_rolling``.
-    rolling_spread : float
-        Relative s.d. of a per-seed variation of κ (robot-to-robot fabrication spread).
-    floor_anisotropy : float
-        Relative modulation of κ with the axis direction θ: ``κ(θ) = κ (1 + A c cos 2(θ − θ_t))``
-        (polishing/moulding texture of the dish floor), A this value.
-    anisotropy_coupling : tuple of (robot name, float)
-        Robot-specific sensitivity ``c`` to the texture (default 1 for robots not listed).
-    floor_texture_angle : float or None
-        Texture direction θ_t, rad; None draws it uniformly from the seed.
-    magnetisation_tilt : float
-        Tilt of the magnetic moment from the plane perpendicular to the axis, rad: causes the
-        wobble (cone angle :meth:`Robot.wobble_angle`) and lowers step-out by cos(tilt).
-    spintop_diffusion : float
-        Heading diffusion while spinning on the floor (spin-top jitter), rad²/s.
-    flow_speed : float
-        Mean convective flow at the floor (the mean of D_x, D_y), m/s.
-    flow_angle : float or None
-        Its direction, rad; None draws it from the seed.
-    drift_sigma, drift_tau : float
-        Stationary s.d. (m/s) and correlation time (s) of the OU parts of D_x and D_y.
-    heading_drift_sigma, heading_drift_tau : float
-        Stationary s.d. (rad/s) and correlation time (s) of the OU heading drift D_r.
-    axis_lag_factor : float
-        Floor friction factor on the axis-alignment time constant
-        ``τ_lag = factor · c⊥ / (½ m |B|)``; 0 makes the axis follow the field instantly
-        (the resolved mode uses ``max(1, factor)`` on the tumbling drag).
-    brownian : bool
-        Thermal translation and rotation from the robot's mobility.
-    temperature : float
-        Fluid temperature, K.
-    impurity_count : int
-        Number of impurities in a square of half-width ``impurity_region`` around the robot.
-    impurity_region : float
-        Half-width of that square, m. The medium is homogeneous: an impurity that falls
-        outside the square around the robot's current position re-enters on the other side.
-    impurity_radius : tuple of float
-        Range of impurity radii, m (uniform).
-    sticky_fraction : float
-        Fraction of impurities that can trap the robot (e.g. with magnetic particles).
-    stick_probability : float
-        Probability that a contact with a sticky impurity traps the robot.
-    stick_time : float
-        Mean trapping time, s (exponential); afterwards the impurity cannot re-trap for
-        ``stick_time`` s.
-    impurity_diffusion : float
-        Random-walk diffusion of impurities, m²/s (they also move with the flow).
-    dish_radius : float
-        Dish wall radius, m.
-    """
-
-    name: str = "bench"
-    coil_gain_sigma: float = 0.05
-    coil_axis_sigma: float = 3.0 * _DEG
-    coil_position_sigma: float = 0.5e-3
-    field_noise: float = 0.1e-3
-    wall_rolling: RobotTable = (("TS", 0.05), ("HS", 0.018))
-    wall_rolling_default: float = 0.03
-    rolling_spread: float = 0.1
-    floor_anisotropy: float = 0.5
-    anisotropy_coupling: RobotTable = (("TS", 1.0), ("HS", 0.6))
-    floor_texture_angle: float | None = None
-    magnetisation_tilt: float = 6.0 * _DEG
-    spintop_diffusion: float = 0.05
-    flow_speed: float = 9e-6
-    flow_angle: float | None = None
-    drift_sigma: float = 2e-6
-    drift_tau: float = 5.0
-    heading_drift_sigma: float = 0.1
-    heading_drift_tau: float = 3.0
-    axis_lag_factor: float = 5.0
-    brownian: bool = True
-    temperature: float = 298.15
-    impurity_count: int = 0
-    impurity_region: float = 400e-6
-    impurity_radius: tuple[float, float] = (3e-6, 12e-6)
-    sticky_fraction: float = 0.3
-    stick_probability: float = 0.5
-    stick_time: float = 2.0
-    impurity_diffusion: float = 0.05e-12
-    dish_radius: float = 15e-3
-
-    def __post_init__(self) -> None:
-        nonneg = (
-            "coil_gain_sigma",
-            "coil_axis_sigma",
-            "coil_position_sigma",
-            "field_noise",
-            "wall_rolling_default",
-            "rolling_spread",
-            "floor_anisotropy",
-            "spintop_diffusion",
-            "flow_speed",
-            "drift_sigma",
-            "heading_drift_sigma",
-            "axis_lag_factor",
-            "impurity_diffusion",
-        )
-        for name in nonneg:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ConfigError(f"Disturbances.{name} must be a finite number, got {v!r}")
-            if v < 0:
-                raise ConfigError(f"Disturbances.{name} must be ≥ 0, got {v!r}")
-            object.__setattr__(self, name, float(v))
-        for name in ("drift_tau", "heading_drift_tau", "temperature", "dish_radius", "stick_time"):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, int | float)
-                or not (math.isfinite(v) and v > 0)
-            ):
-                raise ConfigError(f"Disturbances.{name} must be a positive number, got {v!r}")
-            object.__setattr__(self, name, float(v))
-        for name in ("sticky_fraction", "stick_probability"):
-            v = float(getattr(self, name))
-            if not 0.0 <= v <= 1.0:
-                raise ConfigError(f"Disturbances.{name} must be in [0, 1], got {v!r}")
-            object.__setattr__(self, name, v)
-        v = self.magnetisation_tilt
-        if not (math.isfinite(v) and abs(v) < math.pi / 2):
-            raise ConfigError(f"Disturbances.magnetisation_tilt must be in (-π/2, π/2), got {v!r}")
-        for name in ("floor_texture_angle", "flow_angle"):
-            v = getattr(self, name)
-            if v is not None and not math.isfinite(float(v)):
-                raise ConfigError(f"Disturbances.{name} must be finite or None, got {v!r}")
-        if self.floor_anisotropy * max([1.0] + [abs(c) for _, c in self.anisotropy_coupling]) > 1:
-            raise ConfigError(
-                "floor_anisotropy × anisotropy_coupling must stay ≤ 1 (κ cannot turn negative)"
-            )
-        for name in ("wall_rolling", "anisotropy_coupling"):
-            table = getattr(self, name)
-            if isinstance(table, Mapping):
-                table = tuple(table.items())
-            try:
-                table = tuple((str(k), float(x)) for k, x in table)
-            except (TypeError, ValueError):
-                raise ConfigError(
-                    f"Disturbances.{name} must be pairs (robot name, number), got {table!r}"
-                ) from None
-            if any(not math.isfinite(x) for _, x in table) or (
-                name == "wall_rolling" and any(x < 0 for _, x in table)
-            ):
-                raise ConfigError(f"Disturbances.{name} has an invalid value: {table!r}")
-            object.__setattr__(self, name, table)
-        n = self.impurity_count
-        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
-            raise ConfigError(f"Disturbances.impurity_count must be an integer ≥ 0, got {n!r}")
-        r0, r1 = (float(x) for x in self.impurity_radius)
-        if not (0 < r0 <= r1 < self.impurity_region):
-            raise ConfigError(
-                "Disturbances.impurity_radius must be (min, max) with 0 < min ≤ max < "
-                f"impurity_region, got {self.impurity_radius!r}"
-            )
-        object.__setattr__(self, "impurity_radius", (r0, r1))
-        if not (math.isfinite(self.impurity_region) and self.impurity_region > 0):
-            raise ConfigError("Disturbances.impurity_region must be a positive length in m")
-
-    @classmethod
-    def preset(cls, name: str) -> Disturbances:
-        """``"bench"``, ``"ideal"`` (every disturbance off) or ``"harsh"``.
-
-        Raises
-        ------
-        ConfigError
-            For an unknown name.
-        """
-        if not isinstance(name, str) or name.lower() not in DISTURBANCE_PRESETS:
-            raise ConfigError(
-                f"unknown disturbance preset {name!r}; choose one of "
-                f"{sorted(DISTURBANCE_PRESETS)} or build Disturbances(...)"
-            )
-        return DISTURBANCE_PRESETS[name.lower()]
-
-    def replace(self, **changes: Any) -> Disturbances:
-        """A copy with some fields changed; unknown names raise :class:`ConfigError`."""
-        known = {f.name for f in dataclasses.fields(self)}
-        unknown = set(changes) - known
-        if unknown:
-            raise ConfigError(
-                f"Disturbances has no field(s) {sorted(unknown)}; known: {sorted(known)}"
-            )
-        return dataclasses.replace(self, **changes)
-
-    def rolling_for(self, robot: str) -> float:
-        """Nominal rolling efficiency κ of the named robot."""
-        return dict(self.wall_rolling).get(robot, self.wall_rolling_default)
-
-    def coupling_for(self, robot: str) -> float:
-        """Texture sensitivity of the named robot."""
-        return dict(self.anisotropy_coupling).get(robot, 1.0)
-
-
-DISTURBANCE_PRESETS: dict[str, Disturbances] = {
-    "bench": Disturbances(),
-    "ideal": Disturbances(
-        name="ideal",
-        coil_gain_sigma=0.0,
-        coil_axis_sigma=0.0,
-        coil_position_sigma=0.0,
-        field_noise=0.0,
-        wall_rolling=(),
-        wall_rolling_default=0.0,
-        rolling_spread=0.0,
-        floor_anisotropy=0.0,
-        magnetisation_tilt=0.0,
-        spintop_diffusion=0.0,
-        flow_speed=0.0,
-        drift_sigma=0.0,
-        heading_drift_sigma=0.0,
-        axis_lag_factor=0.0,
-        brownian=False,
-        impurity_count=0,
-    ),
-    "harsh": Disturbances(
-        name="harsh",
-        coil_gain_sigma=0.08,
-        coil_axis_sigma=5.0 * _DEG,
-        coil_position_sigma=1e-3,
-        field_noise=0.3e-3,
-        wall_rolling=(("TS", 0.055), ("HS", 0.03)),
-        wall_rolling_default=0.045,
-        rolling_spread=0.2,
-        floor_anisotropy=0.6,
-        magnetisation_tilt=10.0 * _DEG,
-        spintop_diffusion=0.15,
-        flow_speed=12e-6,
-        drift_sigma=5e-6,
-        drift_tau=3.0,
-        heading_drift_sigma=0.3,
-        heading_drift_tau=2.0,
-        axis_lag_factor=10.0,
-        impurity_count=40,
-        sticky_fraction=0.4,
-    ),
-}
+#: Longest integration step accepted, s (the field filter and the 20 ms velocity average need
+#: several steps per time constant).
+MAX_DT = 0.05
 
 
 # ====================================================================== records
@@ -442,500 +238,6 @@ class PlantTrace:
         return int(self.t.shape[0])
 
 
-# ====================================================================== kernels
-# state vector layout (shared by both kernels where it makes sense)
-_T, _X, _Y, _ALPHA, _PHASE = 0, 1, 2, 3, 4
-_NF = 5  # 5, 6, 7 filtered normalised B_{k-1} x B_k
-_WF, _MF = 8, 9
-_BP = 10  # 10, 11, 12 previous field sample
-_HASPREV = 13
-_DX, _DY, _DR = 14, 15, 16
-_VXF, _VYF = 17, 18
-_STUCKT, _STUCKI = 19, 20
-_SO, _IND = 21, 22
-_SENSE = 23  # rotation sense of the field axis relative to the body axis
-_E = 24  # 24, 25, 26 last valid field axis
-_BETA = 28
-_HEAD = 29
-_AXF = 30  # resolved: filtered axial rotation rate
-_Q = 31  # resolved: 31..39 rotation matrix (row-major)
-_STEP = 40
-_NC = 41  # averaged: global step counter for the noise blocks
-_NC0 = 42  # noise block index of the first row of the current call
-_NSTATE = 43
-
-# parameter vector layout
-(
-    _P_HS,
-    _P_TAUF,
-    _P_DPR,
-    _P_WSO_PER_T,
-    _P_CHI,
-    _P_R,
-    _P_KAPPA,
-    _P_ANISO,
-    _P_TEX,
-    _P_TAU0,
-    _P_BREF,
-    _P_TILT,
-    _P_KW,
-    _P_DST,
-    _P_FLOWX,
-    _P_FLOWY,
-    _P_OUS,
-    _P_OUTAU,
-    _P_DRS,
-    _P_DRTAU,
-    _P_DPAR,
-    _P_DPERP,
-    _P_DROT,
-    _P_RMAX,
-    _P_PSTICK,
-    _P_TSTICK,
-    _P_DIMP,
-    _P_REGION,
-    _P_X0,
-    _P_Y0,
-    _P_TAUV,
-    _P_A,
-    _P_B,
-    _P_C,
-    _P_APERP,
-    _P_CPERP,
-    _P_M,
-) = range(37)
-_NPARAM = 37
-
-
-@njit(cache=True)
-def _wrap(a: float) -> float:
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
-
-
-@njit(cache=True)
-def _field_update(S, P, bx, by, bz):  # pragma: no cover - numba
-    """Update the robot's filtered view of the field with one sample."""
-    hs = P[_P_HS]
-    af = hs / P[_P_TAUF]
-    if af > 1.0:
-        af = 1.0
-    bm = math.sqrt(bx * bx + by * by + bz * bz)
-    if S[_HASPREV] > 0.5:
-        px, py, pz = S[_BP], S[_BP + 1], S[_BP + 2]
-        nx = py * bz - pz * by
-        ny = pz * bx - px * bz
-        nz = px * by - py * bx
-        d = px * bx + py * by + pz * bz
-        den = math.sqrt(px * px + py * py + pz * pz) * bm
-        if den > 0.0:
-            S[_NF] += af * (nx / den - S[_NF])
-            S[_NF + 1] += af * (ny / den - S[_NF + 1])
-            S[_NF + 2] += af * (nz / den - S[_NF + 2])
-        else:
-            S[_NF] -= af * S[_NF]
-            S[_NF + 1] -= af * S[_NF + 1]
-            S[_NF + 2] -= af * S[_NF + 2]
-        nn = math.sqrt(S[_NF] ** 2 + S[_NF + 1] ** 2 + S[_NF + 2] ** 2)
-        if nn > 1e-9:
-            S[_E] = S[_NF] / nn
-            S[_E + 1] = S[_NF + 1] / nn
-            S[_E + 2] = S[_NF + 2] / nn
-        if den > 0.0:
-            dphi = math.atan2(nx * S[_E] + ny * S[_E + 1] + nz * S[_E + 2], d)
-        else:
-            dphi = 0.0
-        S[_WF] += af * (dphi / hs - S[_WF])
-        S[_MF] += af * (bm - S[_MF])
-    else:
-        S[_MF] = bm
-        S[_HASPREV] = 1.0
-    S[_BP] = bx
-    S[_BP + 1] = by
-    S[_BP + 2] = bz
-
-
-@njit(cache=True)
-def _common_drifts(S, P, h, nrm_row):  # pragma: no cover - numba
-    """OU updates of D_x, D_y, D_r (exact discretisation)."""
-    if P[_P_OUS] > 0.0:
-        r = math.exp(-h / P[_P_OUTAU])
-        q = P[_P_OUS] * math.sqrt(1.0 - r * r)
-        S[_DX] = S[_DX] * r + q * nrm_row[3]
-        S[_DY] = S[_DY] * r + q * nrm_row[4]
-    if P[_P_DRS] > 0.0:
-        r = math.exp(-h / P[_P_DRTAU])
-        S[_DR] = S[_DR] * r + P[_P_DRS] * math.sqrt(1.0 - r * r) * nrm_row[5]
-
-
-#: Share of a steric overlap taken up by the robot (the rest displaces the lighter impurity).
-_ROBOT_SHARE = 0.3
-
-
-@njit(cache=True)
-def _impurities_and_wall(S, P, h, vx, vy, imp, imp_row, uni_row, hn):  # pragma: no cover
-    """Move impurities, apply steric contact / trapping and the dish wall; return the position.
-
-    ``imp_row`` (m, 2) holds this noise block's normals and ``hn`` its random-walk step (m),
-    zero on steps without a noise update.
-    """
-    m = imp.shape[0]
-    rr = P[_P_R]
-    fx = P[_P_FLOWX] + S[_DX]
-    fy = P[_P_FLOWY] + S[_DY]
-    reg = P[_P_REGION]
-    cx, cy = S[_X], S[_Y]  # the medium is homogeneous: impurities wrap around the robot
-    stuck_i = int(S[_STUCKI])
-    dxs, dys = 0.0, 0.0
-    for i in range(m):
-        ox, oy = imp[i, 0], imp[i, 1]
-        imp[i, 0] += fx * h + hn * imp_row[i, 0]
-        imp[i, 1] += fy * h + hn * imp_row[i, 1]
-        # leaving the square around the robot, an impurity re-enters on the other side
-        if i != stuck_i:
-            if imp[i, 0] - cx > reg:
-                imp[i, 0] -= 2 * reg
-            elif imp[i, 0] - cx < -reg:
-                imp[i, 0] += 2 * reg
-            if imp[i, 1] - cy > reg:
-                imp[i, 1] -= 2 * reg
-            elif imp[i, 1] - cy < -reg:
-                imp[i, 1] += 2 * reg
-        if imp[i, 5] > 0.0:
-            imp[i, 5] -= h
-        if i == stuck_i:
-            dxs = imp[i, 0] - ox
-            dys = imp[i, 1] - oy
-    x, y = S[_X], S[_Y]
-    if stuck_i >= 0:
-        S[_STUCKT] -= h
-        x += dxs
-        y += dys
-        if S[_STUCKT] <= 0.0:
-            imp[stuck_i, 5] = P[_P_TSTICK]
-            S[_STUCKI] = -1.0
-            S[_STUCKT] = 0.0
-    else:
-        x += vx * h
-        y += vy * h
-        for i in range(m):
-            ddx = x - imp[i, 0]
-            ddy = y - imp[i, 1]
-            d = math.sqrt(ddx * ddx + ddy * ddy)
-            lim = imp[i, 2] + rr
-            if d < lim:
-                if imp[i, 4] < 0.5:  # a new contact
-                    imp[i, 4] = 1.0
-                    if imp[i, 3] > 0.5 and imp[i, 5] <= 0.0 and uni_row[0] < P[_P_PSTICK]:
-                        S[_STUCKI] = float(i)
-                        S[_STUCKT] = -P[_P_TSTICK] * math.log(max(uni_row[1], 1e-300))
-                        break
-                if d > 1e-12:  # steric: the robot shoves the impurity aside and is deflected
-                    ov = lim - d
-                    x += _ROBOT_SHARE * ov * ddx / d
-                    y += _ROBOT_SHARE * ov * ddy / d
-                    imp[i, 0] -= (1.0 - _ROBOT_SHARE) * ov * ddx / d
-                    imp[i, 1] -= (1.0 - _ROBOT_SHARE) * ov * ddy / d
-            else:
-                imp[i, 4] = 0.0
-    r = math.sqrt(x * x + y * y)
-    if r > P[_P_RMAX]:
-        x *= P[_P_RMAX] / r
-        y *= P[_P_RMAX] / r
-        S[_IND] = 0.0
-    elif r < P[_P_RMAX] - 1e-7:
-        S[_IND] = 1.0
-    return x, y
-
-
-@njit(cache=True)
-def _record(S, P, h, x, y, out, flags, idx):  # pragma: no cover - numba
-    """Velocity filter, position/time update and one output row (raw; finished in NumPy)."""
-    av = h / P[_P_TAUV]
-    if av > 1.0:
-        av = 1.0
-    S[_VXF] += av * ((x - S[_X]) / h - S[_VXF])
-    S[_VYF] += av * ((y - S[_Y]) / h - S[_VYF])
-    S[_X] = x
-    S[_Y] = y
-    S[_T] += h
-    out[idx, 0] = S[_T]
-    out[idx, 1] = x
-    out[idx, 2] = y
-    out[idx, 3] = S[_HEAD]
-    out[idx, 4] = S[_VXF]
-    out[idx, 5] = S[_PHASE]
-    out[idx, 6] = S[_VYF]
-    fl = 0
-    if S[_SO] > 0.5:
-        fl |= 1
-    if S[_IND] > 0.5:
-        fl |= 2
-    if S[_STUCKI] >= 0.0:
-        fl |= 4
-    flags[idx] = fl
-
-
-#: The slow and white-noise disturbances are updated every this many plant steps (exactly
-#: discretised over the longer interval), which keeps the random-number cost low.
-NOISE_EVERY = 10
-
-
-@njit(cache=True)
-def _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags):  # pragma: no cover
-    h = P[_P_HS] / nsub
-    hn = NOISE_EVERY * h
-    r_ou = math.exp(-hn / P[_P_OUTAU])
-    q_ou = P[_P_OUS] * math.sqrt(1.0 - r_ou * r_ou)
-    r_dr = math.exp(-hn / P[_P_DRTAU])
-    q_dr = P[_P_DRS] * math.sqrt(1.0 - r_dr * r_dr)
-    s_par = math.sqrt(2.0 * P[_P_DPAR] * hn)
-    s_perp = math.sqrt(2.0 * P[_P_DPERP] * hn)
-    s_imp = math.sqrt(2.0 * P[_P_DIMP] * hn)
-    psi = P[_P_TILT]
-    chi = P[_P_CHI]
-    step = 0
-    for k in range(B.shape[0]):
-        _field_update(S, P, B[k, 0], B[k, 1], B[k, 2])
-        for _ in range(nsub):
-            omega = S[_WF]
-            if omega < 0.0:
-                omega = 0.0
-            mf = S[_MF]
-            wso = P[_P_WSO_PER_T] * mf
-            if omega <= wso:
-                wr = omega
-                S[_SO] = 0.0
-            else:
-                wr = omega - math.sqrt(omega * omega - wso * wso)
-                # a field that has (nearly) stopped rotating does not step the robot out
-                S[_SO] = 1.0 if omega > _MIN_RATE else 0.0
-            ex, ey = S[_E], S[_E + 1]
-            ce = math.sqrt(ex * ex + ey * ey)
-            alpha = S[_ALPHA]
-            if ce > 1e-9 and omega > 0.0:
-                thf = math.atan2(ey, ex)
-                diff = thf - alpha
-                turns = math.floor(diff / math.pi + 0.5)
-                diff = diff - math.pi * turns
-                if P[_P_TAU0] <= 0.0:
-                    alpha += diff
-                elif mf > 0.0:
-                    g = h * ce * mf / (P[_P_TAU0] * P[_P_BREF])
-                    if g > 1.0:
-                        g = 1.0
-                    alpha += diff * g
-                # field axis along the body axis (even number of half turns) or against it
-                sense = 1.0 if (abs(int(turns)) % 2) == 0 else -1.0
-                S[_SENSE] = sense
-            else:
-                sense = S[_SENSE]
-            noisy = int(S[_NC]) % NOISE_EVERY == 0
-            row = int(S[_NC]) // NOISE_EVERY - int(S[_NC0])
-            hn_imp = 0.0
-            if noisy:
-                # OU drifts D_x, D_y, D_r; spin-top jitter and rotational Brownian as one kick
-                S[_DX] = S[_DX] * r_ou + q_ou * nrm[row, 3]
-                S[_DY] = S[_DY] * r_ou + q_ou * nrm[row, 4]
-                S[_DR] = S[_DR] * r_dr + q_dr * nrm[row, 5]
-                var = P[_P_DROT]
-                if P[_P_DST] > 0.0 and wso > 0.0:
-                    q = wr / wso
-                    if q > 1.0:
-                        q = 1.0
-                    var += P[_P_DST] * q
-                alpha += math.sqrt(2.0 * var * hn) * nrm[row, 2]
-                hn_imp = s_imp
-            S[_NC] += 1.0
-            alpha += S[_DR] * h
-            S[_ALPHA] = alpha
-            # wobble cone: one Newton step per plant step on the transverse torque balance
-            beta = 0.0
-            if psi > 0.0 and mf > 0.0:
-                beta = S[_BETA]
-                qk = omega * P[_P_KW]
-                sb, cb = math.sin(beta), math.cos(beta)
-                sp_, cp_ = math.sin(psi - beta), math.cos(psi - beta)
-                gb = mf * sp_ - qk * sb * cb
-                dg = -mf * cp_ - qk * (cb * cb - sb * sb)
-                if dg != 0.0:
-                    beta -= gb / dg
-                if beta < 0.0:
-                    beta = 0.0
-                elif beta > psi:
-                    beta = psi
-                S[_BETA] = beta
-            S[_PHASE] += wr * h
-            # swim direction: body axis oriented by the rotation sense and chirality
-            ca, sa = math.cos(alpha), math.sin(alpha)
-            ux, uy = sense * ca, sense * sa  # field axis direction (with its sense)
-            sw = sense * chi
-            hd = alpha + (0.0 if sw > 0 else math.pi)
-            wob = beta * math.sin(S[_PHASE])
-            hd += wob
-            S[_HEAD] = hd
-            vf = P[_P_DPR] * wr * ce * math.cos(beta)
-            # swim velocity along (sw·u) rotated by the wobble (small-angle form)
-            dxs, dys = sw * ca, sw * sa
-            vx = vf * (dxs - wob * dys)
-            vy = vf * (dys + wob * dxs)
-            c2 = math.cos(2.0 * (alpha - P[_P_TEX]))
-            vl = P[_P_KAPPA] * (1.0 + P[_P_ANISO] * c2) * wr * P[_P_R] * ce
-            vx += vl * uy
-            vy -= vl * ux
-            vx += P[_P_FLOWX] + S[_DX]
-            vy += P[_P_FLOWY] + S[_DY]
-            if noisy and s_par > 0.0:
-                bp = s_par * nrm[row, 0]
-                bn = s_perp * nrm[row, 1]
-                vx += (bp * ca - bn * sa) / h
-                vy += (bp * sa + bn * ca) / h
-            x, y = _impurities_and_wall(S, P, h, vx, vy, imp, imp_nrm[row], uni[row], hn_imp)
-            _record(S, P, h, x, y, out, flags, step)
-            step += 1
-
-
-@njit(cache=True)
-def _rot_apply(Q, wx, wy, wz, h, Qn):  # pragma: no cover - numba
-    """Qn = exp([w]× h) Q (Rodrigues), Q and Qn row-major 3x3 in flat arrays."""
-    th = math.sqrt(wx * wx + wy * wy + wz * wz) * h
-    if th < 1e-300:
-        for i in range(9):
-            Qn[i] = Q[i]
-        return
-    kx, ky, kz = wx * h / th, wy * h / th, wz * h / th
-    c, s = math.cos(th), math.sin(th)
-    t = 1.0 - c
-    R00 = c + kx * kx * t
-    R01 = kx * ky * t - kz * s
-    R02 = kx * kz * t + ky * s
-    R10 = ky * kx * t + kz * s
-    R11 = c + ky * ky * t
-    R12 = ky * kz * t - kx * s
-    R20 = kz * kx * t - ky * s
-    R21 = kz * ky * t + kx * s
-    R22 = c + kz * kz * t
-    for j in range(3):
-        q0, q1, q2 = Q[j], Q[3 + j], Q[6 + j]
-        Qn[j] = R00 * q0 + R01 * q1 + R02 * q2
-        Qn[3 + j] = R10 * q0 + R11 * q1 + R12 * q2
-        Qn[6 + j] = R20 * q0 + R21 * q1 + R22 * q2
-
-
-@njit(cache=True)
-def _body_rates(Q, P, mb0, mb1, mb2, bx, by, bz, cperp):  # pragma: no cover - numba
-    """World angular velocity and axial speed of the overdamped body under m × B."""
-    # moment in world = Q mb
-    mx = Q[0] * mb0 + Q[1] * mb1 + Q[2] * mb2
-    my = Q[3] * mb0 + Q[4] * mb1 + Q[5] * mb2
-    mz = Q[6] * mb0 + Q[7] * mb1 + Q[8] * mb2
-    tx = my * bz - mz * by
-    ty = mz * bx - mx * bz
-    tz = mx * by - my * bx
-    # body-frame torque = Q^T T
-    t0 = Q[0] * tx + Q[3] * ty + Q[6] * tz
-    t1 = Q[1] * tx + Q[4] * ty + Q[7] * tz
-    t2 = Q[2] * tx + Q[5] * ty + Q[8] * tz
-    a, b, c = P[_P_A], P[_P_B], P[_P_C]
-    det = a * c - b * b
-    vax = -b / det * t0
-    wax = a / det * t0
-    w1 = t1 / cperp
-    w2 = t2 / cperp
-    wx = Q[0] * wax + Q[1] * w1 + Q[2] * w2
-    wy = Q[3] * wax + Q[4] * w1 + Q[5] * w2
-    wz = Q[6] * wax + Q[7] * w1 + Q[8] * w2
-    return wx, wy, wz, vax, wax
-
-
-@njit(cache=True)
-def _resolved_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags, cperp):  # pragma: no cover
-    hs = P[_P_HS]
-    h = hs / nsub
-    psi = P[_P_TILT]
-    mm = P[_P_M]
-    mb0, mb1, mb2 = mm * math.sin(psi), mm * math.cos(psi), 0.0
-    Q = S[_Q : _Q + 9].copy()
-    Qh = np.empty(9)
-    Qn = np.empty(9)
-    step = 0
-    sub = 0
-    for k in range(B.shape[0]):
-        _field_update(S, P, B[k, 0], B[k, 1], B[k, 2])
-        bx, by, bz = B[k, 0], B[k, 1], B[k, 2]
-        xs, ys = S[_X], S[_Y]
-        for _ in range(nsub):
-            wx, wy, wz, vax, wax = _body_rates(Q, P, mb0, mb1, mb2, bx, by, bz, cperp)
-            _rot_apply(Q, wx, wy, wz, 0.5 * h, Qh)
-            wx, wy, wz, vax, wax = _body_rates(Qh, P, mb0, mb1, mb2, bx, by, bz, cperp)
-            _rot_apply(Q, wx, wy, wz, h, Qn)
-            for i in range(9):
-                Q[i] = Qn[i]
-            sub += 1
-            if sub % 64 == 0:  # re-orthonormalise (Gram-Schmidt on the columns)
-                c0 = math.sqrt(Q[0] ** 2 + Q[3] ** 2 + Q[6] ** 2)
-                Q[0] /= c0
-                Q[3] /= c0
-                Q[6] /= c0
-                d = Q[0] * Q[1] + Q[3] * Q[4] + Q[6] * Q[7]
-                Q[1] -= d * Q[0]
-                Q[4] -= d * Q[3]
-                Q[7] -= d * Q[6]
-                c1 = math.sqrt(Q[1] ** 2 + Q[4] ** 2 + Q[7] ** 2)
-                Q[1] /= c1
-                Q[4] /= c1
-                Q[7] /= c1
-                Q[2] = Q[3] * Q[7] - Q[6] * Q[4]
-                Q[5] = Q[6] * Q[1] - Q[0] * Q[7]
-                Q[8] = Q[0] * Q[4] - Q[3] * Q[1]
-            S[_PHASE] += wax * h
-            at = h / 0.05
-            S[_AXF] += (at if at < 1.0 else 1.0) * (wax - S[_AXF])
-            e1x, e1y = Q[0], Q[3]
-            vx = vax * e1x
-            vy = vax * e1y
-            # wall rolling: κ ω_axial R to the right of the (signed) rotation axis
-            alpha = math.atan2(e1y, e1x)
-            kap = P[_P_KAPPA] * (1.0 + P[_P_ANISO] * math.cos(2.0 * (alpha - P[_P_TEX])))
-            vx += kap * wax * P[_P_R] * e1y
-            vy -= kap * wax * P[_P_R] * e1x
-            if sub % nsub == 0:
-                # slow disturbances and the record once per field sample
-                _common_drifts(S, P, hs, nrm[step])
-            vx += P[_P_FLOWX] + S[_DX]
-            vy += P[_P_FLOWY] + S[_DY]
-            if sub % nsub == 0:
-                if P[_P_DPAR] > 0.0:
-                    sp = math.sqrt(2.0 * P[_P_DPAR] / hs) * nrm[step, 0]
-                    sn = math.sqrt(2.0 * P[_P_DPERP] / hs) * nrm[step, 1]
-                    ca, sa = math.cos(alpha), math.sin(alpha)
-                    # the kick is applied over this sub-step only, so scale to the sample
-                    vx += (sp * ca - sn * sa) * nsub
-                    vy += (sp * sa + sn * ca) * nsub
-                if P[_P_DROT] > 0.0 or S[_DR] != 0.0:
-                    dth = S[_DR] * hs + math.sqrt(2.0 * P[_P_DROT] * hs) * nrm[step, 2]
-                    _rot_apply(Q, 0.0, 0.0, dth, 1.0, Qn)
-                    for i in range(9):
-                        Q[i] = Qn[i]
-            omega = S[_WF]
-            S[_SO] = 1.0 if (omega > _MIN_RATE and abs(S[_AXF]) < 0.95 * omega) else 0.0
-            sgn = 1.0 if S[_AXF] * P[_P_CHI] >= 0.0 else -1.0
-            S[_HEAD] = alpha if sgn > 0 else alpha + math.pi
-            x = xs + vx * h
-            y = ys + vy * h
-            r = math.sqrt(x * x + y * y)
-            if r > P[_P_RMAX]:
-                x *= P[_P_RMAX] / r
-                y *= P[_P_RMAX] / r
-                S[_IND] = 0.0
-            elif r < P[_P_RMAX] - 1e-7:
-                S[_IND] = 1.0
-            xs, ys = x, y
-        _record(S, P, hs, xs, ys, out, flags, step)
-        step += 1
-    for i in range(9):
-        S[_Q + i] = Q[i]
-
-
 # ====================================================================== plant
 #: Random streams that belong to one run (re-drawn per ``trial``), not to the bench.
 _RUN_STREAMS = frozenset({"noise", "kinematics", "impurities", "contacts", "impurity-walk"})
@@ -957,12 +259,6 @@ def _as_disturbances(d: Disturbances | str) -> Disturbances:
     raise ConfigError(
         f"disturbances must be a Disturbances or a preset name, got {type(d).__name__}"
     )
-
-
-def _check_seed(seed: Any, name: str = "seed") -> int:
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ConfigError(f"{name} must be a non-negative integer, got {seed!r}")
-    return int(seed)
 
 
 class _Pool:
@@ -1045,7 +341,7 @@ class Plant:
         substeps: int = 20,
         trial: int = 0,
     ) -> None:
-        self._trial = _check_seed(trial, "trial")
+        self._trial = positive_int(trial, "trial", minimum=0)
         self._robot = _as_robot(robot)
         self._dist = _as_disturbances(disturbances)
         if coils is None:
@@ -1053,25 +349,19 @@ class Plant:
         if not isinstance(coils, EightCoilSystem):
             raise ConfigError(f"coils must be an EightCoilSystem, got {type(coils).__name__}")
         self._coils = coils
-        if (
-            isinstance(dt, bool)
-            or not isinstance(dt, int | float)
-            or not (math.isfinite(dt) and 0 < dt <= 0.05)
-        ):
-            raise ConfigError(f"dt must be a time step in s in (0, 0.05], got {dt!r}")
-        self._dt = float(dt)
+        self._dt = positive(dt, "dt")
+        if self._dt > MAX_DT:
+            raise ConfigError(f"dt must be a time step in s in (0, {MAX_DT:g}], got {dt!r}")
         if mode not in MODES:
             raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
         self._mode = mode
-        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-            raise ConfigError(f"substeps must be a positive integer, got {substeps!r}")
-        self._substeps = substeps
+        self._substeps = positive_int(substeps, "substeps")
         if mode == "resolved" and self._dist.impurity_count > 0:
             raise ConfigError(
                 "the resolved mode does not model impurities; use mode='averaged' or "
                 "Disturbances.replace(impurity_count=0)"
             )
-        self._seed = _check_seed(seed)
+        self._seed = positive_int(seed, "seed", minimum=0)
         self._start = self._check_start(start)
         self._build_hidden()
         self._reset_state()
@@ -1120,7 +410,7 @@ class Plant:
             t=float(S[_T]),
             x=float(S[_X]),
             y=float(S[_Y]),
-            heading=float(math.remainder(S[_HEAD], 2 * math.pi)),
+            heading=wrap_angle(float(S[_HEAD])),
             motion_heading=float(math.atan2(S[_VYF], S[_VXF])),
             phase=float(S[_PHASE]),
             speed=float(math.hypot(S[_VXF], S[_VYF])),
@@ -1142,13 +432,13 @@ class Plant:
     # ------------------------------------------------------------------ set-up
     def _check_start(self, start: Any) -> tuple[float, float, float]:
         try:
-            x, y, th = (float(v) for v in start)
+            x, y, th = (finite(v, "start") for v in start)
+        except ConfigError:
+            raise
         except (TypeError, ValueError):
             raise ConfigError(
                 f"start must be (x, y, heading) in m, m, rad, got {start!r}"
             ) from None
-        if not all(math.isfinite(v) for v in (x, y, th)):
-            raise ConfigError(f"start must be finite, got {start!r}")
         rmax = self._dist.dish_radius - self._robot.radius
         if math.hypot(x, y) >= rmax:
             raise ConfigError(
@@ -1280,9 +570,9 @@ class Plant:
         PlantState
         """
         if trial is not None:
-            self._trial = _check_seed(trial, "trial")
+            self._trial = positive_int(trial, "trial", minimum=0)
         if seed is not None:
-            self._seed = _check_seed(seed)
+            self._seed = positive_int(seed, "seed", minimum=0)
             self._build_hidden()
         if start is not None:
             self._start = self._check_start(start)
@@ -1317,13 +607,7 @@ class Plant:
             raise ConfigError(
                 f"currents contain NaN or Inf (first at sample {bad}); give finite currents in A"
             )
-        if (
-            isinstance(dt_field, bool)
-            or not isinstance(dt_field, int | float)
-            or not (math.isfinite(dt_field) and dt_field > 0)
-        ):
-            raise ConfigError(f"dt_field must be a positive sample period in s, got {dt_field!r}")
-        return cur, float(dt_field)
+        return cur, positive(dt_field, "dt_field")
 
     def _run(
         self, cur: np.ndarray, dt_field: float, sample_every: int | None
@@ -1442,8 +726,7 @@ class Plant:
         -------
         PlantTrace
         """
-        if isinstance(sample_every, bool) or not isinstance(sample_every, int) or sample_every < 1:
-            raise ConfigError(f"sample_every must be a positive integer, got {sample_every!r}")
+        sample_every = positive_int(sample_every, "sample_every")
         cur, dtf = self._check_currents(currents, dt_field)
         res = self._run(cur, dtf, sample_every)
         assert res is not None
@@ -1452,7 +735,7 @@ class Plant:
             t=out[:, 0].copy(),
             x=out[:, 1].copy(),
             y=out[:, 2].copy(),
-            heading=np.angle(np.exp(1j * out[:, 3])),
+            heading=wrap_angle(out[:, 3]),
             motion_heading=np.arctan2(out[:, 6], out[:, 4]),
             phase=out[:, 5].copy(),
             speed=np.hypot(out[:, 4], out[:, 6]),

@@ -72,7 +72,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
-    from helixopt.vision.tracker import track_video
+    from helixopt.vision.video import track_video
 
     summary = track_video(
         args.video,

@@ -107,7 +107,7 @@ def plot_camera_frame(record: Any, tick: int | None = None, *, ax: Any = None) -
     settings (the rotation phase is not recorded, so the helix is drawn at phase 0); the
     cross is the tracker's measured position at that tick, the line the measured heading.
     """
-    from helixopt.vision.tracker import MicroscopeRenderer
+    from helixopt.sim.microscope import MicroscopeRenderer
 
     cfg = record.info["config"]
     tick = record.n // 2 if tick is None else int(tick)

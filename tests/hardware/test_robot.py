@@ -133,3 +133,17 @@ def test_bad_input_raises_typed_errors() -> None:
         Robot.from_dict({"length": 1e-4, "colour": "red"})
     with pytest.raises(TypeError):
         Robot(colour="red")  # type: ignore[call-arg]
+
+
+def test_numbers_given_as_strings_are_refused() -> None:
+    """A string such as "3" is a user error, never converted (core.checks)."""
+    with pytest.raises(ConfigError, match="turns must be a real number"):
+        Robot(turns="3")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="step_out_frequency"):
+        Robot.calibrated("12", 60e-6)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="temperature"):
+        TS.diffusion("300")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="field"):
+        TS.step_out_rate("0.01")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="tilt"):
+        TS.wobble_angle(5.0, "0.1")  # type: ignore[arg-type]

@@ -11,14 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helixopt.sim.microscope import MicroscopeRenderer, synthetic_video
 from helixopt.studio.cli import main
-from helixopt.vision.tracker import (
-    TRACK_COLUMNS,
-    MicroscopeRenderer,
-    read_track,
-    synthetic_video,
-    write_video,
-)
+from helixopt.vision.video import TRACK_COLUMNS, read_track, write_video
 
 REPO = Path(__file__).resolve().parents[2]
 

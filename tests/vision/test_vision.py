@@ -20,18 +20,10 @@ import pytest
 from scipy.spatial import cKDTree
 
 from helixopt.core.exceptions import ConfigError, HelixoptError
-from helixopt.vision.tracker import (
-    STATUSES,
-    TRACK_COLUMNS,
-    Measurement,
-    MicroscopeRenderer,
-    RobotTracker,
-    VisionError,
-    read_track,
-    synthetic_video,
-    track_video,
-    write_video,
-)
+from helixopt.sim.microscope import MicroscopeRenderer, synthetic_video
+from helixopt.vision.frames import VisionError
+from helixopt.vision.tracker import STATUSES, Measurement, RobotTracker
+from helixopt.vision.video import TRACK_COLUMNS, read_track, track_video, write_video
 
 GEOM = {"length": 75e-6, "radius": 15.75e-6, "pitch": 30e-6, "wire_radius": 4e-6}
 UM = 1e6

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from helixopt.vision.tracker import _blur_drawn
+from helixopt.sim.microscope import _blur_drawn
 
 
 @pytest.mark.parametrize("seed", range(5))

@@ -1,0 +1,497 @@
+"""The simulated microscope: bright-field frames of a helical microrobot among impurities.
+
+:class:`MicroscopeRenderer` draws grayscale frames as a bright-field microscope sees them: the
+dark silhouette of a helix of length ``L``, radius ``R``, pitch ``λ`` and ``N`` turns, projected
+onto the image plane at its current rotation phase (so the outline, and with it the barycentre,
+changes as the robot spins), uneven illumination, blur, sensor noise, moving impurities and
+impurities stuck to the robot (Fig. 10). :func:`synthetic_video` renders a sequence with its
+ground truth (:class:`SyntheticVideo`). This is the simulated world; the tracker that reads the
+frames (:mod:`helixopt.vision.tracker`) runs unchanged on real videos.
+
+Coordinates: world positions in m with ``x`` to the right and ``y`` up (the dish frame), angles
+in rad counter-clockwise from ``+x``. Image rows grow downwards; pixel ``(u, v)`` has its centre
+at integer coordinates, and ``center`` is the world point at the image centre
+``((W - 1) / 2, (H - 1) / 2)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from helixopt.core.checks import finite, fraction, positive
+from helixopt.core.exceptions import ConfigError
+from helixopt.vision.helix import check_point, helix_body_points, helix_geometry
+
+__all__ = ["MicroscopeRenderer", "SyntheticVideo", "synthetic_video"]
+
+
+def _blur_drawn(mask: NDArray[np.uint8], sigma: float) -> NDArray[np.uint8]:
+    """Gaussian blur of a mask that is zero except where something was drawn.
+
+    Only the bounding box of the drawn pixels, grown by the kernel radius, is filtered: outside
+    it the full-frame blur is zero anyway, and inside it the result is the same to the bit
+    (the margin holds zeros, so the border rule does not matter). A robot fills a few percent
+    of a 640×480 frame, so this is several times cheaper than blurring the frame.
+    """
+    box = cv2.boundingRect(mask)
+    if box[2] == 0 or box[3] == 0:
+        return mask
+    r = int(math.ceil(4.0 * sigma)) + 2
+    x0, y0 = max(box[0] - r, 0), max(box[1] - r, 0)
+    x1 = min(box[0] + box[2] + r, mask.shape[1])
+    y1 = min(box[1] + box[3] + r, mask.shape[0])
+    if (x1 - x0) * (y1 - y0) > 0.5 * mask.size:
+        return cv2.GaussianBlur(mask, (0, 0), sigma)
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = cv2.GaussianBlur(np.ascontiguousarray(mask[y0:y1, x0:x1]), (0, 0), sigma)
+    return out
+
+
+class MicroscopeRenderer:
+    """Bright-field microscope frames of a helical microrobot among impurities.
+
+    Parameters
+    ----------
+    width, height : int
+        Frame size in pixels (default 640 × 480).
+    um_per_px : float
+        Image scale in µm per pixel (the paper's 65–75 µm scale bars imply ≈ 0.3–1 µm/px).
+    seed : int
+        Seed of the sensor-noise generator.
+    noise : float
+        Standard deviation of the additive Gaussian sensor noise, in grey levels (0 = none).
+    illumination : float
+        Relative peak-to-peak unevenness of the illumination in [0, 1): an off-centre hot spot
+        with vignetting towards the corners (0 = flat).
+    blur : float
+        Standard deviation of the optical (Gaussian) blur, in pixels (0 = none).
+    brightness : float
+        Grey level of the background at the hot spot, in (0, 255].
+    contrast : float
+        Fraction of the light the robot absorbs, in (0, 1].
+    impurity_contrast : float
+        Default fraction of the light an impurity absorbs, in (0, 1].
+    fresh_noise : bool
+        If True, draw new noise for every pixel of every frame (slow: ≈ 1 ms per 640 × 480
+        frame). If False (default), crop a random window of a pre-drawn bank of four noise
+        fields, which is ten times faster and has the same per-pixel statistics.
+
+    Notes
+    -----
+    The helix is the centre line ``s ↦ (s, R cos(2πs/λ + φ), R sin(2πs/λ + φ))`` in the body
+    frame, ``s ∈ [-L/2, L/2]``, tilted by the wobble cone, rotated to the heading and projected
+    orthographically onto the image plane; the wire is drawn as an anti-aliased polyline of
+    width ``2 · wire_radius``. Overlapping parts of the wire form one opaque silhouette.
+    """
+
+    def __init__(
+        self,
+        width: int = 640,
+        height: int = 480,
+        um_per_px: float = 0.5,
+        *,
+        seed: int = 0,
+        noise: float = 3.0,
+        illumination: float = 0.25,
+        blur: float = 1.0,
+        brightness: float = 200.0,
+        contrast: float = 0.75,
+        impurity_contrast: float = 0.55,
+        fresh_noise: bool = False,
+    ) -> None:
+        if isinstance(width, bool) or not isinstance(width, int | np.integer) or width < 16:
+            raise ConfigError(f"width must be an integer ≥ 16 pixels, got {width!r}")
+        if isinstance(height, bool) or not isinstance(height, int | np.integer) or height < 16:
+            raise ConfigError(f"height must be an integer ≥ 16 pixels, got {height!r}")
+        self.width = int(width)
+        self.height = int(height)
+        self.um_per_px = positive(um_per_px, "um_per_px")
+        self.noise = positive(noise, "noise", allow_zero=True)
+        self.illumination = fraction(illumination, "illumination")
+        if self.illumination >= 1:
+            raise ConfigError("illumination must be < 1 (1 would make parts of the frame black)")
+        self.blur = positive(blur, "blur", allow_zero=True)
+        self.brightness = positive(brightness, "brightness")
+        if self.brightness > 255:
+            raise ConfigError(f"brightness must be ≤ 255 grey levels, got {brightness!r}")
+        self.contrast = fraction(contrast, "contrast")
+        self.impurity_contrast = fraction(impurity_contrast, "impurity_contrast")
+        self.fresh_noise = bool(fresh_noise)
+        self.seed = int(seed)
+        self._rng = np.random.default_rng(self.seed)
+        self._background = self._make_background()
+        self._mask = np.zeros((self.height, self.width), np.uint8)
+        self._noise_pos: NDArray[np.uint8] | None = None
+        self._noise_neg: NDArray[np.uint8] | None = None
+        if self.noise > 0 and not self.fresh_noise:
+            pad = 32
+            bank = self._rng.normal(0.0, self.noise, (4, self.height + pad, self.width + pad))
+            bank = np.rint(bank)
+            self._noise_pos = np.clip(bank, 0, 255).astype(np.uint8)
+            self._noise_neg = np.clip(-bank, 0, 255).astype(np.uint8)
+
+    @property
+    def background(self) -> NDArray[np.uint8]:
+        """The noiseless illumination field (grey levels), a read-only copy."""
+        out = self._background.copy()
+        out.flags.writeable = False
+        return out
+
+    def _make_background(self) -> NDArray[np.uint8]:
+        h, w = self.height, self.width
+        v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+        # off-centre hot spot (35 %, 40 % of the frame) with quadratic fall-off to the far corner
+        cu, cv_ = 0.35 * (w - 1), 0.40 * (h - 1)
+        r2 = (u - cu) ** 2 + (v - cv_) ** 2
+        r2 /= r2.max()
+        bg = self.brightness * (1.0 - self.illumination * r2)
+        return np.clip(np.rint(bg), 0, 255).astype(np.uint8)
+
+    def world_to_pixel(
+        self, x: ArrayLike, y: ArrayLike, center: tuple[float, float] = (0.0, 0.0)
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Map world positions (m) to pixel coordinates ``(u, v)`` (columns, rows).
+
+        Parameters
+        ----------
+        x, y : array_like
+            World positions in m.
+        center : tuple of float
+            World point (m) at the image centre.
+
+        Returns
+        -------
+        tuple of ndarray
+            Column ``u`` and row ``v`` coordinates in pixels.
+        """
+        s = self.um_per_px * 1e-6
+        u = 0.5 * (self.width - 1) + (np.asarray(x, float) - center[0]) / s
+        v = 0.5 * (self.height - 1) - (np.asarray(y, float) - center[1]) / s
+        return u, v
+
+    def render(
+        self,
+        x: float,
+        y: float,
+        heading: float,
+        phase: float,
+        *,
+        length: float = 75e-6,
+        radius: float = 15.75e-6,
+        pitch: float = 30e-6,
+        turns: float = 2.5,
+        wire_radius: float = 4e-6,
+        impurities: ArrayLike | None = None,
+        attached: ArrayLike | None = None,
+        center: tuple[float, float] = (0.0, 0.0),
+        wobble: float = 0.0,
+        com_offset: float = 0.0,
+        robot: bool = True,
+    ) -> NDArray[np.uint8]:
+        """Render one frame.
+
+        Parameters
+        ----------
+        x, y : float
+            Robot position (its centre of mass) in the world frame, m.
+        heading : float
+            Direction of the robot axis, rad (counter-clockwise from +x).
+        phase : float
+            Rotation phase of the body about its axis, rad.
+        length, radius, pitch, turns : float
+            Helix length L (m), radius R (m), pitch λ (m) and number of turns N; L must equal
+            λ·N within 2 %. Defaults: the paper's TS robot.
+        wire_radius : float
+            Radius of the helix wire (m); the silhouette is ``2 · wire_radius`` wide.
+        impurities : array_like, optional
+            ``(m, 3)`` rows ``x, y, radius`` (m, world frame) of free impurities, or ``(m, 4)``
+            with a fourth column, the fraction of light each absorbs in (0, 1].
+        attached : array_like, optional
+            ``(k, 3)`` or ``(k, 4)`` impurities stuck to the robot, in the body frame: axial
+            offset from the centre of mass (m), lateral offset (m, to the robot's left), radius
+            (m) [, absorption]. They move and turn with the robot.
+        center : tuple of float
+            World point (m) at the image centre.
+        wobble : float
+            Half-angle (rad) of the cone the body axis precesses on at the rotation phase
+            (spin-top motion); 0 = a perfectly aligned body.
+        com_offset : float
+            Position of the centre of mass along the axis relative to the geometric centre of
+            the helix (m, + towards the head): uneven mass makes the imaged centre differ from
+            the true one (paper Fig. 12 discussion).
+        robot : bool
+            If False, draw the impurities only (a frame where the robot is missing).
+
+        Returns
+        -------
+        ndarray of uint8, shape (height, width)
+            The grayscale frame.
+        """
+        g = helix_geometry(length, radius, pitch, turns, wire_radius)
+        x = finite(x, "x")
+        y = finite(y, "y")
+        heading = finite(heading, "heading")
+        phase = finite(phase, "phase")
+        wobble = finite(wobble, "wobble")
+        com_offset = finite(com_offset, "com_offset")
+        center = check_point(center, "center")
+        s_px = self.um_per_px * 1e-6
+        mask = self._mask
+        mask.fill(0)
+
+        ch, sh = math.cos(heading), math.sin(heading)
+        if impurities is not None:
+            imp = self._impurity_array("impurities", impurities)
+            self._draw_discs(mask, imp[:, 0], imp[:, 1], imp[:, 2], imp[:, 3], center)
+        if robot and attached is not None:
+            att = self._impurity_array("attached", attached)
+            ax = x + att[:, 0] * ch - att[:, 1] * sh
+            ay = y + att[:, 0] * sh + att[:, 1] * ch
+            self._draw_discs(mask, ax, ay, att[:, 2], att[:, 3], center)
+        if robot:
+            # the robot is drawn last: where it overlaps an impurity, its own absorption shows
+            # body frame -> world: rotate by the wobble cone about the lateral/depth axes, then
+            # by the heading about z; keep x, y (orthographic projection along z).
+            s, lat, dep = helix_body_points(g, phase)
+            s = s - com_offset
+            if wobble != 0.0:
+                cw, sw = math.cos(wobble), math.sin(wobble)
+                cp_, sp_ = math.cos(phase), math.sin(phase)
+                # axis a' = (cw, sw cp, sw sp); e1' = (-sw cp, cw, 0)/|.|-ish Gram-Schmidt
+                a = np.array([cw, sw * cp_, sw * sp_])
+                e1 = np.array([0.0, 1.0, 0.0]) - a[1] * a
+                e1 /= np.linalg.norm(e1)
+                e2 = np.cross(a, e1)
+                bx = s * a[0] + lat * e1[0] + dep * e2[0]
+                by = s * a[1] + lat * e1[1] + dep * e2[1]
+            else:
+                bx, by = s, lat
+            wx = x + bx * ch - by * sh
+            wy = y + bx * sh + by * ch
+            u, v = self.world_to_pixel(wx, wy, center)
+            pts = np.rint(np.stack([u, v], axis=1) * 16.0).astype(np.int32)
+            thick = max(1, int(round(2.0 * g["wire_radius"] / s_px)))
+            level = int(round(255 * self.contrast))
+            cv2.polylines(mask, [pts], False, level, thick, cv2.LINE_AA, 4)
+
+        if self.blur > 0:
+            mask = _blur_drawn(mask, self.blur)
+        frame = cv2.multiply(self._background, cv2.bitwise_not(mask), scale=1.0 / 255.0)
+        if self.noise > 0:
+            if self.fresh_noise:
+                n = np.rint(self._rng.normal(0.0, self.noise, frame.shape))
+                frame = np.clip(frame + n, 0, 255).astype(np.uint8)
+            else:
+                assert self._noise_pos is not None and self._noise_neg is not None
+                k = int(self._rng.integers(4))
+                dy, dx = (int(q) for q in self._rng.integers(0, 32, 2))
+                sl = (k, slice(dy, dy + self.height), slice(dx, dx + self.width))
+                frame = cv2.add(frame, self._noise_pos[sl])
+                frame = cv2.subtract(frame, self._noise_neg[sl])
+        return frame
+
+    def empty(self) -> NDArray[np.uint8]:
+        """A frame with illumination and noise but no objects (e.g. a robot-free view)."""
+        return self.render(0.0, 0.0, 0.0, 0.0, robot=False)
+
+    def _impurity_array(self, name: str, value: ArrayLike) -> NDArray[np.float64]:
+        arr = np.asarray(value, dtype=float)
+        if arr.size == 0:
+            return np.zeros((0, 4))
+        if arr.ndim != 2 or arr.shape[1] not in (3, 4):
+            raise ConfigError(f"{name} must have shape (m, 3) or (m, 4), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ConfigError(f"{name} must be finite")
+        if np.any(arr[:, 2] <= 0):
+            raise ConfigError(f"{name}: every radius (column 2) must be > 0 m")
+        if arr.shape[1] == 3:
+            arr = np.column_stack([arr, np.full(len(arr), self.impurity_contrast)])
+        elif np.any((arr[:, 3] <= 0) | (arr[:, 3] > 1)):
+            raise ConfigError(f"{name}: absorption (column 3) must lie in (0, 1]")
+        return arr
+
+    def _draw_discs(self, mask, x, y, r, absorb, center) -> None:
+        u, v = self.world_to_pixel(x, y, center)
+        rp = np.asarray(r) / (self.um_per_px * 1e-6)
+        lim = 4 * max(self.width, self.height)
+        for ui, vi, ri, ai in zip(u, v, rp, absorb, strict=True):
+            if abs(ui) > lim or abs(vi) > lim or ui + ri < -2 or vi + ri < -2:
+                continue
+            cv2.circle(
+                mask,
+                (int(round(ui * 16)), int(round(vi * 16))),
+                max(1, int(round(ri * 16))),
+                int(round(255 * ai)),
+                -1,
+                cv2.LINE_AA,
+                4,
+            )
+
+
+# --------------------------------------------------------------------------------------------
+# synthetic sequences with known truth
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SyntheticVideo:
+    """A rendered sequence and its ground truth.
+
+    Attributes
+    ----------
+    frames : ndarray of uint8, shape (n, H, W)
+    t : ndarray, shape (n,)
+        Frame times, s.
+    x, y : ndarray, shape (n,)
+        True centre-of-mass positions, m (world frame).
+    heading : ndarray, shape (n,)
+        True axis direction, rad.
+    phase : ndarray, shape (n,)
+        Body rotation phase, rad.
+    impurities : tuple of ndarray
+        Free impurities of each frame, ``(m, 4)`` rows ``x, y, radius, absorption`` (m).
+    um_per_px, fps : float
+        Image scale (µm/px) and frame rate (1/s).
+    center : tuple of float
+        World point at the image centre, m.
+    """
+
+    frames: NDArray[np.uint8]
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    phase: NDArray[np.float64]
+    impurities: tuple[NDArray[np.float64], ...]
+    um_per_px: float
+    fps: float
+    center: tuple[float, float] = (0.0, 0.0)
+
+
+def synthetic_video(
+    n_frames: int = 90,
+    *,
+    renderer: MicroscopeRenderer | None = None,
+    fps: float = 30.0,
+    start: tuple[float, float] = (0.0, 0.0),
+    heading: float = 0.0,
+    speed: float = 38.5e-6,
+    turn_rate: float = 0.0,
+    rotation_frequency: float = 4.24,
+    phase0: float = 0.0,
+    n_impurities: int = 0,
+    impurity_radius: tuple[float, float] = (2e-6, 8e-6),
+    impurity_speed: float = 15e-6,
+    attached: ArrayLike | None = None,
+    seed: int = 0,
+    **render_kwargs: Any,
+) -> SyntheticVideo:
+    """Render a sequence of a robot swimming among moving impurities, with its truth.
+
+    Parameters
+    ----------
+    n_frames : int
+        Number of frames.
+    renderer : MicroscopeRenderer, optional
+        The camera (default ``MicroscopeRenderer(seed=seed)``: 640 × 480 px, 0.5 µm/px).
+    fps : float
+        Frame rate, 1/s (the paper: 30).
+    start : tuple of float
+        Initial position, m.
+    heading : float
+        Initial axis direction, rad; the robot swims along its axis.
+    speed : float
+        Swimming speed, m/s (the paper tracks at ≈ 38.5 µm/s).
+    turn_rate : float
+        Constant rate of change of the heading, rad/s.
+    rotation_frequency : float
+        Body rotation frequency, Hz (TS: 9.07 µm per turn, so 38.5 µm/s ↔ 4.24 Hz).
+    phase0 : float
+        Rotation phase at t = 0, rad.
+    n_impurities : int
+        Number of free impurities, placed uniformly over the view (at least 1.5 body lengths
+        from the robot's start) and drifting with random velocities of scale
+        ``impurity_speed`` (m/s); they wrap around the view.
+    impurity_radius : tuple of float
+        Range (m) of impurity radii, drawn uniformly.
+    attached : array_like, optional
+        Impurities stuck to the robot, see :meth:`MicroscopeRenderer.render`.
+    seed : int
+        Seed of the impurity layout and motion.
+    **render_kwargs
+        Passed to :meth:`MicroscopeRenderer.render` (geometry, ``wobble``, ``com_offset``).
+
+    Returns
+    -------
+    SyntheticVideo
+        Frames and truth.
+    """
+    if isinstance(n_frames, bool) or not isinstance(n_frames, int | np.integer) or n_frames < 1:
+        raise ConfigError(f"n_frames must be an integer ≥ 1, got {n_frames!r}")
+    fps = positive(fps, "fps")
+    cam = renderer if renderer is not None else MicroscopeRenderer(seed=seed)
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_frames) / fps
+    hd = heading + turn_rate * t
+    if turn_rate == 0:
+        x = start[0] + speed * t * math.cos(heading)
+        y = start[1] + speed * t * math.sin(heading)
+    else:
+        x = start[0] + speed / turn_rate * (np.sin(hd) - math.sin(heading))
+        y = start[1] - speed / turn_rate * (np.cos(hd) - math.cos(heading))
+    ph = phase0 + 2.0 * math.pi * rotation_frequency * t
+    center = render_kwargs.pop("center", (0.0, 0.0))
+    s = cam.um_per_px * 1e-6
+    half_w, half_h = 0.5 * cam.width * s, 0.5 * cam.height * s
+    length = float(render_kwargs.get("length", 75e-6))
+    imp_list: list[NDArray[np.float64]] = []
+    if n_impurities > 0:
+        pos = np.empty((n_impurities, 2))
+        for i in range(n_impurities):
+            for _ in range(200):
+                p = rng.uniform([-half_w, -half_h], [half_w, half_h]) + np.asarray(center)
+                if math.hypot(p[0] - start[0], p[1] - start[1]) > 1.5 * length:
+                    break
+            pos[i] = p
+        rad = rng.uniform(impurity_radius[0], impurity_radius[1], n_impurities)
+        absorb = rng.uniform(0.35, 0.7, n_impurities)
+        vel = rng.normal(0.0, impurity_speed, (n_impurities, 2))
+    frames = np.empty((n_frames, cam.height, cam.width), np.uint8)
+    for k in range(n_frames):
+        imp = None
+        if n_impurities > 0:
+            cur = pos + vel * t[k]
+            cur[:, 0] = (cur[:, 0] - center[0] + half_w) % (2 * half_w) - half_w + center[0]
+            cur[:, 1] = (cur[:, 1] - center[1] + half_h) % (2 * half_h) - half_h + center[1]
+            imp = np.column_stack([cur, rad, absorb])
+            imp_list.append(imp)
+        else:
+            imp_list.append(np.zeros((0, 4)))
+        frames[k] = cam.render(
+            x[k],
+            y[k],
+            hd[k],
+            ph[k],
+            impurities=imp,
+            attached=attached,
+            center=center,
+            **render_kwargs,
+        )
+    return SyntheticVideo(
+        frames=frames,
+        t=t,
+        x=x,
+        y=y,
+        heading=hd,
+        phase=ph,
+        impurities=tuple(imp_list),
+        um_per_px=cam.um_per_px,
+        fps=fps,
+        center=(float(center[0]), float(center[1])),
+    )
