@@ -35,6 +35,7 @@ _EXPORTS: dict[str, str] = {
     "read_table": "helixopt.core.datafiles",
     "write_table": "helixopt.core.datafiles",
     "load_vrft_controller": "helixopt.studies.vrft_output",
+    "load_svr_model": "helixopt.studies.svr_output",
     # coils and allocation
     "EightCoilSystem": "helixopt.hardware.coils",
     "CoilSystem": "helixopt.hardware.system",

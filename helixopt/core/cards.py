@@ -40,6 +40,7 @@ __all__ = ["Card", "CardReader", "CardHandler", "CARD_KINDS", "load_card", "open
 CARD_KINDS: dict[str, str] = {
     "allocation": "helixopt.studies.allocation_card:AllocationCard",
     "experiment": "helixopt.studies.experiments:ExperimentCard",
+    "svr": "helixopt.studies.svr_card:SVRCard",
     "vrft": "helixopt.studies.vrft_card:VRFTCard",
 }
 
