@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import importlib
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -31,9 +31,17 @@ import numpy as np
 
 from helixopt.core.datafiles import DataTable, read_table, resolve_data_path
 from helixopt.core.exceptions import ConfigError
-from helixopt.core.units import parse_quantity
+from helixopt.core.units import parse_quantity, show_quantity, show_written
 
-__all__ = ["Card", "CardReader", "CardHandler", "CARD_KINDS", "load_card", "open_card"]
+__all__ = [
+    "Card",
+    "CardReader",
+    "CardHandler",
+    "CARD_KINDS",
+    "describe_settings",
+    "load_card",
+    "open_card",
+]
 
 #: Card kind -> ``"module:Class"`` of its handler, imported only when a card of that kind is
 #: opened (so ``helixopt inspect`` on an allocation card never imports OpenCV).
@@ -340,3 +348,51 @@ def open_card(source: str | Path | Mapping[str, Any] | Card) -> CardHandler:
     module_name, _, class_name = CARD_KINDS[card.kind].partition(":")
     handler = getattr(importlib.import_module(module_name), class_name)
     return handler.from_card(card)
+
+
+def describe_settings(
+    values: Iterable[tuple[str, Any]],
+    *,
+    written: Mapping[str, Any],
+    units: Mapping[str, tuple[str, str]],
+    indent: str = "  ",
+    width: int = 24,
+) -> list[str]:
+    """Settings as text, each in the units the card used: units as written, never bare SI.
+
+    A setting the card wrote is shown exactly as written (``feedback_limit 15 deg (card)``);
+    a default is shown in its display unit (``vrft_step 60 deg (default)``).
+
+    Parameters
+    ----------
+    values : iterable of (name, value)
+        The settings, values in SI.
+    written : Mapping
+        The card's table as TOML gave it (``card.data["study"]``).
+    units : Mapping of name -> (dimension, display unit)
+        The quantities among the settings (names absent are counts, flags, names, ratios);
+        dimension ``""`` puts the unit beside the value as a label (``"px"``).
+    indent : str, optional
+        Line prefix.
+    width : int, optional
+        Width of the name column.
+
+    Returns
+    -------
+    list of str
+    """
+    out = []
+    for name, value in values:
+        if name in written:
+            text, source = show_written(written[name]), "card"
+        elif name in units and units[name][0]:
+            text, source = show_quantity(value, *units[name]), "default"
+        elif name in units:  # a unit outside UNITS (px, um/px): a label beside the value
+            text, source = f"{show_written(value)} {units[name][1]}", "default"
+        else:
+            text, source = (
+                show_written(list(value) if isinstance(value, tuple) else value),
+                "default",
+            )
+        out.append(f"{indent}{name:<{width}} {text}  ({source})")
+    return out

@@ -22,7 +22,14 @@ from decimal import Decimal
 
 from helixopt.core.exceptions import ConfigError
 
-__all__ = ["UNITS", "parse_quantity", "format_quantity"]
+__all__ = [
+    "UNITS",
+    "SI_UNITS",
+    "parse_quantity",
+    "format_quantity",
+    "show_quantity",
+    "show_written",
+]
 
 #: Known units by dimension: unit symbol -> factor to SI.
 UNITS: dict[str, dict[str, float]] = {
@@ -121,3 +128,64 @@ def format_quantity(value: float, unit: str, dimension: str, *, digits: int = 4)
     """
     factor = UNITS[dimension][unit]
     return f"{value / factor:.{digits}g} {unit}".strip()
+
+
+#: The SI unit (factor 1) of each dimension, e.g. ``"angle" -> "rad"``.
+SI_UNITS: dict[str, str] = {
+    dim: next(u for u, f in units.items() if f == 1.0) for dim, units in UNITS.items()
+}
+
+
+def show_quantity(
+    value: object, dimension: str, unit: str | None = None, *, digits: int = 6
+) -> str:
+    """Show an SI value (or a nested tuple/list of them) in a display unit, with the unit.
+
+    Parameters
+    ----------
+    value : float, sequence of float, or None
+        SI value(s).
+    dimension : str
+        A key of :data:`UNITS`.
+    unit : str, optional
+        Display unit of ``dimension`` (default: the SI unit).
+    digits : int, optional
+        Significant digits.
+
+    Returns
+    -------
+    str
+        E.g. ``"15 deg"``, ``"[1, 3] s"``, ``"[(0, 90), (90, -45)] deg"``; ``"None"`` for None.
+
+    Examples
+    --------
+    >>> show_quantity(0.2617993877991494, "angle", "deg")
+    '15 deg'
+    >>> show_quantity((1.0, 3.0), "time")
+    '[1, 3] s'
+    """
+    if value is None:
+        return "None"
+    unit = SI_UNITS[dimension] if unit is None else unit
+    factor = UNITS[dimension][unit]
+
+    def fmt(v: object) -> str:
+        if isinstance(v, tuple | list):
+            inner = ", ".join(fmt(x) for x in v)
+            return f"({inner})" if isinstance(v, tuple) else f"[{inner}]"
+        return f"{float(v) / factor:.{digits}g}"  # type: ignore[arg-type]
+
+    if isinstance(value, tuple | list):
+        return f"[{', '.join(fmt(v) for v in value)}] {unit}".rstrip()
+    return f"{fmt(value)} {unit}".rstrip()
+
+
+def show_written(value: object) -> str:
+    """Show a card value exactly as the card wrote it (``"15 deg"`` -> ``15 deg``)."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, list):
+        return "[" + ", ".join(show_written(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {show_written(v)}" for k, v in value.items()) + "}"
+    return repr(value)

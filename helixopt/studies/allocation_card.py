@@ -21,10 +21,38 @@ from helixopt.convex.allocation import CoilAllocation
 from helixopt.convex.limits import LABEL_UNITS, check_gradient, check_policy
 from helixopt.convex.reach import isotropic_reach, rotating_reach
 from helixopt.core.exceptions import ConfigError, OutOfReachError
+from helixopt.core.units import show_quantity
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.solvers.allocator import POLICIES, AllocationResult, Allocator
 
 __all__ = ["AllocationCard"]
+
+
+#: Display units of the allocation SolveReport's SI figures (``inspect`` never prints bare SI).
+_REPORT_UNITS: dict[str, tuple[str, str]] = {
+    "objective": ("power", "W"),
+    "requested": ("magnetic_flux_density", "mT"),
+    "field": ("magnetic_flux_density", "mT"),
+    "field_error": ("magnetic_flux_density", "mT"),
+    "power": ("power", "W"),
+    "wall_time": ("time", "ms"),
+}
+
+
+def _report_text(rep: Any) -> str:
+    """``rep.summary()`` with every SI figure shown with its unit."""
+    values = {"objective": rep.objective, **dict(rep.info)}
+    out = []
+    for line in rep.summary().splitlines():
+        key = line.split(" ", 1)[0]
+        if key in _REPORT_UNITS and values.get(key) is not None:
+            value = np.asarray(values[key], dtype=float)
+            shown = value.tolist() if value.ndim else float(value)
+            line = f"{key:<11} {show_quantity(shown, *_REPORT_UNITS[key])}"
+        elif key == "max":
+            line += "  (mT on field rows, A on current rows)"
+        out.append(line)
+    return "\n".join(out)
 
 
 def _fmt_mt(x: float) -> str:
@@ -211,7 +239,7 @@ class AllocationCard:
         k = int(np.argmax(np.max(np.abs(B @ pinv.T) / self.system.max_current, axis=1)))
         rep = prob.allocate(B[k], solver=self.solver)
         lines += [f"solve report (sample {k}, t = {t[k]:.4f} s, the hardest sample)", "------"]
-        lines.append(rep.summary())
+        lines.append(_report_text(rep))
         lines.append("currents [A]  " + " ".join(f"{v:7.3f}" for v in rep.primal["currents"]))
         lines += ["", "active limits (label, coil, dual)"]
         act = prob.active_limits(rep)

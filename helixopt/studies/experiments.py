@@ -36,7 +36,7 @@ import numpy as np
 
 from helixopt.control.controllers import D2OIC, PID, HeadingController, OpenLoop, SVRFeedforward
 from helixopt.control.guidance import Path, wrap_angle
-from helixopt.core.cards import Card, CardReader
+from helixopt.core.cards import Card, CardReader, describe_settings
 from helixopt.core.exceptions import ConfigError
 from helixopt.sim.loop import LoopConfig, TrajectoryRecord, simulate, step_test, track_path
 
@@ -1201,6 +1201,37 @@ def _loop_from_reader(r: CardReader, base: LoopConfig) -> LoopConfig:
     return dataclasses.replace(base, **changes)
 
 
+#: Display units of the StudyConfig and LoopConfig quantities (what ``inspect`` shows a
+#: default in); settings the card wrote are shown as written.
+STUDY_UNITS: dict[str, tuple[str, str]] = {
+    "vrft_duration": ("time", "s"),
+    "vrft_hold": ("time", "s"),
+    "vrft_step": ("angle", "deg"),
+    "reference_time_constant": ("time", "ms"),
+    "feedback_limit": ("angle", "deg"),
+    "step_pairs": ("angle", "deg"),
+    "step_duration": ("time", "s"),
+    "t_step": ("time", "s"),
+    "line_length": ("length", "um"),
+    "curve_amplitude": ("length", "um"),
+    "obstacle_margin": ("length", "um"),
+}
+LOOP_UNITS: dict[str, tuple[str, str]] = {
+    "control_rate": ("frequency", "Hz"),
+    "field_rate": ("frequency", "Hz"),
+    "camera_fps": ("frequency", "Hz"),
+    "field_frequency": ("frequency", "Hz"),
+    "field_magnitude": ("magnetic_flux_density", "mT"),
+    "position_noise": ("length", "um"),
+    "heading_window": ("time", "s"),
+    "speed": ("speed", "um/s"),
+    "finish_tolerance": ("length", "um"),
+    "camera_width": ("", "px"),
+    "camera_height": ("", "px"),
+    "um_per_px": ("", "um/px"),
+}
+
+
 @dataclass(frozen=True)
 class ExperimentCard:
     """Handler of ``kind = "experiment"`` cards (see ``problems/*.toml``).
@@ -1244,10 +1275,18 @@ class ExperimentCard:
         return cls(card, config, tuple(parts), levels, tuple(wanted))
 
     def inspect(self) -> str:
-        """The study settings as text."""
+        """The study settings as text, each in the units the card wrote (or its default's)."""
         lines = [f"experiment card {self.card.name!r}: parts {', '.join(self.parts)}"]
-        for f in dataclasses.fields(self.config):
-            lines.append(f"  {f.name:<24} {getattr(self.config, f.name)!r}")
+        cfg, data = self.config, self.card.data
+        study = [
+            (f.name, getattr(cfg, f.name)) for f in dataclasses.fields(cfg) if f.name != "loop"
+        ]
+        lines += describe_settings(study, written=data.get("study", {}), units=STUDY_UNITS)
+        lines.append("  loop")
+        loop = [(f.name, getattr(cfg.loop, f.name)) for f in dataclasses.fields(cfg.loop)]
+        lines += describe_settings(
+            loop, written=data.get("loop", {}), units=LOOP_UNITS, indent="    ", width=22
+        )
         return "\n".join(lines)
 
     def run(self, out_dir: FsPath, *, progress: bool = True) -> dict[str, Any]:

@@ -35,11 +35,13 @@ import numpy as np
 from sklearn.model_selection import KFold
 
 from helixopt.convex.base import SolveReport
-from helixopt.convex.svr import KERNELS, Kernel, WeightedSVRDual, WeightedSVRPrimal
+from helixopt.convex.svr import WeightedSVRDual, WeightedSVRPrimal
 from helixopt.core.cards import Card, CardReader
 from helixopt.core.datafiles import DataTable, column_unit
 from helixopt.core.exceptions import ConfigError
-from helixopt.datadriven.svr import WeightedSVR, transfer_weights
+from helixopt.datadriven.svr import WeightedSVR
+from helixopt.datadriven.transfer import transfer_weights
+from helixopt.solvers.kernels import KERNELS, Kernel
 from helixopt.studies.card_common import FigureCallback, provenance
 from helixopt.studies.svr_output import svr_figure_specs, write_svr_model, write_svr_report
 

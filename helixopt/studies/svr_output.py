@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from helixopt.convex.svr import KERNELS, Kernel
 from helixopt.core.exceptions import ConfigError
+from helixopt.solvers.kernels import KERNELS, Kernel
 from helixopt.studies.card_common import FigureCallback
 
 __all__ = [

@@ -493,7 +493,7 @@ class VRFTCard:
             "",
             "solve report",
             "------------",
-            res.solve_report.summary(),
+            self._report_text(res),
             "",
             "θ",
             *[
@@ -510,6 +510,17 @@ class VRFTCard:
             *[f"  {ln}" for ln in self.binding_text(res)],
         ]
         return "\n".join(lines)
+
+    def _report_text(self, res: VRFTResult) -> str:
+        """The solve report with the objective's unit (the input column's, squared)."""
+        d = self.spec.data
+        unit = split_unit(d.input_name)[1] or f"[{d.input_name}]"
+        out = []
+        for line in res.solve_report.summary().splitlines():
+            if line.startswith("objective") and res.solve_report.objective is not None:
+                line = f"objective   {res.solve_report.objective:.6g} ({unit})² (VRFT criterion J)"
+            out.append(line)
+        return "\n".join(out)
 
     def _constraint_lines(self, prob: VRFTProblem) -> list[str]:
         s, out = self.spec, []
