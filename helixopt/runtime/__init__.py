@@ -6,3 +6,7 @@ control rate, on a lab's rig or on the simulated bench. ``runtime`` may import `
 ``hardware``, ``solvers`` and ``control``, and of third-party packages only numpy, scipy and daqp
 (a test checks that loading a bundle imports no cvxpy, scikit-learn, OpenCV or matplotlib).
 """
+
+from helixopt.runtime.runtime import Runtime, RuntimeConfig, StepOutput
+
+__all__ = ["Runtime", "RuntimeConfig", "StepOutput"]

@@ -73,6 +73,7 @@ def log_columns(
     n = len(rows)
     table = np.array(rows, dtype=float).reshape(n, len(LOG_COLUMNS) + 1)
     out = {name: table[:, j] for j, name in enumerate(LOG_COLUMNS)}
+    out["frame"] = out["frame"].astype(np.int64)
     cur = np.array(currents, dtype=float).reshape(n, n_coils)
     for k, name in enumerate(current_columns(n_coils)):
         out[name] = cur[:, k]

@@ -1,0 +1,51 @@
+"""Shared fixtures of the runtime tests: a small fitted inverse map and a VRFT-like feedback."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+
+from helixopt.control.controllers import LinearController
+from helixopt.datadriven.svr import DirectionInverseMap
+from helixopt.hardware.coils import EightCoilSystem
+from helixopt.hardware.robot import TS
+from helixopt.runtime.bundle import Bundle
+from helixopt.runtime.feedforward import KernelDirectionMap
+from helixopt.runtime.runtime import RuntimeConfig
+
+DT = 0.01
+
+
+@pytest.fixture(scope="session")
+def inverse_map() -> DirectionInverseMap:
+    """An SVR inverse map fitted to a known miss (command = motion + 0.3 sin motion)."""
+    rng = np.random.default_rng(0)
+    m = rng.uniform(-np.pi, np.pi, 60)
+    return DirectionInverseMap(kernel="rbf", C=10.0, gamma=1.0, epsilon=0.01).fit(
+        m, m + 0.3 * np.sin(m)
+    )
+
+
+@pytest.fixture(scope="session")
+def feedback_tf() -> control.TransferFunction:
+    """An extended-PID-like discrete feedback (the shape VRFT returns)."""
+    return control.tf([0.8, -0.98, 0.22], [1.0, -1.0, 0.0], DT)
+
+
+@pytest.fixture(scope="session")
+def bundle(inverse_map, feedback_tf) -> Bundle:
+    """A stage-2 bundle of the fixtures, for TS on the default coils."""
+    return Bundle.from_design(
+        robot=TS,
+        coils=EightCoilSystem(),
+        config=RuntimeConfig(speed=38.5e-6),
+        feedforward=KernelDirectionMap.from_model(inverse_map),
+        feedback=LinearController(feedback_tf, dt=DT, limit=1.2),
+        vrft={"theta": [0.8, -0.98, 0.22], "basis": "ExtendedPID(order=2)"},
+        certificate={"delta_hinf": 0.8, "small_gain": True},
+        provenance={
+            "card": "[design]\n",
+            "data_files": {"schedule": {"path": "s.csv", "sha256": "0" * 64}},
+        },
+    )
