@@ -7,7 +7,7 @@ in the end-to-end row):
   control period) under ``"bench"``, and 1 s blocks under ``"harsh"`` (40 impurities);
 * the same averaged kernel run as plain Python (numba's ``py_func``) — the peer for the
   compiled integrator — and the ratio;
-* end to end: ``datadriven.acquisition.drive`` (rotating field + real-time allocation + plant);
+* end to end: ``sim.acquisition.drive`` (rotating field + real-time allocation + plant);
 * rotation-resolved 6-DOF mode (20 sub-steps per 1 ms field sample), and the peer
   ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-6) on the same 6-DOF equations, with the mean
   speeds of both so the comparison is like for like.
@@ -30,10 +30,10 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from helixopt.datadriven.acquisition import drive
 from helixopt.hardware.coils import in_plane_axis, rotating_field
 from helixopt.hardware.robot import TS
 from helixopt.sim import kernels as plant_mod
+from helixopt.sim.acquisition import drive
 from helixopt.sim.plant import Disturbances, Plant
 from helixopt.solvers.allocator import allocate
 

@@ -4,7 +4,7 @@
 # The feedforward controller of D²-OIC is an inverse model: given the direction the robot
 # should move in, which field rotation-axis angle to command (eq. 18). We
 #
-# 1. acquire the paper's protocol through the simulated plant (`datadriven.acquisition.acquire`:
+# 1. acquire the paper's protocol through the simulated plant (`sim.acquisition.acquire`:
 #    62 field-axis angles equally spaced in (−π, π], the motion direction of each set by least
 #    squares) for the TS robot,
 # 2. fit `DirectionInverseMap` (a two-output weighted ε-SVR on (cos, sin)) with an 80/20
@@ -26,10 +26,10 @@ import numpy as np
 from sklearn.model_selection import GridSearchCV, KFold, train_test_split
 
 from helixopt.core.checks import wrap_angle
-from helixopt.datadriven.acquisition import acquire
 from helixopt.datadriven.inverse_model import DirectionInverseMap
 from helixopt.datadriven.svr import WeightedSVR
 from helixopt.datadriven.transfer import TRANSFER_RATIOS, transfer_weights
+from helixopt.sim.acquisition import acquire
 
 FAST = os.environ.get("HELIXOPT_FAST", "0") == "1"
 OUT = Path(os.environ.get("HELIXOPT_OUT", "notebooks/_output"))
@@ -172,7 +172,7 @@ fig.savefig(OUT / "svr_fig14_transfer.png", dpi=100)
 # %%
 summary = {
     "fast": FAST,
-    "data": "helixopt.datadriven.acquisition.acquire (simulated plant)",
+    "data": "helixopt.sim.acquisition.acquire (simulated plant)",
     "n_ts_samples": int(ts_motion.size),
     "kernels": {k: {kk: vv for kk, vv in v.items() if kk != "model"} for k, v in results.items()},
     "transfer_hs_rmse_deg": transfer,

@@ -45,8 +45,8 @@ import numpy as np
 from helixopt.control.controllers import D2OIC, HeadingController, SVRFeedforward
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem
+from helixopt.runtime.config import RuntimeConfig
 from helixopt.runtime.feedforward import KernelDirectionMap
-from helixopt.runtime.runtime import Runtime, RuntimeConfig
 
 __all__ = [
     "BUNDLE_FORMAT",
@@ -145,7 +145,7 @@ class Bundle:
     """A designed controller: its manifest (JSON) and arrays, validated.
 
     Build one with :meth:`from_design`, write it with :meth:`write`, read it with
-    :func:`load_bundle`, run it with :meth:`runtime`.
+    :func:`load_bundle`, run it with :meth:`helixopt.runtime.runtime.Runtime.load`.
     """
 
     manifest: dict[str, Any]
@@ -286,28 +286,6 @@ class Bundle:
             return SVRFeedforward(imap, dt=dt, table_size=table)
         tf = _Coefficients(fb["b"], fb["a"], fb["dt_s"])
         return D2OIC(imap, tf, dt=dt, table_size=table, feedback_limit=fb["limit_rad"])
-
-    def runtime(self, *, n_coils: int | None = None, **kwargs: Any) -> Runtime:
-        """The :class:`Runtime` of this bundle.
-
-        Parameters
-        ----------
-        n_coils : int, optional
-            The rig's coil count; a bundle for another count raises :class:`ConfigError`.
-        **kwargs
-            Passed to :class:`Runtime` (e.g. ``exact_field``).
-        """
-        if n_coils is not None and int(n_coils) != self.n_coils:
-            raise ConfigError(
-                f"the bundle allocates for {self.n_coils} coils but the rig has {n_coils}; "
-                "design a bundle with this rig's coil system"
-            )
-        info = {
-            "stage": self.stage,
-            "created_utc": self.manifest["created_utc"],
-            "arrays_sha256": self.manifest["arrays_sha256"],
-        }
-        return Runtime(self.coils(), self.controller(), self.config(), info=info, **kwargs)
 
     # -- files ---------------------------------------------------------------------------------
     def write(self, folder: str | Path) -> Path:

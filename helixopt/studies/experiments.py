@@ -3,7 +3,7 @@
 Design (paper §IV-C, §V-B), in :func:`design`:
 
 1. **Acquire** (§V-B): field rotation-axis angles equally spaced in (−π, π], 0.01 s sampling,
-   62 sets, a least-squares direction fit per set (:func:`helixopt.datadriven.acquisition.acquire`).
+   62 sets, a least-squares direction fit per set (:func:`helixopt.sim.acquisition.acquire`).
 2. **Inverse model** (eqs. 18–22, Fig. 8): an ε-SVR from measured motion direction to command,
    fitted on 80 % of the sets by grid search with k-fold cross-validation, scored on the other
    20 %; RBF and sigmoid kernels compared by test RMSE.
@@ -280,7 +280,8 @@ def _plant(
 
 def _acquire(cfg: StudyConfig, robot: str, n_sets: int, *, trial: int) -> Any:
     """The §V-B acquisition on this study's bench (``trial`` picks the run's noise)."""
-    from helixopt.datadriven.acquisition import acquire, protocol_angles
+    from helixopt.datadriven.acquisition import protocol_angles
+    from helixopt.sim.acquisition import acquire
 
     points = max(cfg.points * n_sets // cfg.n_sets, 20 * n_sets)
     start = (0.0, 0.0, float(protocol_angles(n_sets)[0]))

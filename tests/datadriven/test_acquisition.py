@@ -13,11 +13,10 @@ from helixopt.core.exceptions import ConfigError
 from helixopt.datadriven.acquisition import (
     CSV_COLUMNS,
     Dataset,
-    acquire,
-    drive,
     fit_direction,
     protocol_angles,
 )
+from helixopt.sim.acquisition import acquire, drive
 from helixopt.sim.plant import Plant
 
 

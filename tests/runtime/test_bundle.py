@@ -152,7 +152,7 @@ def _edit_manifest(folder, change):
 def test_malformed_manifests_are_refused(bundle, tmp_path, change, match):
     folder = _corrupt(tmp_path, bundle, lambda f: _edit_manifest(f, change))
     with pytest.raises(ConfigError, match=match):
-        load_bundle(folder).runtime()
+        Runtime.load(folder)
 
 
 def test_pickled_arrays_are_never_loaded(bundle, tmp_path):
