@@ -27,7 +27,7 @@ def test_svr_inverse_model_notebook_runs(tmp_path) -> None:
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((tmp_path / "svr_inverse_model.json").read_text())
-    assert summary["fast"] is True and summary["data"].startswith("helixopt.datadriven.acquisition")
+    assert summary["fast"] is True and summary["data"].startswith("helixopt.sim.acquisition")
     rmse = {k: v["test_rmse_deg"] for k, v in summary["kernels"].items()}
     assert set(rmse) == {"rbf", "sigmoid"} and all(0 < v < 90 for v in rmse.values())
     transfer = summary["transfer_hs_rmse_deg"]
