@@ -36,7 +36,7 @@ import os
 import shutil
 import zipfile
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,10 @@ import numpy as np
 
 from helixopt.control.controllers import D2OIC, HeadingController, SVRFeedforward
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.coils import EightCoilSystem
+from helixopt.hardware import coils as _coils  # noqa: F401 - registers the coil-system kinds
+from helixopt.hardware import matrix as _matrix  # noqa: F401
+from helixopt.hardware import mpem as _mpem  # noqa: F401
+from helixopt.hardware.system import CoilSystem
 from helixopt.runtime.config import RuntimeConfig
 from helixopt.runtime.feedforward import KernelDirectionMap
 
@@ -88,53 +91,19 @@ _ARRAY_SHAPES = {"ff_support_vectors": (-1, 2), "ff_dual_coef": (2, -1), "ff_int
 # ------------------------------------------------------------------------------------------------
 # Coil systems as JSON
 # ------------------------------------------------------------------------------------------------
-def _plain(v: Any) -> Any:
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, tuple):
-        return [_plain(x) for x in v]
-    return v
-
-
 def coils_to_dict(coils: Any) -> dict[str, Any]:
-    """The coil system as a JSON-able dict (its whole calibration).
-
-    A system with ``to_dict()`` describes itself; an :class:`EightCoilSystem` is written as its
-    parameters (limits, resistances, inductances, pole charges, tip positions and axes).
-    """
-    to_dict = getattr(coils, "to_dict", None)
-    if callable(to_dict):
-        return {"kind": type(coils).__name__, "description": to_dict()}
-    if isinstance(coils, EightCoilSystem):
-        params = {f.name: _plain(getattr(coils, f.name)) for f in fields(coils) if f.init}
-        return {"kind": "EightCoilSystem", "parameters": params}
-    raise ConfigError(
-        f"cannot describe a coil system of type {type(coils).__name__} in a bundle; it needs "
-        "a to_dict() method"
-    )
+    """The coil system as a JSON-able dict, its calibration included (``CoilSystem.to_dict``)."""
+    if not isinstance(coils, CoilSystem):
+        raise ConfigError(f"coils must be a helixopt CoilSystem, got {type(coils).__name__}")
+    return coils.to_dict()
 
 
-def coils_from_dict(d: Mapping[str, Any], *, where: str = "coil_system") -> Any:
+def coils_from_dict(d: Mapping[str, Any], *, where: str = "coil_system") -> CoilSystem:
     """The coil system of :func:`coils_to_dict`'s output (validated by its constructor)."""
-    if not isinstance(d, Mapping) or "kind" not in d:
-        raise ConfigError(f"{where} must be an object with a 'kind'")
-    kind = d["kind"]
-    if kind == "EightCoilSystem":
-        params = d.get("parameters")
-        if not isinstance(params, Mapping):
-            raise ConfigError(f"{where}.parameters must be an object")
-        known = {f.name for f in fields(EightCoilSystem) if f.init}
-        unknown = sorted(set(params) - known)
-        if unknown:
-            raise ConfigError(f"{where}.parameters: unknown keys {unknown}")
-        kw = {k: (tuple(v) if k == "failed" else v) for k, v in params.items()}
-        try:
-            return EightCoilSystem(**kw)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"{where}: {exc}") from exc
-    raise ConfigError(f"{where}.kind {kind!r} is not a coil system this helixopt knows")
+    try:
+        return CoilSystem.from_dict(d)
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
 
 
 # ------------------------------------------------------------------------------------------------
@@ -312,7 +281,7 @@ class Bundle:
             f"helixopt controller bundle v{m['format_version']} ({m['stage']}), "
             f"created {m['created_utc']}",
             f"robot        {m['robot']['name']}, body length {m['robot']['length_m'] * 1e6:g} um",
-            f"coils        {m['n_coils']} ({m['coil_system']['kind']}), max current "
+            f"coils        {m['n_coils']} ({m['coil_system'].get('kind')}), max current "
             f"{max(m['limits']['max_current_A']):g} A, "
             f"max field {m['limits']['max_field_T'] * 1e3:g} mT",
             f"rates        control {r['control_rate_Hz']:g} Hz, field {r['field_rate_Hz']:g} Hz; "

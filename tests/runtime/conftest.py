@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from helixopt.control.controllers import LinearController
-from helixopt.datadriven.svr import DirectionInverseMap
+from helixopt.datadriven.inverse_model import DirectionInverseMap
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.hardware.robot import TS
 from helixopt.runtime.bundle import Bundle

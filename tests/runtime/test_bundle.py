@@ -147,7 +147,7 @@ def _edit_manifest(folder, change):
         (lambda m: m["feedforward"].update(n_support=3), "ff_support_vectors is float64"),
         (lambda m: m["limits"]["max_current_A"].pop(), "max_current_A has 7 entries"),
         (lambda m: m["runtime"].update(field_rate_Hz=150.0), "integer multiple"),
-        (lambda m: m["coil_system"].update(kind="Magic"), "not a coil system"),
+        (lambda m: m["coil_system"].update(kind="Magic"), "unknown coil-system kind"),
     ],
 )
 def test_malformed_manifests_are_refused(bundle, tmp_path, change, match):
