@@ -18,7 +18,8 @@ from helixopt.core.exceptions import ConfigError
 from helixopt.datadriven.acquisition import Dataset, protocol_angles
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.hardware.robot import Robot
-from helixopt.sim.plant import Disturbances, Plant, PlantTrace
+from helixopt.sim.disturbances import Disturbances
+from helixopt.sim.plant import Plant, PlantTrace
 from helixopt.solvers.allocator import allocate
 
 __all__ = ["drive", "acquire"]
