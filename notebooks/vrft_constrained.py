@@ -26,6 +26,11 @@
 #
 # Here the "true" plant is a lag with a one-sample transport delay, hidden from the tuner,
 # sampled at 100 Hz. Set `HELIXOPT_FAST=1` for a small workload.
+#
+# The tuning goes through a **VRFT card**, as a lab would use it: the experiment is written to a
+# CSV file (`t_s, u, y`), a card names the file, the reference model, the controller class and
+# the constraints, and `helixopt inspect CARD` / `helixopt run CARD --out DIR` print the
+# problem and write `controller.json`. Here the same happens through `open_card`.
 
 # %%
 import json
@@ -36,7 +41,11 @@ import control as ct
 import matplotlib.pyplot as plt
 import numpy as np
 
-from helixopt.datadriven.vrft import ExtendedPID, Stability, delta_response, vrft
+from helixopt.core.cards import open_card
+from helixopt.core.datafiles import write_table
+from helixopt.datadriven.vrft import delta_response
+from helixopt.studies.vrft_output import load_vrft_controller
+from helixopt.studio.card_plots import draw_figure
 
 FAST = os.environ.get("HELIXOPT_FAST", "0") == "1"
 OUT = Path(os.environ.get("HELIXOPT_OUTPUT_DIR", "helixopt-demo")) / "vrft_constrained"
@@ -46,22 +55,52 @@ dt = 0.01  # s
 N = 2000 if FAST else 20000
 G_true = ct.tf([0.2], [1, -0.8, 0], dt)  # hidden plant: pole at 0.8 (45 ms lag) + 1 sample delay
 T = 0.02  # s, reference-model time constant: faster than a PI can make this plant
-M_r = ct.tf([1.0], [T, 1.0])  # M_r(s) = 1/(T s + 1), discretised by vrft at dt
 
 rng = np.random.default_rng(7)
 u = rng.normal(size=N)  # white excitation
 y_clean = ct.forced_response(G_true, U=u).outputs
 y = y_clean + 0.3 * np.std(y_clean) * rng.normal(size=N)  # 30 % output noise
-print(f"{N} samples at dt = {dt} s; reference model T = {T * 1e3:.0f} ms")
+write_table(OUT / "experiment.csv", {"t_s": np.round(np.arange(N) * dt, 12), "u": u, "y": y})
+print(f"{N} samples at dt = {dt} s written to {OUT / 'experiment.csv'}; T = {T * 1e3:.0f} ms")
 
 # %% [markdown]
-# ## Tune: unconstrained and with ‖δ̂‖∞ ≤ δ_N = 0.8
+# ## Two cards: unconstrained, and with ‖δ̂‖∞ ≤ δ_N = 0.8
 
 # %%
-pid = ExtendedPID(order=1)
-plain = vrft(u, y, M_r, pid, dt=dt)
-safe = vrft(u, y, M_r, pid, dt=dt, stability=Stability(0.8))
+CARD = """[card]
+kind = "vrft"
+name = "{name}"
 
+[data]
+file = "experiment.csv"
+input = "u"
+output = "y"
+time = "t_s"
+
+[reference_model]
+type = "first_order"
+time_constant = "20 ms"
+
+[controller]
+class = "extended_pid"
+order = 1
+{constraints}
+"""
+(OUT / "plain.toml").write_text(CARD.format(name="unconstrained PI", constraints=""))
+(OUT / "safe.toml").write_text(
+    CARD.format(name="PI with the stability constraint", constraints="[constraints]\ndelta_n = 0.8")
+)
+plain_card, safe_card = open_card(OUT / "plain.toml"), open_card(OUT / "safe.toml")
+plain, safe = plain_card.solve(), safe_card.solve()
+print(safe_card.inspect())  # what `helixopt inspect safe.toml` prints
+
+# `helixopt run`: controller.json and report.md; the controller loads back unchanged
+safe_card.run(OUT / "safe", progress=False, figures=draw_figure)
+loaded = load_vrft_controller(OUT / "safe" / "controller.json").controller
+z = np.exp(1j * np.linspace(0.01, np.pi, 64))
+assert np.array_equal(loaded(z), safe.controller(z)) and loaded.dt == dt
+
+pid = plain_card.spec.basis
 M = plain.reference_model
 
 
