@@ -156,7 +156,11 @@ def _read_data(r: CardReader) -> _Data:
     else:
         lines.append("instrument none")
     eq = _operating_point(r, u_col, y_col)
-    lines.append(f"operating  {eq if eq is not None else 'none (data start from rest)'}")
+    if isinstance(eq, tuple):
+        text = f"u_eq = {eq[0]:g} [{column_unit(u_col)}], y_eq = {eq[1]:g} [{column_unit(y_col)}]"
+    else:
+        text = "u[0], y[0] (initial)" if eq == "initial" else "none (data start from rest)"
+    lines.append(f"operating  {text}")
     return _Data(u, y, iv, dt, eq, u_col, y_col, tuple(files), tuple(lines), source)
 
 

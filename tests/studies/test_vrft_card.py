@@ -197,3 +197,67 @@ def test_loader_refuses_newer_and_edited_files(tmp_path: Path) -> None:
     path.write_text("{not json")
     with pytest.raises(ConfigError, match="cannot read"):
         load_vrft_controller(path)
+
+
+def test_basis_class_instrument_file_dt_key_and_reference_forms(tmp_path: Path) -> None:
+    data = vrft_data.pyvrft_example()
+    write_table(tmp_path / "exp.npz", {"u": data["u"], "y": data["y"]})
+    write_table(tmp_path / "repeat.csv", {"u": data["u"], "y2": data["y"]})
+    card = BASE.replace('file = "exp.csv"', 'file = "exp.npz"').replace(
+        'time = "t_s"', 'dt = "1 s"\ninstrument = "y2"\ninstrument_file = "repeat.csv"'
+    )
+    card = card.replace(
+        '[controller]\nclass = "extended_pid"\n',
+        '[controller]\nclass = "basis"\n[[controller.elements]]\nnum = [1.0, 0.0]\n'
+        'den = [1.0, -1.0]\nname = "kp"\n[[controller.elements]]\nnum = [1.0]\n'
+        'den = [1.0, -1.0]\nname = "ki"\n[options]\nprefilter = "none"\n',
+    )
+    handler = open_card(_card(tmp_path, card))
+    res = handler.solve()
+    # z/(z-1) and 1/(z-1) span the same PI: the same ideal controller, by instruments too
+    np.testing.assert_allclose(res.theta, THETA_STAR, atol=1e-9)
+    assert res.names == ("kp", "ki") and res.certificate.instrument == "second experiment"
+    handler.run(tmp_path / "out", progress=False)
+    loaded = load_vrft_controller(tmp_path / "out" / "controller.json")
+    assert loaded.names == ("kp", "ki")
+    np.testing.assert_array_equal(loaded.controller.num[0][0], res.controller.num[0][0])
+    # a repeat with another input is refused: instruments need the same input
+    write_table(tmp_path / "repeat.csv", {"u": -data["u"], "y2": data["y"]})
+    with pytest.raises(ConfigError, match=r"instrument_file: column 'u' of .*repeat\.csv differs"):
+        open_card(tmp_path / "bad.toml")
+
+
+@pytest.mark.parametrize(
+    ("table", "expected"),
+    [
+        (
+            'type = "first_order"\ntime_constant = "2 s"\ndelay = "3 s"',
+            ct.c2d(ct.tf([1.0], [2.0, 1.0]), 1.0) * ct.tf([1], [1, 0, 0, 0], 1.0),
+        ),
+        (
+            'type = "second_order"\ntime_constants = ["2 s", "500 ms"]',
+            ct.c2d(ct.tf([1.0], [1.0, 2.5, 1.0]), 1.0),
+        ),
+        (
+            'type = "second_order"\nnatural_frequency = "0.1 Hz"\ndamping = 0.7',
+            ct.c2d(
+                ct.tf([(0.2 * np.pi) ** 2], [1, 2 * 0.7 * 0.2 * np.pi, (0.2 * np.pi) ** 2]), 1.0
+            ),
+        ),
+    ],
+)
+def test_reference_model_forms(tmp_path: Path, table: str, expected: ct.TransferFunction) -> None:
+    card = BASE.replace('type = "discrete"\nnum = [0.6]\nden = [1.0, -0.4]\ndt = "1 s"', table)
+    handler = open_card(_card(tmp_path, card, vrft_data.pyvrft_example()))
+    z = np.exp(1j * np.linspace(0.01, np.pi, 32))
+    np.testing.assert_allclose(handler.spec.M(z), expected(z), rtol=1e-12)
+    assert handler.solve().solve_report.ok
+
+
+def test_delay_not_a_multiple_of_dt(tmp_path: Path) -> None:
+    card = BASE.replace(
+        'type = "discrete"\nnum = [0.6]\nden = [1.0, -0.4]\ndt = "1 s"',
+        'type = "first_order"\ntime_constant = "2 s"\ndelay = "1500 ms"',
+    )
+    with pytest.raises(ConfigError, match=r"delay: '1500 ms' must be a non-negative multiple"):
+        open_card(_card(tmp_path, card, vrft_data.pyvrft_example()))
