@@ -150,7 +150,9 @@ def _read_transfer(t: CardReader, features: tuple[str, ...], targets: tuple[str,
         f"old        {old.path}  ({old.n_rows} rows, sha256 {old.sha256[:16]}...)",
         f"new        {new.path}  ({new.n_rows} rows, sha256 {new.sha256[:16]}...)",
         f"transfer   ratio old:new = {ratio} -> alpha = {ts.alpha:g}; vicinity radius "
-        f"{ts.radius:.4g} (feature units); {int(ts.in_vicinity.sum())} old rows near new data "
+        f"{ts.radius:.4g} ({metric}, in the features as written: "
+        f"{', '.join(column_unit(c) for c in features)}); {int(ts.in_vicinity.sum())} old rows "
+        "near new data "
         f"weigh {1 - ts.alpha:g}, outside rule {outside!r}, {ts.n_dropped} dropped",
     ]
     return ts.X, np.asarray(ts.y), ts.weights, (old, new), lines

@@ -97,11 +97,14 @@ def test_resonant_card_stability_binds_near_the_resonance(
     handler = open_card(RESONANT)
     res = handler.solve()
     cert = res.certificate
-    assert cert.binding == ("stability",)
+    assert cert.binding == ("stability", "controller_gain")
     assert cert.delta_grid_max == pytest.approx(0.8, abs=1e-6)
     # binding frequencies near the 4 Hz (25 rad/s) resonance, and printed with them
     assert cert.binding_freqs.size and np.all(np.abs(cert.binding_freqs - 25.1) < 4.0)
     assert f"{cert.binding_freqs[0]:.4g} rad/s" in out
+    # |C| <= 3 V/rad over 20-50 Hz binds at 50 Hz (the Nyquist frequency), and says so
+    assert "controller_gain |C| at its limit at ω = 314.2 rad/s (50 Hz)" in out
+    assert abs(res.controller(-1.0)) == pytest.approx(3.0, rel=1e-6)
     # without the constraint the same data give a loop whose estimate breaks small gain
     d = vrft_data.resonant_arm()
     u, y, y2 = d["u_V"] - 0.5, d["y_rad"] - 0.5, d["y_repeat_rad"] - 0.5
@@ -110,7 +113,7 @@ def test_resonant_card_stability_binds_near_the_resonance(
     assert plain.certificate.delta_hinf > 1.0
     # the card is the Python API: the same problem, the same answer
     bounds = VRFTBounds(
-        upper=50.0, magnitude=[(2 * np.pi * f, 200.0) for f in np.linspace(20, 50, 6)]
+        upper=50.0, magnitude=[(2 * np.pi * f, 3.0) for f in np.linspace(20, 50, 6)]
     )
     same = vrft(
         u, y, M, ExtendedPID(2), dt=0.01, iv=y2, stability=Stability(0.8, 150), bounds=bounds
