@@ -264,3 +264,22 @@ def test_delay_not_a_multiple_of_dt(tmp_path: Path) -> None:
     )
     with pytest.raises(ConfigError, match=r"delay: '1500 ms' must be a non-negative multiple"):
         open_card(_card(tmp_path, card, vrft_data.pyvrft_example()))
+
+
+@pytest.mark.peer
+def test_pyvrft_card_agrees_with_pyvrft_on_the_cards_file() -> None:
+    vrft_peer = pytest.importorskip("vrft")
+    from scipy import signal
+
+    tab = read_table(ROOT / "problems" / "data" / "pyvrft_example.csv")
+    u, y = tab.column("u"), tab.column("y")
+    Td = signal.TransferFunction([0.6], [1, -0.4], dt=1)
+    basis = [
+        [signal.TransferFunction([1, 0], [1, -1], dt=1)],
+        [signal.TransferFunction([1], [1, -1], dt=1)],
+    ]
+    L = signal.TransferFunction(np.polymul([1, -1], [0.6]), np.polymul([1, -0.4], [1, -0.4]), dt=1)
+    peer = vrft_peer.design(u[:, None], y[:, None], y[:, None], Td, basis, L).ravel()
+    ours = open_card(PYVRFT).solve().theta
+    np.testing.assert_allclose(peer, THETA_STAR, atol=1e-9)
+    np.testing.assert_allclose(ours, peer, atol=1e-9)
