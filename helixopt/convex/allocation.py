@@ -53,6 +53,7 @@ from helixopt.convex.limits import (
     check_previous,
     check_slew,
     check_system,
+    field_expression,
     limit_constraints,
     options,
 )
@@ -109,15 +110,16 @@ class CoilAllocation(ConvexProblem):
         self.policy = check_policy(policy)
         n = system.n_coils
         currents = cp.Variable(n, name="currents")
-        G = cp.Parameter((3, n), name="G_mT", value=system.field_matrix(self.p) * MT)
+        field, fparams = field_expression(system, self.p, currents)
         b = cp.Parameter(3, name="B_target_mT")
         sqrt_r = cp.Parameter(
             n, nonneg=True, name="sqrt_resistance", value=np.sqrt(system.resistance)
         )
-        cons = {"field": G @ currents == b}
+        cons = {"field": field == b}
         lim, params = limit_constraints(system, self.p, self.gradient, self.slew, currents)
         cons.update(lim)
-        params.update({"G_mT": G, "B_target_mT": b, "sqrt_resistance": sqrt_r})
+        params.update(fparams)
+        params.update({"B_target_mT": b, "sqrt_resistance": sqrt_r})
         self._build(
             cp.Minimize(cp.sum_squares(cp.multiply(sqrt_r, currents))),
             cons,
@@ -280,8 +282,7 @@ class CoilAllocation(ConvexProblem):
     def _finish(self, report: SolveReport, info: dict[str, Any], t0: float) -> SolveReport:
         if report.status in ("optimal", "optimal_inaccurate"):
             cur = np.asarray(report.primal["currents"])
-            G = self._parameters["G_mT"].value / MT
-            info["field"] = G @ cur
+            info["field"] = _total_field(self, cur)
             target = info.get("least_squares_field", info["requested"] * info["scale"])
             info["field_error"] = float(np.linalg.norm(info["field"] - target))
             info["power"] = float(np.sum(self.system.resistance * cur**2))
@@ -334,14 +335,15 @@ class _LeastSquaresField(ConvexProblem):
         self.slew = slew
         n = system.n_coils
         currents = cp.Variable(n, name="currents")
-        G = cp.Parameter((3, n), name="G_mT", value=system.field_matrix(p) * MT)
+        field, fparams = field_expression(system, p, currents)
         b = cp.Parameter(3, name="B_target_mT")
         lim, params = limit_constraints(system, p, gradient, slew, currents)
         cons = dict(lim)
-        cons["field_limit"] = cp.norm(G @ currents, 2) <= system.max_field * MT
-        params.update({"G_mT": G, "B_target_mT": b})
+        cons["field_limit"] = cp.norm(field, 2) <= system.max_field * MT
+        params.update(fparams)
+        params["B_target_mT"] = b
         self._build(
-            cp.Minimize(cp.sum_squares(G @ currents - b)),
+            cp.Minimize(cp.sum_squares(field - b)),
             cons,
             variables={"currents": currents},
             parameters=params,
@@ -359,6 +361,15 @@ class _LeastSquaresField(ConvexProblem):
         values.update(check_previous(previous, self.slew, self.system.n_coils))
         report = self.solve(solver, **values, **options(solver, {}))
         if report.status in ("optimal", "optimal_inaccurate"):
-            f = self._parameters["G_mT"].value @ report.primal["currents"] / MT
+            f = _total_field(self, report.primal["currents"])
             report = dataclasses.replace(report, info=MappingProxyType({"field": f}))
         return report
+
+
+def _total_field(problem: ConvexProblem, currents: np.ndarray) -> np.ndarray:
+    """``G I + B_off`` in T from a problem's Parameters."""
+    params = problem.parameters
+    f = params["G_mT"].value @ np.asarray(currents)
+    if "B_offset_mT" in params:
+        f = f + params["B_offset_mT"].value
+    return f / MT

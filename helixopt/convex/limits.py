@@ -5,6 +5,7 @@ on the currents ``I`` (A) of a coil system's ``n`` coils, with the same labelled
 
     I_k <= I_max,k,  -I_k <= I_max,k   "current_upper", "current_lower"
     I_k = 0 for failed coils           "failed"
+    Σ R_k I_k² <= P_max                "power" (if the system has a power cap)
     ∂B(p) I = 0  or  |∂B(p) I| <= g    "gradient" (optional)
     |I - I_prev| <= ΔI                 "slew" (optional)
 
@@ -53,6 +54,7 @@ LABEL_UNITS = MappingProxyType(
         "slew": "W/A",
         "field_limit": "1/mT",
         "scale_max": "1",
+        "power": "1 (W/W)",
     }
 )
 
@@ -142,6 +144,21 @@ def check_previous(previous: Any, slew: np.ndarray | None, n_coils: int) -> dict
     return {"previous": prev}
 
 
+def field_expression(
+    system: CoilSystem, p: np.ndarray | None, currents: cp.Variable
+) -> tuple[cp.Expression, dict[str, cp.Parameter]]:
+    """``G(p) I + B_off(p)`` in mT, with ``G_mT`` (and ``B_offset_mT`` if the system has one)."""
+    n = system.n_coils
+    G = cp.Parameter((3, n), name="G_mT", value=system.field_matrix(p) * MT)
+    params = {"G_mT": G}
+    expr = G @ currents
+    if system.has_offset:
+        off = cp.Parameter(3, name="B_offset_mT", value=system.offset_field(p) * MT)
+        params["B_offset_mT"] = off
+        expr = expr + off
+    return expr, params
+
+
 def limit_constraints(
     system: CoilSystem,
     p: np.ndarray | None,
@@ -170,6 +187,14 @@ def limit_constraints(
             )
             params["max_gradient"] = gmax
             cons["gradient"] = cp.abs(Gg @ currents) <= gmax
+    if system.max_power is not None:
+        sr = cp.Parameter(
+            n, nonneg=True, name="sqrt_resistance_cap", value=np.sqrt(system.resistance)
+        )
+        pmax = cp.Parameter(nonneg=True, name="max_power", value=system.max_power)
+        params["sqrt_resistance_cap"] = sr
+        params["max_power"] = pmax
+        cons["power"] = cp.sum_squares(cp.multiply(sr, currents)) <= pmax
     if slew is not None:
         prev = cp.Parameter(n, name="previous")
         step = cp.Parameter(n, nonneg=True, name="max_step", value=slew)

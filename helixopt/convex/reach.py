@@ -26,6 +26,7 @@ from helixopt.convex.limits import (
     check_previous,
     check_slew,
     check_system,
+    field_expression,
     limit_constraints,
     options,
 )
@@ -79,12 +80,13 @@ class FieldReach(ConvexProblem):
         n = system.n_coils
         currents = cp.Variable(n, name="currents")
         s = cp.Variable(name="scale")
-        G = cp.Parameter((3, n), name="G_mT", value=system.field_matrix(self.p) * MT)
+        field, fparams = field_expression(system, self.p, currents)
         d = cp.Parameter(3, name="direction_mT")
-        cons = {"field": G @ currents == s * d}
+        cons = {"field": field == s * d}
         lim, params = limit_constraints(system, self.p, self.gradient, self.slew, currents)
         cons.update(lim)
-        params.update({"G_mT": G, "direction_mT": d})
+        params.update(fparams)
+        params["direction_mT"] = d
         cons["scale_nonneg"] = s >= 0
         if field_limit:
             dn = cp.Parameter(nonneg=True, name="direction_norm_mT")
@@ -168,10 +170,22 @@ def max_field_along(
 
 
 def _facets(system: CoilSystem, p: ArrayLike | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Facet normals and support values, each support reduced by the background field.
+
+    With ``B_off`` the reachable set is ``B_off + Z``; for a point ``x`` the facet test
+    ``|n·(x - B_off)| <= h`` holds for every ``x`` with ``|n·x| <= h - |n·B_off|``, which is what
+    the in-radius figures need. ``reach_table`` uses the exact one-sided form.
+    """
     try:
         return system.reach_facets(p)
     except ConfigError:
         return None
+
+
+def _offset_dots(system: CoilSystem, p: ArrayLike | None, n: np.ndarray) -> np.ndarray:
+    if not system.has_offset:
+        return np.zeros(len(n))
+    return n @ system.offset_field(p)
 
 
 def isotropic_reach(
@@ -179,8 +193,10 @@ def isotropic_reach(
 ) -> float:
     """The isotropic reach: the largest magnitude reachable in every direction (T).
 
-    Exact: the in-radius of the reachable zonotope, ``min_f h_f`` over its facets (see
-    :meth:`CoilSystem.reach_facets`), capped at ``max_field`` if ``field_limit``.
+    Exact: the in-radius of the reachable zonotope about the origin, ``min_f h_f - |n_f·B_off|``
+    over its facets (see :meth:`CoilSystem.reach_facets`; ``B_off`` the background field, zero
+    for most systems), capped at ``max_field`` if ``field_limit``. The power cap is not
+    included (use :func:`max_field_along`, whose LP has it).
 
     Returns
     -------
@@ -191,7 +207,8 @@ def isotropic_reach(
     f = _facets(system, p)
     if f is None:
         return 0.0
-    r = float(np.min(f[1]))
+    c = _offset_dots(system, p, f[0])
+    r = max(float(np.min(f[1] - np.abs(c))), 0.0)
     return min(r, system.max_field) if field_limit else r
 
 
@@ -205,7 +222,8 @@ def rotating_reach(
     """Largest magnitude of a field rotating about ``axis`` that stays reachable at every phase.
 
     Exact: the field circle lies in the plane ⟂ ``axis``; the in-radius of the zonotope's
-    section by that plane is ``min_f h_f / |n_f - (n_f·e) e|`` over the facets.
+    section by that plane is ``min_f (h_f - |n_f·B_off|) / |n_f - (n_f·e) e|`` over the facets
+    (current limits and background field; not the power cap).
 
     Parameters
     ----------
@@ -235,10 +253,11 @@ def rotating_reach(
         vals = [lp.reach(d).info.get("reach", 0.0) for d in b0]
         return float(min(vals))
     n, h = f
+    c = _offset_dots(system, p, n)
     n_p = n - np.outer(n @ e, e)
     norm = np.linalg.norm(n_p, axis=1)
     ok = norm > 1e-12
-    r = float(np.min(h[ok] / norm[ok]))
+    r = max(float(np.min((h[ok] - np.abs(c[ok])) / norm[ok])), 0.0)
     return min(r, system.max_field) if field_limit else r
 
 
@@ -259,8 +278,12 @@ def reach_table(
         lp = FieldReach(system, p=p, field_limit=field_limit)
         return np.array([lp.reach(u).info.get("reach", 0.0) for u in d])
     n, h = f
+    c = _offset_dots(system, p, n)
     u = d / np.linalg.norm(d, axis=1, keepdims=True)
-    dots = np.abs(u @ n.T)
-    with np.errstate(divide="ignore"):
-        rho = np.min(np.where(dots > 1e-15, h / dots, np.inf), axis=1)
+    a = u @ n.T
+    dots = np.abs(a)
+    # s u - B_off in the zonotope: s <= (h + sign(a) n·B_off) / |a| on every facet
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = np.min(np.where(dots > 1e-15, (h + np.sign(a) * c) / dots, np.inf), axis=1)
+    rho = np.maximum(rho, 0.0) if np.all(np.abs(c) <= h) else np.zeros(len(u))
     return np.minimum(rho, system.max_field) if field_limit else rho

@@ -160,6 +160,24 @@ class Allocator:
         self._sense = np.concatenate([np.zeros(m), 5 * np.ones(3)]).astype(np.intc)
         self._imax_full = system.max_current.copy()
         self._bmax2 = system.max_field**2
+        # background field at p (zero for most systems): G I + B_off = B
+        self._off = system.offset_field(self.p) if system.has_offset else np.zeros(3)
+        self._has_off = bool(system.has_offset)
+        self._off_dots = self._normals @ self._off
+        self._pmax = system.max_power
+        self._R = R
+        self._R_full = system.resistance.copy()
+        self._check_policy(policy)
+
+    def _check_policy(self, policy: str) -> str:
+        if policy not in POLICIES:
+            raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
+        if policy == "least_squares" and self._pmax is not None:
+            raise ConfigError(
+                "policy 'least_squares' with a power cap (max_power) has no real-time path; use "
+                "helixopt.CoilAllocation(..., policy='least_squares'), or 'raise'/'scale'"
+            )
+        return policy
 
     # -- reach ---------------------------------------------------------------------------------
     def reach(self, directions: ArrayLike) -> np.ndarray:
@@ -178,13 +196,69 @@ class Allocator:
         d = np.asarray(directions, dtype=float)
         single = d.ndim == 1
         d = np.atleast_2d(d)
-        nrm = np.sqrt(np.einsum("ij,ij->i", d, d))
-        # the zonotope's gauge max_f |n_f · d| / h_f; the reach along d is |d| / gauge
-        gauge = np.max(np.abs(d @ self._scaled_normals.T), axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rho = np.where(gauge > 0, nrm / gauge, np.inf)
-        rho = np.where(nrm > 0, np.minimum(rho, self.system.max_field), np.inf)
+        rho = self._reach_box(d)
+        rho = np.minimum(rho, self.system.max_field)
+        if self._pmax is not None:
+            rho = np.array([self._reach_power(u, r) for u, r in zip(d, rho, strict=True)])
         return rho[0] if single else rho
+
+    def _reach_box(self, d: np.ndarray) -> np.ndarray:
+        """Reach (T) along each row of ``d`` under the current box alone (offset included)."""
+        nrm = np.sqrt(np.einsum("ij,ij->i", d, d))
+        if not self._has_off:
+            # the zonotope's gauge max_f |n_f · d| / h_f; the reach along d is |d| / gauge
+            gauge = np.max(np.abs(d @ self._scaled_normals.T), axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rho = np.where(gauge > 0, nrm / gauge, np.inf)
+            return np.where(nrm > 0, rho, np.inf)
+        # s u - B_off in the zonotope: |s a_f - c_f| <= h_f with a_f = n_f·u, c_f = n_f·B_off,
+        # so s <= (h_f + sign(a_f) c_f) / |a_f| for every facet (0 if B = 0 is not reachable)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = d / nrm[:, None]
+            a = u @ self._normals.T
+            lim = (self._offsets + np.sign(a) * self._off_dots) / np.abs(a)
+            rho = np.min(np.where(np.abs(a) > 1e-15, lim, np.inf), axis=1)
+        inside0 = np.all(np.abs(self._off_dots) <= self._offsets * (1 + _BOX_RTOL))
+        rho = np.maximum(rho, 0.0) if inside0 else np.zeros_like(rho)
+        return np.where(nrm > 0, rho, np.inf)
+
+    def _power_of(self, target: np.ndarray) -> float:
+        """Least power (W) that makes ``target`` = G I (the box must allow it)."""
+        x = self._min_power(target)
+        return float(self._R @ (x * x))
+
+    def _reach_power(self, d: np.ndarray, s_hi: float) -> float:
+        """Reach (T) along ``d`` under the box, the field limit ``s_hi`` and the power cap.
+
+        The least power ``P(s)`` needed for ``s u - B_off`` is convex in ``s``, so the feasible
+        ``s`` form an interval; its end is found by bisection to 1e-13 relative.
+        """
+        nrm = float(np.linalg.norm(d))
+        if not np.isfinite(s_hi) or nrm == 0:
+            return s_hi
+        u = d / nrm
+        pmax = float(self._pmax)
+        if self._power_of(s_hi * (1 - 1e-13) * u - self._off) <= pmax:
+            return s_hi
+        # where no current limit binds, P(s) = (s a - b)ᵀ R (s a - b) with a = P u, b = P B_off:
+        # its larger root of P(s) = P_max is the reach if the least-norm currents there fit
+        a, b = self._P @ u, self._P @ self._off
+        qa, qb, qc = a @ (self._R * a), a @ (self._R * b), b @ (self._R * b) - pmax
+        disc = qb * qb - qa * qc
+        if qa > 0 and disc >= 0:
+            root = (qb + np.sqrt(disc)) / qa
+            if 0 <= root <= s_hi and np.all(np.abs(root * a - b) <= self._imax):
+                return float(root)
+        lo, hi = 0.0, s_hi
+        if self._power_of(-self._off) > pmax:
+            return 0.0
+        while hi - lo > 1e-13 * s_hi:
+            mid = 0.5 * (lo + hi)
+            if self._power_of(mid * u - self._off) <= pmax:
+                lo = mid
+            else:
+                hi = mid
+        return lo
 
     # -- solving -------------------------------------------------------------------------------
     def _qp(self, b: np.ndarray) -> np.ndarray:
@@ -289,18 +363,19 @@ class Allocator:
         OutOfReachError
             With ``policy="raise"``, for the first request beyond reach.
         """
-        policy = self.policy if policy is None else policy
-        if policy not in POLICIES:
-            raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
+        policy = self._check_policy(self.policy if policy is None else policy)
         return self._run(_check_fields(B), policy, full_reach=True)
 
     def _run(self, Bb: np.ndarray, policy: str, *, full_reach: bool) -> AllocationResult:
         n = Bb.shape[0]
         nb = np.sqrt(np.einsum("ij,ij->i", Bb, Bb))
-        Ih = Bb @ self._P.T
+        Ih = (Bb - self._off) @ self._P.T
         over = np.any(np.abs(Ih) > self._imax * (1.0 + _BOX_RTOL), axis=1)
-        # least-norm within the box and |B| within the field limit: within reach, no limit binds
+        # least-norm within the box and |B| within the field limit (and the least-norm power
+        # within the cap): within reach, no limit binds
         check = over | (nb > self.system.max_field)
+        if self._pmax is not None:
+            check |= (Ih * Ih) @ self._R > self._pmax
         if full_reach:
             reach = self.reach(Bb)
         else:
@@ -317,51 +392,56 @@ class Allocator:
             if policy == "scale":
                 scale[out_of_reach] = reach[out_of_reach] / nb[out_of_reach] * (1 - SCALE_BACKOFF)
                 target = Bb * scale[:, None]
-                Ih[out_of_reach] = target[out_of_reach] @ self._P.T
+                Ih[out_of_reach] = (target[out_of_reach] - self._off) @ self._P.T
                 sat = np.any(np.abs(Ih) > self._imax * (1.0 + _BOX_RTOL), axis=1)
-            else:  # least squares: those samples go to the cvxpy problem below
+            else:  # least squares: those samples are projected below
                 sat = over & ~out_of_reach
         idx = np.flatnonzero(sat)
         if len(idx):
+            eff = target[idx] - self._off
             if self.batch_method == "active_set" and len(idx) > 1:
-                sol, ok = self._active_set(target[idx], Ih[idx])
+                sol, ok = self._active_set(eff, Ih[idx])
                 Ih[idx[ok]] = sol[ok]
-                idx = idx[~ok]
-            for k in idx:
-                Ih[k] = self._qp(target[k])
+                idx, eff = idx[~ok], eff[~ok]
+            for k, e in zip(idx, eff, strict=True):
+                Ih[k] = self._qp(e)
         currents = np.zeros((n, self.system.n_coils))
         currents[:, self._healthy] = Ih
         if policy == "least_squares" and np.any(out_of_reach):
             for k in np.flatnonzero(out_of_reach):
                 f_star = self.closest_field(Bb[k]) * (1 - SCALE_BACKOFF)
-                currents[k, self._healthy] = self._min_power(f_star)
+                currents[k, self._healthy] = self._min_power(f_star - self._off)
                 scale[k] = float("nan")
         return AllocationResult(currents=currents, scale=scale, saturated=sat, reach=reach)
 
     def __call__(self, B: ArrayLike) -> np.ndarray:
         """Currents (A) for ``B`` (T): (3,) -> (N,), (n, 3) -> (n, N)."""
         arr = np.asarray(B, dtype=float)
+        capped = self._pmax is not None
         if arr.shape == (3,):
             # fast single-sample path; NaN/Inf fail these comparisons and reach solve()'s checks
-            out = self.pinv @ arr
+            eff = arr - self._off
+            out = self.pinv @ eff
             nb2 = arr @ arr
             if (np.abs(out) <= self._imax_full).all() and nb2 <= self._bmax2:
-                return out
-            if nb2 <= self._bmax2 and np.isfinite(nb2):
+                if not capped or self._R_full @ (out * out) <= self._pmax:
+                    return out
+            if nb2 <= self._bmax2 and np.isfinite(nb2) and not capped:
                 # inside the reachable zonotope iff |n_f · B| <= h_f for every facet
-                if (np.abs(self._normals @ arr) <= self._offsets * (1.0 + _BOX_RTOL)).all():
-                    out = np.zeros(self.system.n_coils)  # within reach, a limit binds: the dense QP
-                    out[self._healthy] = self._qp(arr)
+                if (np.abs(self._normals @ eff) <= self._offsets * (1.0 + _BOX_RTOL)).all():
+                    out = np.zeros(self.system.n_coils)  # within reach, a limit binds: the QP
+                    out[self._healthy] = self._qp(eff)
                     return out
             return self.solve(arr).currents[0]
         if arr.ndim == 2 and arr.shape[1:] == (3,) and arr.shape[0] > 0:
             # fast batch path: when no sample needs a limit, the least-norm currents are the
             # allocation (NaN/Inf fail these comparisons and reach _check_fields)
-            out = arr @ self.pinv.T
+            out = (arr - self._off) @ self.pinv.T
             if (np.abs(out) <= self._imax_full).all() and (
                 np.einsum("ij,ij->i", arr, arr) <= self._bmax2
             ).all():
-                return out
+                if not capped or ((out * out) @ self._R_full <= self._pmax).all():
+                    return out
         return self._run(_check_fields(arr), self.policy, full_reach=False).currents
 
     def _out_of_reach(
@@ -369,8 +449,10 @@ class Allocator:
     ) -> OutOfReachError:
         nb = float(np.linalg.norm(b))
         cur = self.reach_current_only(b)
-        if self.system.max_field <= cur:
+        if self.system.max_field <= cur and reach >= self.system.max_field * (1 - 1e-9):
             limit = f"the field limit max_field = {self.system.max_field * 1e3:g} mT"
+        elif reach < min(cur, self.system.max_field) * (1 - 1e-9):
+            limit = f"the power cap max_power = {self._pmax:g} W (Σ R_k I_k²)"
         else:
             imax = np.array2string(self.system.max_current, precision=3)
             limit = (
@@ -391,6 +473,8 @@ class Allocator:
         """Reach along ``direction`` under the current limits only (no field cap), in T."""
         u = np.asarray(direction, dtype=float)
         u = u / np.linalg.norm(u)
+        if self._has_off:
+            return float(self._reach_box(u[None])[0])
         dots = np.abs(self._normals @ u)
         with np.errstate(divide="ignore"):
             return float(np.min(np.where(dots > 1e-15, self._offsets / dots, np.inf)))
@@ -422,10 +506,11 @@ class Allocator:
     def closest_field(self, B: ArrayLike) -> np.ndarray:
         """The reachable field closest to ``B`` (T): current limits and field limit.
 
-        The projection onto ``Z ∩ {|f| <= max_field}`` (``Z`` the reachable zonotope) is
-        ``f(μ) = Proj_Z(B / (1 + μ))`` at the multiplier ``μ >= 0`` of the ball; ``|f(μ)|`` does not
-        increase with ``μ`` (the dual function is concave), so ``μ`` is found by bisection to
-        ``|f| = max_field`` whenever the projection onto ``Z`` alone lies outside the ball.
+        The projection onto ``(B_off + Z) ∩ {|f| <= max_field}`` (``Z`` the reachable zonotope,
+        ``B_off`` the background field) is ``f(μ) = Proj(B / (1 + μ))`` at the multiplier
+        ``μ >= 0`` of the ball; ``|f(μ)|`` does not increase with ``μ`` (the dual function is
+        concave), so ``μ`` is found by bisection to ``|f| = max_field`` whenever the projection
+        onto ``B_off + Z`` alone lies outside the ball.
 
         Parameters
         ----------
@@ -439,14 +524,20 @@ class Allocator:
         """
         b = _check_fields(B)[0]
         bmax = self.system.max_field
-        f = self._project_zonotope(b)
+        off = self._off
+        f = off + self._project_zonotope(b - off)
         if f @ f <= bmax**2:
             return f
         lo, hi = 0.0, max(float(np.linalg.norm(b)) / bmax - 1.0, 0.0)
-        f_hi = self._project_zonotope(b / (1.0 + hi))
+        f_hi = off + self._project_zonotope(b / (1.0 + hi) - off)
+        if f_hi @ f_hi > bmax**2 * (1 + 1e-9):
+            raise SolverError(
+                "no field within the field limit is reachable (the background field alone is "
+                "beyond the current limits)"
+            )
         for _ in range(200):
             mid = 0.5 * (lo + hi)
-            f = self._project_zonotope(b / (1.0 + mid))
+            f = off + self._project_zonotope(b / (1.0 + mid) - off)
             if f @ f > bmax**2:
                 lo = mid
             else:

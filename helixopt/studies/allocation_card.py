@@ -22,7 +22,9 @@ from helixopt.convex.limits import LABEL_UNITS, check_gradient, check_policy
 from helixopt.convex.reach import isotropic_reach, rotating_reach
 from helixopt.core.exceptions import ConfigError, OutOfReachError
 from helixopt.core.units import show_quantity
+from helixopt.hardware.calibration import BUNDLED
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
+from helixopt.hardware.system import CoilSystem
 from helixopt.solvers.allocator import POLICIES, AllocationResult, Allocator
 
 __all__ = ["AllocationCard"]
@@ -65,8 +67,15 @@ class AllocationCard:
     Card tables
     -----------
     ``[coils]``
-        ``max_current`` ("8 A" or a list of 8), ``max_field``, ``max_gradient``, ``resistance``,
-        ``failed`` (1-based coil numbers), ``workspace_radius`` — all optional with defaults.
+        The built-in eight-coil model: ``max_current`` ("8 A" or a list of 8), ``max_field``,
+        ``max_gradient``, ``resistance``, ``failed`` (1-based coil numbers),
+        ``workspace_radius`` — all optional with defaults.
+    ``[system]`` (instead of ``[coils]``)
+        A calibrated system: ``file`` (an MPEM ``.yaml``, a ``.csv``/``.npz`` actuation-matrix
+        table, relative to the card, or a bundled name ``"octomag"``/``"navion"``), optional
+        ``limits`` (a limits file) and the limits ``max_current``, ``resistance``,
+        ``inductance``, ``supply_voltage``, ``max_field``, ``max_gradient``, ``max_power``,
+        ``workspace_radius``, ``failed`` (1-based).
     ``[request]``
         ``type = "rotating"``, ``axis_angle`` (in-plane rotation axis, angle), ``frequency``,
         ``magnitude``, ``rate``, ``duration``, ``position`` (3 lengths, optional).
@@ -81,7 +90,7 @@ class AllocationCard:
         self,
         *,
         name: str,
-        system: EightCoilSystem,
+        system: CoilSystem,
         axis: np.ndarray,
         frequency: float,
         magnitude: float,
@@ -114,30 +123,14 @@ class AllocationCard:
     def from_card(cls, card: Any) -> AllocationCard:
         """Build from a :class:`helixopt.core.cards.Card` of kind ``"allocation"``."""
         r = card.reader()
-        c = r.table("coils", None)
-        imax_raw = c.raw("max_current", "8 A")
-        if isinstance(imax_raw, list):
-            imax: Any = c.quantities("max_current", "current", length=8)
-        else:
-            imax = c.quantity("max_current", "current", 8.0)
-        res_raw = c.raw("resistance", "1 Ohm")
-        if isinstance(res_raw, list):
-            res: Any = c.quantities("resistance", "resistance", length=8)
-        else:
-            res = c.quantity("resistance", "resistance", 1.0)
-        failed = c.integers("failed", [])
-        for k in failed:
-            if not 1 <= k <= 8:
-                raise ConfigError(f"{c.where}: failed: coil numbers are 1..8, got {k}")
-        system = EightCoilSystem(
-            max_current=imax,
-            max_field=c.quantity("max_field", "magnetic_flux_density", 30e-3),
-            max_gradient=c.quantity("max_gradient", "field_gradient", 1.6),
-            resistance=res,
-            failed=[k - 1 for k in failed],
-            workspace_radius=c.quantity("workspace_radius", "length", 15e-3),
-        )
-        c.finish()
+        if "system" in r and "coils" in r:
+            raise ConfigError(
+                f"{r.where}: give either [system] (a calibration file) or [coils] (the built-in "
+                "eight-coil model), not both"
+            )
+        system = _system_from_table(r.table("system")) if "system" in r else None
+        if system is None:
+            system = _eight_coils_from_table(r.table("coils", None))
         q = r.table("request")
         q.string("type", "rotating", choices=["rotating"])
         axis = in_plane_axis(q.quantity("axis_angle", "angle"))
@@ -160,11 +153,12 @@ class AllocationCard:
         a.finish()
         f = r.table("faults", None)
         cases = f.raw("cases", [])
+        n = system.n_coils
         if not isinstance(cases, list) or not all(
-            isinstance(cs, list) and all(isinstance(k, int) and 1 <= k <= 8 for k in cs)
+            isinstance(cs, list) and all(isinstance(k, int) and 1 <= k <= n for k in cs)
             for cs in cases
         ):
-            raise ConfigError(f"{f.where}: cases must be lists of coil numbers 1..8")
+            raise ConfigError(f"{f.where}: cases must be lists of coil numbers 1..{n}")
         f.finish()
         r.finish()
         if position is not None:
@@ -193,13 +187,13 @@ class AllocationCard:
             self.axis, self.frequency, self.magnitude, rate=self.rate, duration=self.duration
         )
 
-    def problem(self, system: EightCoilSystem | None = None) -> CoilAllocation:
+    def problem(self, system: CoilSystem | None = None) -> CoilAllocation:
         """The allocation problem of the card (optionally for another system)."""
         return CoilAllocation(
             system or self.system, p=self.position, gradient=self.gradient, policy=self.policy
         )
 
-    def _reach_lines(self, system: EightCoilSystem, label: str) -> list[str]:
+    def _reach_lines(self, system: CoilSystem, label: str) -> list[str]:
         iso = isotropic_reach(system, self.position, field_limit=False)
         rot = rotating_reach(system, self.axis, self.position, field_limit=False)
         return [
@@ -212,6 +206,9 @@ class AllocationCard:
         t, B = self.samples()
         prob = self.problem()
         lines = [f"card: {self.name}", self.description, "", self.system.describe(), ""]
+        lines += ["system figures (at the request point)"]
+        lines += [f"  {k:<36} {v}" for k, v in _figure_lines(self.system, self.position)]
+        lines.append("")
         lines += [
             f"request: field rotating about {np.round(self.axis, 4).tolist()} at "
             f"{self.frequency:g} Hz, |B| = {_fmt_mt(self.magnitude)}, {len(t)} samples at "
@@ -236,9 +233,14 @@ class AllocationCard:
         # the sample that needs the largest least-norm current: the hardest one
         G = self.system.field_matrix(self.position)
         pinv = np.linalg.pinv(G)
-        k = int(np.argmax(np.max(np.abs(B @ pinv.T) / self.system.max_current, axis=1)))
-        rep = prob.allocate(B[k], solver=self.solver)
+        eff = B - (self.system.offset_field(self.position) if self.system.has_offset else 0.0)
+        k = int(np.argmax(np.max(np.abs(eff @ pinv.T) / self.system.max_current, axis=1)))
         lines += [f"solve report (sample {k}, t = {t[k]:.4f} s, the hardest sample)", "------"]
+        try:
+            rep = prob.allocate(B[k], solver=self.solver)
+        except OutOfReachError as exc:
+            lines += [f"OutOfReachError: {exc}", "the same sample with policy 'scale':"]
+            rep = prob.allocate(B[k], solver=self.solver, policy="scale")
         lines.append(_report_text(rep))
         lines.append("currents [A]  " + " ".join(f"{v:7.3f}" for v in rep.primal["currents"]))
         lines += ["", "active limits (label, coil, dual)"]
@@ -250,10 +252,21 @@ class AllocationCard:
             lines.append(f"  {label:<14} {row:<8} dual {dual:+.6g} {LABEL_UNITS.get(label, '')}")
         lines += ["", "reach"]
         lines += self._reach_lines(self.system, "nominal")
+        reach_all = Allocator(self.system, p=self.position).reach(B)
+        lines.append(
+            f"    along the samples, every limit included (field limit"
+            f"{', power cap' if self.system.max_power is not None else ''}): at least "
+            f"{_fmt_mt(float(reach_all.min()))}; "
+            f"{int((np.linalg.norm(B, axis=1) > reach_all).sum())} of {len(B)} samples beyond reach"
+        )
         for case in self.fault_cases:
             sysf = self.system.with_failed(case)
             lines += self._reach_lines(sysf, f"coils {[c + 1 for c in case]} failed")
-            reach = Allocator(sysf, p=self.position).reach(B)
+            try:
+                reach = Allocator(sysf, p=self.position).reach(B)
+            except ConfigError as exc:  # fewer than 3 field directions remain
+                lines.append(f"    {exc}")
+                continue
             beyond = np.linalg.norm(B, axis=1) > reach
             j = int(np.argmin(reach))
             lines.append(
@@ -272,7 +285,7 @@ class AllocationCard:
         return "\n".join(lines)
 
     def _cvxpy_series(self, prob: CoilAllocation, B: np.ndarray) -> Any:
-        cur = np.zeros((len(B), 8))
+        cur = np.zeros((len(B), self.system.n_coils))
         scale = np.ones(len(B))
         sat = np.zeros(len(B), dtype=bool)
         for k, b in enumerate(B):
@@ -300,14 +313,19 @@ class AllocationCard:
         out_dir.mkdir(parents=True, exist_ok=True)
         t, B = self.samples()
         metrics: dict[str, Any] = {"card": self.name, "samples": len(t)}
-        cases: list[tuple[str, EightCoilSystem]] = [("nominal", self.system)]
+        cases: list[tuple[str, CoilSystem]] = [("nominal", self.system)]
         cases += [
             (f"failed_{'_'.join(str(c + 1) for c in cs)}", self.system.with_failed(cs))
             for cs in self.fault_cases
         ]
         rng = np.random.default_rng(0)
         for label, system in cases:
-            prob = self.problem(system)
+            try:
+                prob = self.problem(system)
+                Allocator(system, p=self.position)  # refuses a rank-deficient fault case
+            except ConfigError as exc:
+                metrics[label] = {"error": f"ConfigError: {exc}"}
+                continue
             t0 = time.perf_counter()
             try:
                 if self.gradient is None:
@@ -332,8 +350,9 @@ class AllocationCard:
             for k in idx:
                 rep = prob.allocate(B[k], solver=self.solver)
                 dev = max(dev, float(np.max(np.abs(rep.primal["currents"] - res.currents[k]))))
-            G = system.field_matrix(self.position)
-            ferr = np.linalg.norm(res.currents @ G.T - B * res.scale[:, None], axis=1)
+            ferr = np.linalg.norm(
+                system.field(res.currents, self.position) - B * res.scale[:, None], axis=1
+            )
             metrics[label] = {
                 "saturated_fraction": float(res.saturated.mean()),
                 "scaled_fraction": float((res.scale < 1).mean()),
@@ -350,7 +369,9 @@ class AllocationCard:
                 ),
             }
             if label == "nominal":
-                header = "t_s,Bx_T,By_T,Bz_T," + ",".join(f"I{k + 1}_A" for k in range(8))
+                header = "t_s,Bx_T,By_T,Bz_T," + ",".join(
+                    f"I{k + 1}_A" for k in range(system.n_coils)
+                )
                 np.savetxt(
                     out_dir / "currents.csv",
                     np.column_stack([t, B, res.currents, res.scale]),
@@ -360,3 +381,107 @@ class AllocationCard:
                 )
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2), encoding="utf-8")
         return metrics
+
+
+def system_figures(system: CoilSystem, p: Any = None) -> dict[str, float]:
+    """The headline figures of a coil system at ``p`` (default the origin).
+
+    Returns
+    -------
+    dict
+        ``cond_G`` (condition number of ``G(p)``), ``isotropic_reach_T`` (current limits and
+        background field; not the field limit or the power cap), ``isotropic_reach_limited_T``
+        (also capped at ``max_field``), ``max_gradient_T_per_m`` (the largest single gradient
+        entry reachable within the current box, ``max_e Σ_k I_max,k |∂B_e/∂I_k|``) and
+        ``offset_T`` (``|B_off(p)|``).
+    """
+    Gg = np.abs(system.gradient_matrix(p)) * system.max_current
+    return {
+        "cond_G": float(np.linalg.cond(system.field_matrix(p))),
+        "isotropic_reach_T": isotropic_reach(system, p, field_limit=False),
+        "isotropic_reach_limited_T": isotropic_reach(system, p, field_limit=True),
+        "max_gradient_T_per_m": float(np.max(Gg.sum(axis=1))),
+        "offset_T": float(np.linalg.norm(system.offset_field(p))),
+    }
+
+
+def _figure_lines(system: CoilSystem, p: Any) -> list[tuple[str, str]]:
+    f = system_figures(system, p)
+    return [
+        ("cond(G)", f"{f['cond_G']:.4g}"),
+        ("isotropic reach, current limits", _fmt_mt(f["isotropic_reach_T"])),
+        ("isotropic reach, with the field limit", _fmt_mt(f["isotropic_reach_limited_T"])),
+        ("largest gradient entry at the limits", f"{f['max_gradient_T_per_m']:.4g} T/m"),
+        ("background field |B_off|", _fmt_mt(f["offset_T"])),
+    ]
+
+
+def _per_coil_quantity(t: Any, key: str, dimension: str, n: int | None) -> Any:
+    """A scalar quantity or a list of ``n`` quantities (``n=None``: any length)."""
+    if isinstance(t.raw(key), list):
+        return t.quantities(key, dimension, length=n)
+    return t.quantity(key, dimension)
+
+
+def _failed(t: Any, n: int) -> list[int]:
+    failed = t.integers("failed", [])
+    for k in failed:
+        if not 1 <= k <= n:
+            raise ConfigError(f"{t.where}: failed: coil numbers are 1..{n}, got {k}")
+    return [k - 1 for k in failed]
+
+
+def _eight_coils_from_table(c: Any) -> EightCoilSystem:
+    """``[coils]``: the built-in eight-coil model with its limits."""
+    kw: dict[str, Any] = {"max_current": 8.0, "resistance": 1.0}
+    for key, dim in (("max_current", "current"), ("resistance", "resistance")):
+        if key in c:
+            kw[key] = _per_coil_quantity(c, key, dim, 8)
+    system = EightCoilSystem(
+        **kw,
+        max_field=c.quantity("max_field", "magnetic_flux_density", 30e-3),
+        max_gradient=c.quantity("max_gradient", "field_gradient", 1.6),
+        failed=_failed(c, 8),
+        workspace_radius=c.quantity("workspace_radius", "length", 15e-3),
+    )
+    c.finish()
+    return system
+
+
+#: ``[system]`` limit keys and their dimensions (per-coil keys may be lists).
+_SYSTEM_LIMITS = {
+    "max_current": "current",
+    "resistance": "resistance",
+    "inductance": "inductance",
+    "supply_voltage": "voltage",
+    "max_field": "magnetic_flux_density",
+    "max_gradient": "field_gradient",
+    "max_power": "power",
+    "workspace_radius": "length",
+}
+
+
+def _system_from_table(t: Any) -> CoilSystem:
+    """``[system]``: ``file`` (a calibration, relative to the card, or a bundled name) + limits."""
+    name = t.string("file")
+    if name.lower() in BUNDLED:
+        source: Any = name.lower()
+    else:
+        source = Path(name) if t.base is None or Path(name).is_absolute() else t.base / name
+    limits = t.raw("limits", None)
+    if limits is not None:
+        if not isinstance(limits, str):
+            raise ConfigError(f"{t.where}: limits: expected the path of a limits file")
+        limits = Path(limits) if t.base is None else t.base / limits
+    kw = {
+        key: _per_coil_quantity(t, key, dim, None)
+        for key, dim in _SYSTEM_LIMITS.items()
+        if key in t
+    }
+    failed = t.integers("failed", [])
+    t.finish()
+    system = CoilSystem.from_file(source, limits=limits, **kw)
+    for k in failed:
+        if not 1 <= k <= system.n_coils:
+            raise ConfigError(f"{t.where}: failed: coil numbers are 1..{system.n_coils}, got {k}")
+    return system.with_failed([k - 1 for k in failed]) if failed else system
