@@ -14,12 +14,15 @@
 # %% [markdown]
 # # Coil allocation and its limits
 #
-# The eight-coil system turns a requested field `B*` into coil currents by the minimum-power
-# QP of `helixopt.convex.allocation.CoilAllocation`. This notebook loads the problem card
-# `problems/allocation_30mT.toml`, prints the problem, solves its hardest sample, reads the
-# active limits and their duals, maps the reach over field directions, and shows what a
-# failed coil does. Set `HELIXOPT_FAST=1` for a small workload; figures and a summary go to
-# `$HELIXOPT_OUT` (default `build/notebooks`).
+# A coil system turns a requested field `B*` into coil currents by the minimum-power QP of
+# `helixopt.convex.allocation.CoilAllocation` (`G(p) I + B_off(p) = B*` under the limits). This
+# notebook loads an allocation card (`problems/allocation_30mT.toml`, the built-in eight-coil
+# model, by default; set `HELIXOPT_ALLOCATION_CARD=allocation_octomag.toml` for the OctoMag's
+# calibration, or any card whose `[system]` names your own file), prints the problem, solves its
+# hardest sample, reads the active limits and their duals, maps the reach over field
+# directions, shows what a failed coil does, and compares the bundled calibrated systems. Set
+# `HELIXOPT_FAST=1` for a small workload; figures and a summary go to `$HELIXOPT_OUT` (default
+# `build/notebooks`).
 
 # %%
 import json
@@ -32,14 +35,17 @@ import numpy as np
 from helixopt.convex.reach import isotropic_reach, reach_table, rotating_reach
 from helixopt.core.cards import open_card
 from helixopt.hardware.coils import in_plane_axis
+from helixopt.hardware.system import CoilSystem
 from helixopt.solvers.allocator import Allocator
+from helixopt.studies.allocation_card import system_figures
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 ROOT = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()
 OUT = Path(os.environ.get("HELIXOPT_OUT", ROOT / "build" / "notebooks"))
 OUT.mkdir(parents=True, exist_ok=True)
 
-card = open_card(ROOT / "problems" / "allocation_30mT.toml")
+CARD = os.environ.get("HELIXOPT_ALLOCATION_CARD", "allocation_30mT.toml")
+card = open_card(ROOT / "problems" / CARD)
 system = card.system
 t, B = card.samples()
 print(system.describe())
@@ -57,11 +63,12 @@ print("labels:", list(prob.constraints), " DPP:", prob.is_dpp())
 
 # %% [markdown]
 # ## Solve the hardest sample and read the active limits
-# The hardest sample is the one whose least-norm current is largest relative to 8 A.
+# The hardest sample is the one whose least-norm current is largest relative to its limit.
 
 # %%
 alloc = Allocator(system, policy=card.policy)
-ratio = np.max(np.abs(B @ alloc.pinv.T) / system.max_current, axis=1)
+offset = system.offset_field(card.position)  # zero unless the calibration has an Offset
+ratio = np.max(np.abs((B - offset) @ alloc.pinv.T) / system.max_current, axis=1)
 k = int(np.argmax(ratio))
 report = prob.allocate(B[k], solver=card.solver)
 print(report.summary())
@@ -86,8 +93,8 @@ reach = reach_table(system, dirs, field_limit=False).reshape(EL.shape)
 iso = isotropic_reach(system, field_limit=False)
 fig, ax = plt.subplots(figsize=(7, 3.5))
 im = ax.pcolormesh(np.rad2deg(AZ), np.rad2deg(EL), reach * 1e3, shading="auto")
-ax.contour(np.rad2deg(AZ), np.rad2deg(EL), reach * 1e3, levels=[30.0], colors="w")
-fig.colorbar(im, ax=ax, label="reach at 8 A [mT]")
+ax.contour(np.rad2deg(AZ), np.rad2deg(EL), reach * 1e3, levels=[system.max_field * 1e3], colors="w")
+fig.colorbar(im, ax=ax, label="reach at the current limits [mT]")
 ax.set(xlabel="azimuth [deg]", ylabel="elevation [deg]", title=f"isotropic {iso * 1e3:.1f} mT")
 fig.savefig(OUT / "allocation_reach_map.png", dpi=90, bbox_inches="tight")
 print(
@@ -97,19 +104,21 @@ print(
 
 # %% [markdown]
 # ## A failed coil
-# With coil 3 open-circuit the isotropic reach drops and the 29 mT rotating field leaves the
-# reachable set for part of each turn; the `scale` policy keeps the direction and shrinks
-# the magnitude instead of clipping currents.
+# With one more coil open-circuit (the first healthy coil of the card's first fault case, else
+# coil 3) the isotropic reach drops and the rotating field leaves the reachable set for part of
+# each turn; the `scale` policy keeps the direction and shrinks the magnitude instead of
+# clipping currents.
 
 # %%
-failed = system.with_failed([2])
+case = [c for c in (card.fault_cases[0] if card.fault_cases else [2]) if c not in system.failed]
+failed = system.with_failed(case[:1])
 angles = np.linspace(-np.pi, np.pi, 37 if FAST else 181)
 rot_nominal = [rotating_reach(system, in_plane_axis(a), field_limit=False) for a in angles]
 rot_failed = [rotating_reach(failed, in_plane_axis(a), field_limit=False) for a in angles]
 res = Allocator(failed, policy="scale").solve(B)
 fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
 a1.plot(np.rad2deg(angles), np.array(rot_nominal) * 1e3, label="nominal")
-a1.plot(np.rad2deg(angles), np.array(rot_failed) * 1e3, label="coil 3 failed")
+a1.plot(np.rad2deg(angles), np.array(rot_failed) * 1e3, label=f"coil {case[0] + 1} failed")
 a1.axhline(card.magnitude * 1e3, color="k", ls=":", label="request")
 a1.set(xlabel="rotation-axis angle [deg]", ylabel="rotating-field reach [mT]")
 a1.legend()
@@ -119,11 +128,30 @@ a2.set(xlabel="t [s]", ylabel="|B| [mT]", xlim=(0, min(0.2, t[-1])))
 a2.legend()
 fig.savefig(OUT / "allocation_failed_coil.png", dpi=90, bbox_inches="tight")
 rep_f = card.problem(failed).allocate(B[int(np.argmin(res.scale))], solver=card.solver)
+iso_failed = isotropic_reach(failed, field_limit=False)
 print(
-    f"coil 3 failed: isotropic reach {isotropic_reach(failed, field_limit=False) * 1e3:.2f} mT,"
+    f"coil {case[0] + 1} failed: isotropic reach {iso_failed * 1e3:.2f} mT,"
     f" {np.mean(res.scale < 1) * 100:.1f} % of samples scaled, min scale {res.scale.min():.4f}"
 )
 print("binding limits at the worst sample:", rep_f.info["binding"])
+
+# %% [markdown]
+# ## Bring your own system
+# `CoilSystem.from_file` loads an MPEM calibration (YAML), a measured actuation-matrix table
+# (CSV/NPZ) or a bundled calibration; everything above runs on it unchanged. The two public
+# calibrations that ship with helixopt (illustrative limits from their limits files):
+
+# %%
+figures = {}
+for name in ("octomag", "navion"):
+    sysn = CoilSystem.from_file(name)
+    figures[name] = system_figures(sysn)
+    f = figures[name]
+    print(
+        f"{name:<8} {sysn.n_coils} coils  cond(G(0)) {f['cond_G']:.3f}  isotropic reach "
+        f"{f['isotropic_reach_T'] * 1e3:.2f} mT at {sysn.max_current.max():g} A  largest gradient "
+        f"{f['max_gradient_T_per_m']:.3f} T/m"
+    )
 
 # %%
 summary = {
@@ -134,6 +162,9 @@ summary = {
     "scaled_fraction_failed": float(np.mean(res.scale < 1)),
     "min_scale_failed": float(res.scale.min()),
     "dpp": prob.is_dpp(),
+    "card": CARD,
+    "n_coils": system.n_coils,
+    "bundled_systems": figures,
 }
 (OUT / "allocation_limits_summary.json").write_text(json.dumps(summary, indent=2))
 print(json.dumps(summary))

@@ -96,6 +96,7 @@ class MeasuredMatrixSystem(CoilSystem):
     field_matrices: Any = field(default=None, repr=False)
     gradient_matrices: Any = field(default=None, repr=False)
     offset_fields: Any = field(default=None, repr=False)
+    column_shift: Any = field(default=None, repr=False)
     name: str = "measured actuation matrices"
     workspace_radius: float | None = None
 
@@ -142,6 +143,12 @@ class MeasuredMatrixSystem(CoilSystem):
                 "measure at points that surround the workspace"
             ) from exc
         s(self, "_rbf", CubicRBF(pts, np.hstack(cols)))
+        if self.column_shift is not None:
+            shift = np.array(self.column_shift, dtype=float)
+            if shift.shape != (N, 3) or not np.all(np.isfinite(shift)):
+                raise ConfigError(f"column_shift must be finite ({N}, 3) in m, got {shift.shape}")
+            shift.setflags(write=False)
+            s(self, "column_shift", shift)
         self._init_limits()
 
     @property
@@ -182,6 +189,23 @@ class MeasuredMatrixSystem(CoilSystem):
         return self._rbf(pts, jac)
 
     def _model(self, pts: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        if self.column_shift is not None:
+            return self._shifted_model(pts, jac)
+        return self._table_model(pts, jac)
+
+    def _shifted_model(self, pts: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Coil ``k``'s columns evaluated at ``p + column_shift[k]`` (a displaced coil)."""
+        N = self.n_coils
+        B = np.zeros((len(pts), 3, N))
+        J = np.zeros((len(pts), 3, 3, N)) if jac else None
+        for k in range(N):
+            Bk, Jk = self._table_model(pts + self.column_shift[k], jac)
+            B[..., k] = Bk[..., k]
+            if J is not None:
+                J[..., k] = Jk[..., k]
+        return B, J
+
+    def _table_model(self, pts: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
         N = self.n_coils
         val, grad = self._eval(pts, jac and self.gradient_matrices is None)
         B = val[:, : 3 * N].reshape(-1, 3, N)
@@ -204,6 +228,7 @@ class MeasuredMatrixSystem(CoilSystem):
         opt = {
             "gradient_matrices_T_per_m_per_A": self.gradient_matrices,
             "offset_fields_T": self.offset_fields,
+            "column_shift_m": self.column_shift,
         }
         return {
             "name": self.name,
@@ -220,6 +245,7 @@ class MeasuredMatrixSystem(CoilSystem):
             "field_matrices_T_per_A": "field_matrices",
             "gradient_matrices_T_per_m_per_A": "gradient_matrices",
             "offset_fields_T": "offset_fields",
+            "column_shift_m": "column_shift",
         }
         missing = {"points_m", "field_matrices_T_per_A"} - set(model)
         if missing:
@@ -227,9 +253,15 @@ class MeasuredMatrixSystem(CoilSystem):
         return {keys[k]: model.get(k) for k in keys}
 
     def perturbed(
-        self, seed: int, *, gain_sigma: float = 0.05, axis_sigma: float = float(np.deg2rad(3.0))
+        self,
+        seed: int,
+        *,
+        gain_sigma: float = 0.05,
+        axis_sigma: float = float(np.deg2rad(3.0)),
+        position_sigma: float = 0.5e-3,
     ) -> MeasuredMatrixSystem:
-        """A "true" system: each coil's columns scaled by a gain and turned by a small rotation.
+        """A "true" system: each coil's columns scaled by a gain, turned by a small rotation and
+        evaluated at a displaced point (the coil moved by ``-shift``).
 
         Parameters
         ----------
@@ -239,9 +271,14 @@ class MeasuredMatrixSystem(CoilSystem):
             Relative s.d. of each coil's gain (default 5 %).
         axis_sigma : float, optional
             S.d. of each coil's rotation angle per axis, in rad (default 3°).
+        position_sigma : float, optional
+            S.d. of each coil's displacement per axis, in m (default 0.5 mm). Near the hull's
+            boundary the displaced point may lie up to that far outside it, where the smooth
+            interpolant is continued.
         """
         positive(gain_sigma, "gain_sigma", allow_zero=True)
         positive(axis_sigma, "axis_sigma", allow_zero=True)
+        positive(position_sigma, "position_sigma", allow_zero=True)
         rng = np.random.default_rng(seed)
         N = self.n_coils
         gains = np.clip(1.0 + gain_sigma * rng.standard_normal(N), 0.2, None)
@@ -253,7 +290,10 @@ class MeasuredMatrixSystem(CoilSystem):
             ],
             axis=-1,
         )
-        return replace(self, field_matrices=G, gradient_matrices=None)
+        shift = position_sigma * rng.standard_normal((N, 3))
+        if self.column_shift is not None:
+            shift = shift + self.column_shift
+        return replace(self, field_matrices=G, gradient_matrices=None, column_shift=shift)
 
 
 def _rotation(v: np.ndarray) -> np.ndarray:

@@ -73,6 +73,7 @@ from helixopt.core.checks import finite, positive, positive_int, wrap_angle
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.hardware.robot import Robot
+from helixopt.hardware.system import CoilSystem
 from helixopt.sim.disturbances import DISTURBANCE_PRESETS, Disturbances
 from helixopt.sim.kernels import (
     _ALPHA,
@@ -301,7 +302,7 @@ class Plant:
         ``"bench"`` (default), ``"ideal"``, ``"harsh"`` or a :class:`Disturbances`.
     seed : int, optional
         Seed of every hidden draw and noise stream (same seed → same run).
-    coils : EightCoilSystem, optional
+    coils : CoilSystem, optional
         The lab's model of the coils (default ``EightCoilSystem()``); the plant's hidden true
         coils are ``coils.perturbed(...)`` with the disturbance sigmas.
     start : tuple of float, optional
@@ -334,7 +335,7 @@ class Plant:
         disturbances: Disturbances | str = "bench",
         *,
         seed: int = 0,
-        coils: EightCoilSystem | None = None,
+        coils: CoilSystem | None = None,
         start: tuple[float, float, float] = (0.0, 0.0, 0.0),
         dt: float = 1e-3,
         mode: str = "averaged",
@@ -346,8 +347,8 @@ class Plant:
         self._dist = _as_disturbances(disturbances)
         if coils is None:
             coils = EightCoilSystem()
-        if not isinstance(coils, EightCoilSystem):
-            raise ConfigError(f"coils must be an EightCoilSystem, got {type(coils).__name__}")
+        if not isinstance(coils, CoilSystem):
+            raise ConfigError(f"coils must be a CoilSystem, got {type(coils).__name__}")
         self._coils = coils
         self._dt = positive(dt, "dt")
         if self._dt > MAX_DT:
@@ -378,7 +379,7 @@ class Plant:
         return self._trial
 
     @property
-    def coils(self) -> EightCoilSystem:
+    def coils(self) -> CoilSystem:
         """The lab's model of the coils (not the plant's true coils)."""
         return self._coils
 
@@ -550,7 +551,8 @@ class Plant:
             imp[close, 0] += np.sign(imp[close, 0] - x + 1e-12) * 4 * self._robot.radius
         self._imp = imp
         self._G_pos: tuple[float, float] | None = None
-        self._G = np.zeros((3, 8))
+        self._G = np.zeros((3, self._coils.n_coils))
+        self._B_off = np.zeros(3)
         self._events: list[PlantEvent] = []
         self._flags = self._current_flags()
 
@@ -590,18 +592,21 @@ class Plant:
             FIELD_REFRESH_DISTANCE
         ):
             self._G = self._true_coils.field_matrix((x, y, 0.0))
+            if self._true_coils.has_offset:  # background field, present at zero current
+                self._B_off = self._true_coils.offset_field((x, y, 0.0))
             self._G_pos = (x, y)
         return self._G
 
     def _check_currents(self, currents: ArrayLike, dt_field: float) -> tuple[np.ndarray, float]:
+        n = self._coils.n_coils
         try:
             cur = np.asarray(currents, dtype=float)
         except (TypeError, ValueError):
-            raise ConfigError("currents must be numbers in A of shape (k, 8)") from None
-        if cur.ndim == 1 and cur.shape == (8,):
+            raise ConfigError(f"currents must be numbers in A of shape (k, {n})") from None
+        if cur.ndim == 1 and cur.shape == (n,):
             cur = cur[None, :]
-        if cur.ndim != 2 or cur.shape[1] != 8 or cur.shape[0] < 1:
-            raise ConfigError(f"currents must have shape (k, 8) in A with k ≥ 1, got {cur.shape}")
+        if cur.ndim != 2 or cur.shape[1] != n or cur.shape[0] < 1:
+            raise ConfigError(f"currents must have shape (k, {n}) in A with k ≥ 1, got {cur.shape}")
         if not np.isfinite(cur).all():
             bad = int(np.flatnonzero(~np.isfinite(cur).all(axis=1))[0])
             raise ConfigError(
@@ -628,6 +633,8 @@ class Plant:
             k = block.shape[0]
             G = self._true_field_matrix()
             B = block @ G.T
+            if self._true_coils.has_offset:
+                B += self._B_off
             if d.field_noise > 0:
                 B += d.field_noise * self._noise.get(self._samples, k)
             nsteps = k * steps_per_sample

@@ -1,4 +1,4 @@
-"""Allocation on calibrated N-coil systems: real time vs an independent cvxpy QP, offset, power cap."""
+"""Allocation on calibrated N-coil systems: real time vs an independent cvxpy QP, offset, cap."""
 
 from __future__ import annotations
 
@@ -26,33 +26,33 @@ P = np.array([2e-3, -1e-3, 1e-3])
 def _independent_qp(system: CoilSystem, B: np.ndarray, p: np.ndarray) -> np.ndarray | None:
     """min Σ R I² s.t. G I + B_off = B, |I| <= I_max, failed = 0, Σ R I² <= P_max (SI units)."""
     n = system.n_coils
-    I = cp.Variable(n)
+    cur = cp.Variable(n)
     G = system.field_matrix(p) * 1e3  # mT/A
     off = system.offset_field(p) * 1e3
     R = np.asarray(system.resistance)
-    cons = [G @ I + off == B * 1e3, cp.abs(I) <= system.max_current]
+    cons = [G @ cur + off == B * 1e3, cp.abs(cur) <= system.max_current]
     if system.failed:
-        cons.append(I[list(system.failed)] == 0)
+        cons.append(cur[list(system.failed)] == 0)
     if system.max_power is not None:
-        cons.append(cp.sum(cp.multiply(R, cp.square(I))) <= system.max_power)
-    prob = cp.Problem(cp.Minimize(cp.sum(cp.multiply(R, cp.square(I)))), cons)
+        cons.append(cp.sum(cp.multiply(R, cp.square(cur))) <= system.max_power)
+    prob = cp.Problem(cp.Minimize(cp.sum(cp.multiply(R, cp.square(cur)))), cons)
     prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    return None if prob.status not in ("optimal", "optimal_inaccurate") else I.value
+    return None if prob.status not in ("optimal", "optimal_inaccurate") else cur.value
 
 
 def _independent_scale(system: CoilSystem, B: np.ndarray, p: np.ndarray) -> float:
     """max s s.t. G I + B_off = s B under the same limits (and s |B| <= max_field)."""
     n = system.n_coils
-    I, s = cp.Variable(n), cp.Variable()
+    cur, s = cp.Variable(n), cp.Variable()
     G = system.field_matrix(p) * 1e3
     off = system.offset_field(p) * 1e3
     R = np.asarray(system.resistance)
-    cons = [G @ I + off == s * B * 1e3, cp.abs(I) <= system.max_current, s >= 0]
+    cons = [G @ cur + off == s * B * 1e3, cp.abs(cur) <= system.max_current, s >= 0]
     cons.append(s * np.linalg.norm(B) <= system.max_field)
     if system.failed:
-        cons.append(I[list(system.failed)] == 0)
+        cons.append(cur[list(system.failed)] == 0)
     if system.max_power is not None:
-        cons.append(cp.sum(cp.multiply(R, cp.square(I))) <= system.max_power)
+        cons.append(cp.sum(cp.multiply(R, cp.square(cur))) <= system.max_power)
     cp.Problem(cp.Maximize(s), cons).solve(
         solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10
     )

@@ -15,8 +15,15 @@ NOTEBOOK = ROOT / "notebooks" / "allocation_limits.py"
 
 
 @pytest.mark.notebook
-def test_allocation_notebook_runs(tmp_path: Path) -> None:
-    env = dict(os.environ, HELIXOPT_FAST="1", MPLBACKEND="Agg", HELIXOPT_OUT=str(tmp_path))
+@pytest.mark.parametrize("card", ["allocation_30mT.toml", "allocation_octomag.toml"])
+def test_allocation_notebook_runs(tmp_path: Path, card: str) -> None:
+    env = dict(
+        os.environ,
+        HELIXOPT_FAST="1",
+        MPLBACKEND="Agg",
+        HELIXOPT_OUT=str(tmp_path),
+        HELIXOPT_ALLOCATION_CARD=card,
+    )
     code = f"import runpy; runpy.run_path({str(NOTEBOOK)!r}, run_name='__main__')"
     proc = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
@@ -30,5 +37,7 @@ def test_allocation_notebook_runs(tmp_path: Path) -> None:
     # a failed coil lowers the isotropic reach and makes the scale policy act
     assert summary["isotropic_reach_failed_T"] < summary["isotropic_reach_T"]
     assert 0 < summary["scaled_fraction_failed"] < 1 and summary["min_scale_failed"] < 1
+    assert summary["card"] == card and summary["n_coils"] == 8
+    assert set(summary["bundled_systems"]) == {"octomag", "navion"}
     for png in ("allocation_reach_map.png", "allocation_failed_coil.png"):
         assert (tmp_path / png).stat().st_size > 1000
