@@ -32,7 +32,7 @@ import control
 import numpy as np
 
 from helixopt.control.controllers import D2OIC
-from helixopt.control.guidance import Path
+from helixopt.control.paths import ReferencePath
 from helixopt.hardware.coils import in_plane_axis, rotating_field
 from helixopt.sim.loop import LoopConfig, simulate
 from helixopt.sim.plant import Plant
@@ -55,7 +55,7 @@ def _controller() -> D2OIC:
     return D2OIC(_Inverse(), control.tf([0.3, -0.25], [1, -1], 0.01), dt=0.01)
 
 
-def _run(cfg: LoopConfig, duration: float, path: Path) -> tuple[float, float]:
+def _run(cfg: LoopConfig, duration: float, path: ReferencePath) -> tuple[float, float]:
     start = (float(path.start[0]), float(path.start[1]), float(path.tangent_angles[0]))
     plant = Plant("TS", "bench", seed=1, start=start)
     t0 = time.perf_counter()
@@ -65,9 +65,9 @@ def _run(cfg: LoopConfig, duration: float, path: Path) -> tuple[float, float]:
 
 
 def main() -> None:
-    long_line = Path.line((0, 0), (5e-3, 0), 101)  # never finished within the run
+    long_line = ReferencePath.line((0, 0), (5e-3, 0), 101)  # never finished within the run
     # a circle of radius 60 µm (≈ 9.8 s at ≈ 39 µm/s) stays in the 320 × 240 µm view
-    short_line = Path.arc((0, 0), 60 * UM, -np.pi / 2, 1.5 * np.pi, 200)
+    short_line = ReferencePath.arc((0, 0), 60 * UM, -np.pi / 2, 1.5 * np.pi, 200)
     vision_duration = min(DURATION, 9.0)
     # warm-up: numba compilation of the plant, OpenCV initialisation
     _run(LoopConfig(), 0.5, long_line)

@@ -37,7 +37,9 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from helixopt.studies.experiments import StudyConfig, design, run_step_tests, run_tracking
+from helixopt.studies.config import StudyConfig
+from helixopt.studies.design_workflow import design
+from helixopt.studies.protocols import run_step_tests, run_tracking
 from helixopt.studio.plotting import (
     plot_distance_error,
     plot_inverse_map,

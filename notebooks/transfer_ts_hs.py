@@ -29,7 +29,9 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 
-from helixopt.studies.experiments import StudyConfig, design, run_transfer
+from helixopt.studies.config import StudyConfig
+from helixopt.studies.design_workflow import design
+from helixopt.studies.protocols import run_transfer
 from helixopt.studio.plotting import plot_tracking
 
 FAST = os.environ.get("HELIXOPT_FAST", "0") == "1"

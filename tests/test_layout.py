@@ -32,10 +32,7 @@ MAX_MODULE_LINES = 800
 MAX_FUNCTION_LINES = 120
 
 #: Modules and functions still waiting to be cut; this list only shrinks.
-NOT_YET_SPLIT: set[str] = {
-    "control/guidance.py",
-    "studies/experiments.py",
-}
+NOT_YET_SPLIT: set[str] = set()
 
 
 def _modules() -> dict[str, Path]:

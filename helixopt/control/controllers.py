@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from helixopt.control.guidance import wrap_angle
+from helixopt.core.checks import finite, positive, wrap_angle
 from helixopt.core.exceptions import ConfigError, TimebaseError
 
 __all__ = [
@@ -41,27 +41,6 @@ __all__ = [
     "LinearController",
     "D2OIC",
 ]
-
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap(a: float) -> float:
-    return _PI - (_PI - a) % _TWO_PI
-
-
-def _positive(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(f"{name} must be a finite number, got {value!r}")
-    if value <= 0:
-        raise ConfigError(f"{name} must be > 0, got {value!r}")
-    return float(value)
-
-
-def _finite(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(f"{name} must be a finite number, got {value!r}")
-    return float(value)
 
 
 class HeadingController(ABC):
@@ -83,7 +62,7 @@ class HeadingController(ABC):
     name = "controller"
 
     def __init__(self, dt: float = 0.01) -> None:
-        self.dt = _positive(dt, "dt")
+        self.dt = positive(dt, "dt")
         self.last: dict[str, float] = {}
         self.missing = 0
         self._t_last: float | None = None
@@ -120,13 +99,13 @@ class HeadingController(ABC):
         if self._t_last is not None and t < self._t_last:
             raise ConfigError(f"time went backwards: t={t!r} s after {self._t_last!r} s")
         self._t_last = t
-        ref = _wrap(float(desired_heading))
+        ref = wrap_angle(float(desired_heading))
         if math.isfinite(measured_heading):
-            err: float | None = _wrap(ref - float(measured_heading))
+            err: float | None = wrap_angle(ref - float(measured_heading))
         else:
             err = None
             self.missing += 1
-        return _wrap(self._step(ref, err))
+        return wrap_angle(self._step(ref, err))
 
     @abstractmethod
     def _step(self, ref: float, err: float | None) -> float:
@@ -195,17 +174,15 @@ class PID(HeadingController):
         feedforward: bool = True,
     ) -> None:
         super().__init__(dt)
-        self.kp = _finite(kp, "kp")
-        self.ki = _finite(ki, "ki")
-        self.kd = _finite(kd, "kd")
-        tau = _finite(derivative_tau, "derivative_tau")
+        self.kp = finite(kp, "kp")
+        self.ki = finite(ki, "ki")
+        self.kd = finite(kd, "kd")
+        tau = finite(derivative_tau, "derivative_tau")
         if tau < 0:
             raise ConfigError(f"derivative_tau must be >= 0 s, got {derivative_tau!r}")
         self.derivative_tau = tau
-        self.integral_limit = _positive(integral_limit, "integral_limit")
-        self.output_limit = (
-            None if output_limit is None else _positive(output_limit, "output_limit")
-        )
+        self.integral_limit = positive(integral_limit, "integral_limit")
+        self.output_limit = None if output_limit is None else positive(output_limit, "output_limit")
         self.feedforward = bool(feedforward)
         self._reset()
 
@@ -222,7 +199,7 @@ class PID(HeadingController):
             if self._e_prev is None:
                 self._d = 0.0
             else:
-                de = _wrap(err - self._e_prev)
+                de = wrap_angle(err - self._e_prev)
                 self._d = (self.derivative_tau * self._d + self.kd * de) / (
                     self.derivative_tau + self.dt
                 )
@@ -274,7 +251,7 @@ class SVRFeedforward(HeadingController):
         if table_size is not None:
             if isinstance(table_size, bool) or not isinstance(table_size, int) or table_size < 16:
                 raise ConfigError(f"table_size must be an int >= 16 or None, got {table_size!r}")
-            grid = np.linspace(-_PI, _PI, table_size + 1)
+            grid = np.linspace(-math.pi, math.pi, table_size + 1)
             vals = np.unwrap(self._eval(grid))
             # periodic: end value must equal the start modulo 2π
             self._grid, self._vals = grid, vals
@@ -384,7 +361,7 @@ class LinearController:
         self._bl = [float(v) for v in b]
         self._al = [float(v) for v in a[1:]]
         if limit is not None:
-            limit = _positive(limit, "limit")
+            limit = positive(limit, "limit")
         self.limit = limit
         self.reset()
 

@@ -47,7 +47,7 @@ __all__ = [
 #: opened (so ``helixopt inspect`` on an allocation card never imports OpenCV).
 CARD_KINDS: dict[str, str] = {
     "allocation": "helixopt.studies.allocation_card:AllocationCard",
-    "experiment": "helixopt.studies.experiments:ExperimentCard",
+    "experiment": "helixopt.studio.demo:ExperimentReportCard",
     "svr": "helixopt.studies.svr_card:SVRCard",
     "vrft": "helixopt.studies.vrft_card:VRFTCard",
 }

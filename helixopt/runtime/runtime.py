@@ -31,8 +31,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from helixopt.control.controllers import HeadingController
-from helixopt.control.guidance import Path as ReferencePath
 from helixopt.control.guidance import PathFollower
+from helixopt.control.paths import ReferencePath
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import in_plane_axis, rotating_field

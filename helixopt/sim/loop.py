@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 
 from helixopt.control.controllers import HeadingController
-from helixopt.control.guidance import Path, wrap_angle
-from helixopt.core.checks import positive
+from helixopt.control.metrics import StepMetrics, step_metrics
+from helixopt.control.paths import ReferencePath
+from helixopt.core.checks import positive, wrap_angle
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.runtime.heading import motion_headings
@@ -42,12 +43,10 @@ from helixopt.sim.record import _ARRAY_FIELDS, MEAS_STATUS, TrajectoryRecord
 __all__ = [
     "LoopConfig",
     "TrajectoryRecord",
-    "StepMetrics",
     "StepResult",
     "simulate",
     "track_path",
     "step_test",
-    "step_metrics",
     "motion_headings",
     "MEAS_STATUS",
 ]
@@ -330,7 +329,7 @@ def simulate(
     controller: HeadingController | Runtime,
     duration: float,
     *,
-    path: Path | None = None,
+    path: ReferencePath | None = None,
     heading: float | Callable[[float], float] | None = None,
     config: LoopConfig | None = None,
     coils: Any = None,
@@ -353,8 +352,8 @@ def simulate(
         must equal ``config``'s.
     duration : float
         Maximum simulated time, s.
-    path : Path, optional
-        Path to track (outer loop on). Give exactly one of ``path`` and ``heading``.
+    path : ReferencePath, optional
+        The path to track (outer loop on). Give exactly one of ``path`` and ``heading``.
     heading : float or callable, optional
         Desired heading schedule ``θ_r(t)`` in rad (outer loop off), e.g. for step tests.
     config : LoopConfig, optional
@@ -375,9 +374,9 @@ def simulate(
     positive(duration, "duration")
     if (path is None) == (heading is None):
         raise ConfigError("give exactly one of path= (tracking) or heading= (heading schedule)")
-    if path is not None and not isinstance(path, Path):
+    if path is not None and not isinstance(path, ReferencePath):
         raise ConfigError(
-            f"path must be a helixopt.control.guidance.Path, got {type(path).__name__}"
+            f"path must be a helixopt.control.paths.ReferencePath, got {type(path).__name__}"
         )
     rt = _runtime(plant, controller, cfg, coils)
     if path is not None:
@@ -417,7 +416,9 @@ def _runtime(plant: Any, controller: Any, cfg: LoopConfig, coils: Any) -> Runtim
 class _Rig:
     """The simulated bench behind the runtime: camera frames out, currents in, a record kept."""
 
-    def __init__(self, plant: Any, rt: Runtime, cfg: LoopConfig, path: Path | None) -> None:
+    def __init__(
+        self, plant: Any, rt: Runtime, cfg: LoopConfig, path: ReferencePath | None
+    ) -> None:
         self.plant, self.rt, self.cfg, self.path = plant, rt, cfg, path
         state = plant.state
         if cfg.camera_center is not None:
@@ -499,7 +500,9 @@ class _Rig:
         )
 
 
-def _check_view(cfg: LoopConfig, path: Path, center: np.ndarray, body_length: float) -> None:
+def _check_view(
+    cfg: LoopConfig, path: ReferencePath, center: np.ndarray, body_length: float
+) -> None:
     """The whole body (half a length either side of the path) must stay in the camera's view."""
     half = 0.5 * np.array([cfg.camera_width, cfg.camera_height]) * cfg.um_per_px * 1e-6
     span = np.max(np.abs(path.points - center), axis=0) + 0.75 * body_length
@@ -572,7 +575,7 @@ def _json_default(o: Any) -> Any:
 def track_path(
     plant: Any,
     controller: HeadingController,
-    path: Path,
+    path: ReferencePath,
     *,
     duration: float | None = None,
     config: LoopConfig | None = None,
@@ -600,43 +603,6 @@ def track_path(
 # Step tests (Fig. 9)
 # ------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class StepMetrics:
-    """Scores of a heading step response (errors of the true motion direction).
-
-    Attributes
-    ----------
-    max_error : float
-        Largest ``|e|`` after ``t_step + transient``, rad.
-    steady_state_error : float
-        ``|circular mean of e|`` over the steady window (the last ``steady`` seconds), rad.
-    settling_time : float
-        Time after the step from which ``|e|`` stays within ``band``, s (``inf`` if never).
-    jitter : float
-        Standard deviation of ``e`` over the steady window, rad.
-    band : float
-        Settling band, rad.
-    """
-
-    max_error: float
-    steady_state_error: float
-    settling_time: float
-    jitter: float
-    band: float
-
-    def to_dict(self, *, degrees: bool = True) -> dict[str, float | None]:
-        """As a JSON-safe dict (angles in degrees by default; ``inf`` settling → ``None``)."""
-        f = math.degrees if degrees else float
-        unit = "_deg" if degrees else "_rad"
-        return {
-            "max_error" + unit: f(self.max_error),
-            "steady_state_error" + unit: f(self.steady_state_error),
-            "settling_time_s": None if math.isinf(self.settling_time) else self.settling_time,
-            "jitter" + unit: f(self.jitter),
-            "band" + unit: f(self.band),
-        }
-
-
-@dataclass(frozen=True)
 class StepResult:
     """A step test's record and metrics."""
 
@@ -645,70 +611,6 @@ class StepResult:
     t_step: float
     initial: float
     final: float
-
-
-def step_metrics(
-    record: TrajectoryRecord,
-    t_step: float,
-    target: float,
-    *,
-    band: float = math.radians(10.0),
-    transient: float = 1.0,
-    steady: float | None = None,
-    heading: str = "true",
-) -> StepMetrics:
-    """Score a heading step from ``record`` (see :class:`StepMetrics`).
-
-    Parameters
-    ----------
-    record : TrajectoryRecord
-        The run.
-    t_step : float
-        Step time, s (relative to the record's start).
-    target : float
-        Heading after the step, rad.
-    band : float, optional
-        Settling band, rad (default 10°).
-    transient : float, optional
-        Time after the step excluded from ``max_error``, s.
-    steady : float, optional
-        Length of the steady window at the end of the run, s; default: the last 40 % of the
-        post-step interval.
-    heading : {"true", "measured"}
-        Score the true motion direction (positions over the loop's window) or the measured one.
-    """
-    t = record.t - record.t[0]
-    h = record.true_motion_heading if heading == "true" else record.meas_heading
-    if heading not in ("true", "measured"):
-        raise ConfigError(f"heading must be 'true' or 'measured', got {heading!r}")
-    post = t >= t_step
-    if not np.any(post):
-        raise ConfigError(f"t_step {t_step} s lies beyond the record ({t[-1]} s)")
-    e = np.asarray(wrap_angle(target - h), dtype=float)
-    tail = t[-1] - t_step
-    sw = 0.4 * tail if steady is None else float(steady)
-    steady_sel = (t >= t[-1] - sw) & np.isfinite(e)
-    after = (t >= t_step + transient) & np.isfinite(e)
-    max_err = float(np.max(np.abs(e[after]))) if np.any(after) else math.nan
-    es = e[steady_sel]
-    if es.size:
-        c, s = np.mean(np.cos(es)), np.mean(np.sin(es))
-        sse = abs(math.atan2(s, c))
-        mean = math.atan2(s, c)
-        jitter = float(np.sqrt(np.mean(np.asarray(wrap_angle(es - mean)) ** 2)))
-    else:
-        sse = jitter = math.nan
-    pe = e[post]
-    tp = t[post]
-    outside = ~(np.abs(pe) <= band)  # nan counts as outside
-    if not outside.any():
-        settle = 0.0
-    elif outside[-1]:
-        settle = math.inf
-    else:
-        last_out = int(np.flatnonzero(outside)[-1])
-        settle = float(tp[last_out + 1] - t_step)
-    return StepMetrics(max_err, float(sse), settle, jitter, float(band))
 
 
 def step_test(

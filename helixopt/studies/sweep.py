@@ -16,16 +16,24 @@ Examples
 
 from __future__ import annotations
 
+import functools
+import json
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy import stats
 
+from helixopt.core.cards import Card, load_card
 from helixopt.core.exceptions import ConfigError
+from helixopt.studies.config import StudyConfig
+from helixopt.studies.experiment_cards import ExperimentCard
+from helixopt.studies.results import flatten_metrics, jsonable
+from helixopt.studies.study import run_study
 
-__all__ = ["run_sweep", "aggregate", "confidence_interval"]
+__all__ = ["run_sweep", "aggregate", "confidence_interval", "sweep"]
 
 RunFunction = Callable[[int, float], Mapping[str, float]]
 
@@ -169,3 +177,71 @@ def _run_one(run: RunFunction, seed: int, level: float) -> dict[str, Any]:
 
 def _key(level: float) -> str:
     return f"{level:g}"
+
+
+def _sweep_run(
+    config: StudyConfig, parts: tuple[str, ...], wanted: tuple[str, ...], seed: int, level: float
+) -> dict[str, float]:
+    cfg = config.replace(seed=seed, disturbance_level=level)
+    flat = flatten_metrics(run_study(cfg, parts=parts)["metrics"])
+    flat = {k: v for k, v in flat.items() if not k.startswith("design.")}
+    if wanted:
+        flat = {k: v for k, v in flat.items() if any(k.startswith(w) for w in wanted)}
+    return flat
+
+
+def sweep(
+    card: str | Path | Card,
+    *,
+    runs: int,
+    n_jobs: int = -1,
+    scheduler: str | None = None,
+    out_dir: Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Monte Carlo over seeds (benches) and disturbance levels of an experiment card.
+
+    Parameters
+    ----------
+    card : path or Card
+        An experiment card.
+    runs : int
+        Seeds per disturbance level.
+    n_jobs : int, optional
+        Local processes (joblib).
+    scheduler : str, optional
+        A Dask scheduler address; the runs go to that cluster.
+    out_dir : pathlib.Path, optional
+        Write ``sweep.json`` there.
+    progress : bool, optional
+        Show a progress bar.
+
+    Returns
+    -------
+    dict
+        Per level: mean, std, 95 % CI per metric, and the runs.
+    """
+    loaded = card if isinstance(card, Card) else load_card(card)
+    if loaded.kind != "experiment":
+        raise ConfigError(
+            f'helixopt sweep needs an experiment card (kind = "experiment"), got {loaded.kind!r}'
+        )
+    handler = ExperimentCard.from_card(loaded)
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise ConfigError(f"runs must be a positive integer, got {runs!r}")
+    base = handler.config
+    fn = functools.partial(_sweep_run, base, handler.parts, handler.sweep_metrics)
+    result = run_sweep(
+        fn,
+        seeds=range(base.seed, base.seed + runs),
+        levels=handler.sweep_levels,
+        n_jobs=n_jobs,
+        scheduler=scheduler,
+        progress=progress,
+    )
+    result = jsonable(result)
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "sweep.json").write_text(json.dumps(result, indent=2) + "\n")
+    return {"by_level": result["by_level"], "backend": result["backend"], "runs": runs}

@@ -4,7 +4,7 @@ Sub-commands::
 
     helixopt inspect CARD              print a card's formulation, checks and solve report
     helixopt run CARD --out DIR        run a card, write metrics.json, trajectories, report
-    helixopt demo [--out DIR]          the default design study, end to end
+    helixopt demo [--out DIR] [--json] the default design study, end to end
     helixopt sweep CARD --runs N       Monte Carlo over seeds and disturbance levels
     helixopt track VIDEO --um-per-px X --out FILE   track a robot in a video
     helixopt compare BEFORE AFTER      list the metrics that differ between two study runs
@@ -49,15 +49,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from helixopt.studies.experiments import demo
+    from helixopt.studio.demo import demo, headline_table
 
     metrics = demo(Path(args.out), fast=args.fast, progress=not args.quiet)
-    print(json.dumps(metrics, indent=2, default=float))
+    if args.json:
+        print(json.dumps(metrics, indent=2, default=float))
+    else:
+        print(headline_table(metrics))
+        print(f"report: {Path(args.out) / 'report.md'}")
     return 0
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from helixopt.studies.experiments import sweep
+    from helixopt.studies.sweep import sweep
 
     result = sweep(
         args.card,
@@ -122,6 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the default design study: TS design, validation, HS transfer")
     p.add_argument("--out", default="helixopt-demo", help="output folder (default helixopt-demo)")
     p.add_argument("--fast", action="store_true", help="a smaller workload, for smoke tests")
+    p.add_argument("--json", action="store_true", help="print all metrics as JSON, not the table")
+    p.add_argument(
+        "-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="no progress"
+    )
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("sweep", help="Monte Carlo over seeds and disturbance levels")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from helixopt.control.controllers import D2OIC, PID, LinearController, OpenLoop, SVRFeedforward
-from helixopt.control.guidance import wrap_angle
+from helixopt.core.checks import wrap_angle
 from helixopt.core.exceptions import ConfigError, TimebaseError
 
 DT = 0.01

@@ -8,17 +8,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from helixopt.control.guidance import (
-    Path,
-    PathFollower,
-    PathSmoother,
-    clearance,
-    errors,
-    guiding_direction,
-    plan_path,
-    wrap_angle,
-)
+from helixopt.control.guidance import PathFollower, errors, guiding_direction
+from helixopt.control.paths import ReferencePath
+from helixopt.control.planner import clearance, plan_path
 from helixopt.convex.base import COMPARISON_TOL
+from helixopt.convex.path_smoothing import PathSmoother
+from helixopt.core.checks import wrap_angle
 from helixopt.core.exceptions import ConfigError, InfeasibleError
 
 UM = 1e-6
@@ -39,7 +34,7 @@ def test_wrap_angle_interval_is_half_open_at_minus_pi() -> None:
 
 # -- errors on hand-computed geometry --------------------------------------------------------------
 def test_errors_on_a_straight_line() -> None:
-    path = Path.line((0, 0), (100 * UM, 0), 11)  # segments of 10 um
+    path = ReferencePath.line((0, 0), (100 * UM, 0), 11)  # segments of 10 um
     e_theta, e_d, seg = errors(path, (34 * UM, 4 * UM), math.radians(30))
     assert e_d == pytest.approx(4 * UM)  # left of the path: positive
     assert e_theta == pytest.approx(math.radians(30))
@@ -55,17 +50,17 @@ def test_errors_on_a_straight_line() -> None:
 
 
 def test_errors_on_a_diagonal_and_a_reversed_line() -> None:
-    path = Path.line((0, 0), (10 * UM, 10 * UM))
+    path = ReferencePath.line((0, 0), (10 * UM, 10 * UM))
     _, e_d, _ = errors(path, (0, 10 * UM), 0.0)
     assert e_d == pytest.approx(10 * UM / math.sqrt(2))
-    rev = Path.line((10 * UM, 10 * UM), (0, 0))
+    rev = ReferencePath.line((10 * UM, 10 * UM), (0, 0))
     e_theta, e_d, _ = errors(rev, (0, 10 * UM), 0.0)
     assert e_d == pytest.approx(-10 * UM / math.sqrt(2))  # now on the right
     assert e_theta == pytest.approx(wrap_angle(0.0 - (-3 * math.pi / 4)))
 
 
 def test_nearest_segment_of_a_polyline_and_corner_tie() -> None:
-    p = Path.polyline([(0, 0), (10 * UM, 0), (10 * UM, 10 * UM)])
+    p = ReferencePath.polyline([(0, 0), (10 * UM, 0), (10 * UM, 10 * UM)])
     pp = p.nearest((9 * UM, 4 * UM))
     assert pp.segment == 1 and pp.distance == pytest.approx(1 * UM)  # left of the upward leg
     assert pp.arclength == pytest.approx(14 * UM)
@@ -74,43 +69,43 @@ def test_nearest_segment_of_a_polyline_and_corner_tie() -> None:
     assert pp.segment == 1
     assert abs(pp.distance) == pytest.approx(math.hypot(2, 2) * UM)
     # a windowed search stays on its branch
-    u_turn = Path.polyline([(0, 0), (100 * UM, 0), (100 * UM, 4 * UM), (0, 4 * UM)])
+    u_turn = ReferencePath.polyline([(0, 0), (100 * UM, 0), (100 * UM, 4 * UM), (0, 4 * UM)])
     near_start = u_turn.nearest((10 * UM, 2.5 * UM), hint=10 * UM, window=20 * UM)
     assert near_start.segment == 0
     assert u_turn.nearest((10 * UM, 2.5 * UM)).segment == 2
 
 
 def test_path_constructors_and_validation() -> None:
-    line = Path.line((0, 0), (30 * UM, 40 * UM), 6)
+    line = ReferencePath.line((0, 0), (30 * UM, 40 * UM), 6)
     assert line.length == pytest.approx(50 * UM)
     np.testing.assert_allclose(np.diff(line.arclength), 10 * UM)
-    arc = Path.arc((0, 0), 50 * UM, 0.0, math.pi / 2, 400)
+    arc = ReferencePath.arc((0, 0), 50 * UM, 0.0, math.pi / 2, 400)
     assert arc.length == pytest.approx(50 * UM * math.pi / 2, rel=1e-5)
     way = np.array([[0, 0], [50, 30], [100, 0], [150, -20]]) * UM
-    sp = Path.spline(way, 300)
+    sp = ReferencePath.spline(way, 300)
     for w in way:
         assert abs(sp.nearest(w).distance) < 0.05 * UM
     steps = np.diff(sp.arclength)
     # equal arclength along the curve; a chord is shorter than its arc by ~(h κ)²/24 ≈ 4e-5 here
     np.testing.assert_allclose(steps, steps.mean(), rtol=1e-4)
-    sine = Path.sine((0, 0), (100 * UM, 0), 10 * UM, periods=1.0, n=401)
+    sine = ReferencePath.sine((0, 0), (100 * UM, 0), 10 * UM, periods=1.0, n=401)
     assert sine.points[:, 1].max() == pytest.approx(10 * UM, rel=1e-4)
     assert sine.points[100, 1] == pytest.approx(10 * UM)  # quarter period
     with pytest.raises(ConfigError, match="coincide"):
-        Path.polyline([(0, 0), (0, 0), (1, 1)])
+        ReferencePath.polyline([(0, 0), (0, 0), (1, 1)])
     with pytest.raises(ConfigError, match="shape"):
-        Path.polyline([(0, 0, 0), (1, 1, 1)])
+        ReferencePath.polyline([(0, 0, 0), (1, 1, 1)])
     with pytest.raises(ConfigError, match="NaN"):
-        Path.polyline([(0, 0), (np.nan, 1)])
+        ReferencePath.polyline([(0, 0), (np.nan, 1)])
     with pytest.raises(ConfigError):
-        Path.line((0, 0), (1, 1), n=1)
+        ReferencePath.line((0, 0), (1, 1), n=1)
     with pytest.raises(ConfigError):
         line.point_at(1.0)  # beyond the 50 um length
 
 
 # -- guiding direction ----------------------------------------------------------------------------
 def test_guiding_direction_forms() -> None:
-    path = Path.line((0, 0), (100 * UM, 0))
+    path = ReferencePath.line((0, 0), (100 * UM, 0))
     v = 3 * UM
     # arctan form (eq. 13): k E_d / v = 1 -> 45 deg towards the path
     assert guiding_direction(path, (50 * UM, 3 * UM), 1.0, speed=v) == pytest.approx(-math.pi / 4)
@@ -132,7 +127,7 @@ def test_guiding_direction_forms() -> None:
 
 def _kinematic_run(form: str, k: float, e0: float, v: float, t_end: float, dt: float = 1e-3):
     """A unicycle that moves exactly along n* (the inner loop is perfect)."""
-    path = Path.line((0, 0), (1.0, 0))
+    path = ReferencePath.line((0, 0), (1.0, 0))
     follower = PathFollower(path, k, speed=v, form=form)
     x, y = 0.0, e0
     ts, es = [], []
@@ -186,7 +181,7 @@ def test_unit_guidance_decays_linearly_then_chatters() -> None:
 
 
 def test_follower_progress_and_finish() -> None:
-    path = Path.line((0, 0), (100 * UM, 0), 5)
+    path = ReferencePath.line((0, 0), (100 * UM, 0), 5)
     f = PathFollower(path, 1.0, speed=10 * UM, finish_tolerance=2 * UM)
     g = f((50 * UM, 1 * UM))
     assert g.progress == pytest.approx(0.5) and not g.finished
@@ -313,7 +308,7 @@ def test_planner_errors() -> None:
 
 
 def test_follower_on_a_closed_path_starts_at_the_start() -> None:
-    circle = Path.arc((0, 0), 60 * UM, -math.pi / 2, 1.5 * math.pi, 200)
+    circle = ReferencePath.arc((0, 0), 60 * UM, -math.pi / 2, 1.5 * math.pi, 200)
     assert np.allclose(circle.start, circle.end)
     for window in (None, 1.0):
         f = PathFollower(circle, 1.0, speed=40 * UM, window=window)
@@ -339,7 +334,7 @@ def test_distance_error_property_against_the_point_line_formula() -> None:
         t = (b - a) / length
         nrm = np.array([-t[1], t[0]])
         p = a + s * (b - a) + off * UM * nrm  # projection inside the segment
-        path = Path.line(a, b)
+        path = ReferencePath.line(a, b)
         _, e_d, _ = errors(path, p, None)
         # |E_d| = |cross(b − a, p − a)| / |b − a|, positive on the left
         cross = (b - a)[0] * (p - a)[1] - (b - a)[1] * (p - a)[0]

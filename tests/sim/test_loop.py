@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 
 from helixopt.control.controllers import D2OIC, PID, OpenLoop, SVRFeedforward
-from helixopt.control.guidance import Path, wrap_angle
+from helixopt.control.metrics import step_metrics
+from helixopt.control.paths import ReferencePath
+from helixopt.core.checks import wrap_angle
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.hardware.robot import Robot
@@ -27,7 +29,6 @@ from helixopt.sim.loop import (
     LoopConfig,
     TrajectoryRecord,
     simulate,
-    step_metrics,
     step_test,
     track_path,
 )
@@ -147,7 +148,7 @@ def test_motion_headings_on_known_motion() -> None:
 @pytest.fixture(scope="module")
 def line_run():
     plant = FieldFollower(start=(0.0, 4 * UM, 0.0))
-    path = Path.line((0, 0), (120 * UM, 0), 13)
+    path = ReferencePath.line((0, 0), (120 * UM, 0), 13)
     cfg = LoopConfig(seed=3)
     rec = track_path(plant, OpenLoop(dt=0.01), path, config=cfg)
     return plant, path, cfg, rec
@@ -224,7 +225,7 @@ def test_open_loop_on_an_unbiased_plant_converges_to_the_line(line_run) -> None:
 # -- control on a biased plant ------------------------------------------------------------------
 def _track(controller, bias=_bias):
     plant = FieldFollower(bias=bias, start=(0.0, 0.0, 0.0))
-    path = Path.line((0, 0), (150 * UM, 60 * UM), 20)
+    path = ReferencePath.line((0, 0), (150 * UM, 60 * UM), 20)
     return track_path(plant, controller, path, config=LoopConfig(seed=1)).metrics()
 
 
@@ -300,7 +301,7 @@ def test_step_metrics_on_a_synthetic_first_order_response() -> None:
 
 def test_simulate_input_checks() -> None:
     plant = FieldFollower()
-    path = Path.line((0, 0), (10 * UM, 0))
+    path = ReferencePath.line((0, 0), (10 * UM, 0))
     with pytest.raises(ConfigError, match="exactly one"):
         simulate(plant, OpenLoop(), 1.0)
     with pytest.raises(ConfigError, match="dt"):
@@ -312,7 +313,7 @@ def test_simulate_input_checks() -> None:
             plant,
             OpenLoop(),
             1.0,
-            path=Path.line((0, 0), (1e-3, 0)),
+            path=ReferencePath.line((0, 0), (1e-3, 0)),
             config=LoopConfig(vision=True),
         )
 
@@ -325,7 +326,7 @@ def _plant_module():
 def test_ideal_plant_tracks_a_line_in_closed_loop() -> None:
     plant_mod = _plant_module()
     plant = plant_mod.Plant("TS", "ideal", seed=0, start=(0.0, 3 * UM, 0.0))
-    path = Path.line((0, 0), (150 * UM, 0), 16)
+    path = ReferencePath.line((0, 0), (150 * UM, 0), 16)
     rec = track_path(plant, PID(dt=0.01), path, config=LoopConfig(seed=0))
     m = rec.metrics()
     assert rec.info["termination"] == "finished"
@@ -337,7 +338,7 @@ def test_vision_loop_runs_on_the_real_plant() -> None:
     plant_mod = _plant_module()
     pytest.importorskip("helixopt.vision.tracker")
     plant = plant_mod.Plant("TS", "ideal", seed=0, start=(0.0, 2 * UM, 0.0))
-    path = Path.line((0, 0), (60 * UM, 0), 7)
+    path = ReferencePath.line((0, 0), (60 * UM, 0), 7)
     cfg = LoopConfig(vision=True, seed=0)
     rec = track_path(plant, PID(dt=0.01), path, config=cfg, duration=2.0)
     frames = rec.meas_status > 0
@@ -351,7 +352,7 @@ def test_vision_loop_runs_on_the_real_plant() -> None:
 
 def test_bench_plant_pid_beats_open_loop_on_a_line() -> None:
     plant_mod = _plant_module()
-    path = Path.line((0, 0), (140 * UM, 0), 15)
+    path = ReferencePath.line((0, 0), (140 * UM, 0), 15)
     res = {}
     for name, ctrl in (("open", OpenLoop(dt=0.01)), ("pid", PID(dt=0.01))):
         plant = plant_mod.Plant("TS", "bench", seed=0)
@@ -374,7 +375,7 @@ def test_a_second_run_on_the_same_plant_measures_from_its_first_tick() -> None:
 
 
 def test_fast_paths_equal_the_reference_paths_in_closed_loop() -> None:
-    path = Path.line((0, 0), (60 * UM, 20 * UM), 7)
+    path = ReferencePath.line((0, 0), (60 * UM, 20 * UM), 7)
     recs = []
     for cfg in (LoopConfig(seed=4), LoopConfig(seed=4, exact_field=True)):
         plant = FieldFollower(bias=_bias, start=(0.0, 2 * UM, 0.0))

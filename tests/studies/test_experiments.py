@@ -1,4 +1,4 @@
-"""The paper's workflow on the simulated bench (studies.experiments), in its fast configuration.
+"""The paper's workflow on the simulated bench (helixopt.studies), in its fast configuration.
 
 The design runs once per session (module fixture, ~2 s); each test then checks one claim of
 the issue against numbers measured from plant data only.
@@ -16,17 +16,11 @@ import pytest
 
 from helixopt.core.cards import load_card, open_card
 from helixopt.core.exceptions import ConfigError
-from helixopt.studies.experiments import (
-    SCALED_DISTURBANCES,
-    Design,
-    ExperimentCard,
-    StudyConfig,
-    design,
-    run_obstacle_avoidance,
-    run_step_tests,
-    run_tracking,
-    scale_disturbances,
-)
+from helixopt.studies.config import SCALED_DISTURBANCES, StudyConfig, scale_disturbances
+from helixopt.studies.design_workflow import Design, design
+from helixopt.studies.experiment_cards import ExperimentCard
+from helixopt.studies.protocols import run_obstacle_avoidance, run_step_tests, run_tracking
+from helixopt.studies.results import flatten_metrics, jsonable
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -145,11 +139,23 @@ def test_experiment_cards_load_and_reject_bad_input(tmp_path: Path) -> None:
         open_card(bad_part)
 
 
-def test_cli_demo_fast_writes_metrics_report_and_trajectories(tmp_path: Path) -> None:
+def test_cli_demo_fast_writes_metrics_report_and_trajectories(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from helixopt.studio.cli import main
 
     out = tmp_path / "demo"
     assert main(["-q", "demo", "--fast", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    # a compact table of the headline figures and where the report is, not the JSON dump
+    assert len(printed) < 20 and printed[-1] == f"report: {out / 'report.md'}"
+    assert printed[0].split() == ["metric", "D²-OIC", "PID", "SVR", "target", "met"]
+    jitter = next(line for line in printed if line.startswith("jitter_deg")).split()
+    step = json.loads((out / "metrics.json").read_text())["targets"]
+    expected = step["steps_D2OIC_better_than_PID_and_SVR"]["jitter_deg"]
+    assert float(jitter[1]) == pytest.approx(expected["D2-OIC"], rel=1e-2)
+    assert float(jitter[2]) == pytest.approx(expected["PID"], rel=1e-2)
+    assert jitter[-1] == ("yes" if expected["met"] else "NO")
     metrics = json.loads((out / "metrics.json").read_text())
     assert {"design", "steps", "tracking", "vision", "obstacles", "impurities", "transfer"} <= set(
         metrics
@@ -198,8 +204,38 @@ def test_design_study_card_is_what_the_demo_runs() -> None:
 
 
 def test_sweep_flattening_keeps_non_finite_metrics() -> None:
-    from helixopt.studies.experiments import _flatten, _jsonable
-
-    flat = _flatten(_jsonable({"steps": {"SVR": {"settling_time_s": math.inf, "x": math.nan}}}))
+    steps = {"steps": {"SVR": {"settling_time_s": math.inf, "x": math.nan}}}
+    flat = flatten_metrics(jsonable(steps))
     assert flat["steps.SVR.settling_time_s"] == math.inf
     assert math.isnan(flat["steps.SVR.x"])
+
+
+def test_cli_demo_json_prints_the_metrics(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """``--json`` prints every metric as JSON (the demo itself is replaced by a stand-in)."""
+    import helixopt.studio.demo as demo_module
+    from helixopt.studio.cli import main
+
+    metrics = {"design": {"robot": "TS"}, "steps": {"PID": {"jitter_deg": 2.0}}, "targets": {}}
+    monkeypatch.setattr(demo_module, "demo", lambda out, fast, progress: metrics)
+    assert main(["-q", "demo", "--json", "--out", str(tmp_path)]) == 0
+    assert json.loads(capsys.readouterr().out) == metrics
+
+
+def test_package_sweep_stays_the_function_after_a_sweep(tmp_path: Path) -> None:
+    """``helixopt.sweep`` is the sweep function, also once a sweep has imported its modules."""
+    import helixopt
+
+    card = tmp_path / "sweep.toml"
+    card.write_text(
+        '[card]\nkind = "experiment"\n[experiment]\nparts = ["design"]\nfast = true\n'
+        '[study]\nn_sets = 12\npoints = 1200\nvrft_duration = "20 s"\n'
+        '[sweep]\nmetrics = ["nothing"]\n'
+    )
+    assert callable(helixopt.sweep)
+    out = helixopt.sweep(card, runs=1, n_jobs=1, progress=False)
+    assert out["runs"] == 1
+    import helixopt.studies.sweep  # noqa: F401 - importing the module must not rebind it
+
+    assert callable(helixopt.sweep) and helixopt.sweep.__module__ == "helixopt.studies.sweep"

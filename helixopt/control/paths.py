@@ -1,0 +1,390 @@
+"""Reference paths: polylines through points in m, with projection onto the nearest segment.
+
+A :class:`ReferencePath` is the sequence of points ``R_1 … R_k`` of the paper's outer loop
+(§IV-A, Fig. 4), in metres in the world frame (dish centre at the origin). Its
+:meth:`ReferencePath.nearest` gives the projection ``D`` of a position ``P`` onto the nearest
+segment, the signed distance error ``E_d`` (eq. 12) and the segment's direction, which
+:mod:`helixopt.control.guidance` turns into the guiding direction ``n*``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from helixopt.core.checks import positive_int, wrap_angle
+from helixopt.core.exceptions import ConfigError
+
+__all__ = ["ReferencePath", "PathPoint", "Path"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _point(value: ArrayLike, name: str) -> np.ndarray:
+    p = np.asarray(value, dtype=float)
+    if p.shape != (2,) or not np.all(np.isfinite(p)):
+        raise ConfigError(f"{name} must be a finite (x, y) pair in m, got {value!r}")
+    return p
+
+
+@dataclass(frozen=True)
+class PathPoint:
+    """The projection of a position onto a path.
+
+    Attributes
+    ----------
+    segment : int
+        Index ``j`` of the nearest segment ``R_j R_{j+1}``.
+    fraction : float
+        Position of the projection along the segment, in [0, 1].
+    projection : numpy.ndarray
+        The projection ``D`` (2,), m.
+    distance : float
+        Signed distance error ``E_d`` (eq. 12), m; positive on the left of the path.
+    tangent : float
+        Direction of the segment, rad in (−π, π].
+    arclength : float
+        Arclength of the projection from the path's start, m.
+    """
+
+    segment: int
+    fraction: float
+    projection: np.ndarray
+    distance: float
+    tangent: float
+    arclength: float
+
+
+@dataclass(frozen=True, eq=False)
+class ReferencePath:
+    """A planar path: a polyline through ``points`` (k, 2) in m.
+
+    Build with :meth:`line`, :meth:`polyline`, :meth:`spline`, :meth:`sine` or :meth:`arc`.
+
+    Parameters
+    ----------
+    points : array_like, shape (k, 2)
+        Vertices ``R_1 … R_k`` in m; ``k ≥ 2``, finite, no two consecutive points equal.
+
+    Raises
+    ------
+    ConfigError
+        Wrong shape, non-finite values, or a zero-length segment.
+    """
+
+    points: np.ndarray
+    _seg: np.ndarray = field(init=False, repr=False)
+    _len2: np.ndarray = field(init=False, repr=False)
+    _cum: np.ndarray = field(init=False, repr=False)
+    _tangent: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        pts = np.array(self.points, dtype=float, copy=True)
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
+            raise ConfigError(f"points must have shape (k, 2) with k >= 2, got {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise ConfigError("points contain NaN or Inf")
+        seg = np.diff(pts, axis=0)
+        len2 = np.einsum("ij,ij->i", seg, seg)
+        scale = max(float(np.max(np.abs(pts))), 1e-12)
+        bad = np.flatnonzero(len2 <= (1e-12 * scale) ** 2)
+        if bad.size:
+            raise ConfigError(
+                f"points {bad[0]} and {bad[0] + 1} coincide (zero-length segment); "
+                "remove repeated points"
+            )
+        cum = np.concatenate([[0.0], np.cumsum(np.sqrt(len2))])
+        for arr in (pts, seg, len2, cum):
+            arr.setflags(write=False)
+        tangent = np.arctan2(seg[:, 1], seg[:, 0])
+        tangent.setflags(write=False)
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "_seg", seg)
+        object.__setattr__(self, "_len2", len2)
+        object.__setattr__(self, "_cum", cum)
+        object.__setattr__(self, "_tangent", tangent)
+
+    # -- constructors --------------------------------------------------------------------------
+    @classmethod
+    def polyline(cls, points: ArrayLike) -> ReferencePath:
+        """A path through the given vertices (k, 2), m."""
+        return cls(np.asarray(points, dtype=float))
+
+    @classmethod
+    def line(cls, start: ArrayLike, end: ArrayLike, n: int = 2) -> ReferencePath:
+        """A straight line from ``start`` to ``end`` (m) with ``n ≥ 2`` equally spaced points."""
+        a, b = _point(start, "start"), _point(end, "end")
+        n = positive_int(n, "n", minimum=2)
+        s = np.linspace(0.0, 1.0, n)[:, None]
+        return cls(a + s * (b - a))
+
+    @classmethod
+    def spline(
+        cls,
+        waypoints: ArrayLike,
+        n: int = 200,
+        *,
+        bc_type: str = "natural",
+    ) -> ReferencePath:
+        """A cubic spline through ``waypoints`` (m), sampled at ``n`` points of equal arclength.
+
+        Parameters
+        ----------
+        waypoints : array_like, shape (w, 2)
+            At least 2 distinct points, m. Parametrised by chord length.
+        n : int, optional
+            Number of output points.
+        bc_type : str, optional
+            Boundary condition of :class:`scipy.interpolate.CubicSpline` (``"natural"``,
+            ``"not-a-knot"``, ``"clamped"``, or ``"periodic"`` for closed waypoints).
+
+        Returns
+        -------
+        ReferencePath
+        """
+        from scipy.interpolate import CubicSpline
+
+        w = ReferencePath(np.asarray(waypoints, dtype=float)).points
+        n = positive_int(n, "n", minimum=2)
+        if w.shape[0] == 2:
+            return cls.line(w[0], w[1], n)
+        u = ReferencePath(w)._cum
+        cs = CubicSpline(u, w, axis=0, bc_type=bc_type)
+        dense = cs(np.linspace(0.0, u[-1], max(20 * n, 2000)))
+        return ReferencePath(dense).resample(n)
+
+    @classmethod
+    def sine(
+        cls,
+        start: ArrayLike,
+        end: ArrayLike,
+        amplitude: float,
+        *,
+        periods: float = 1.0,
+        n: int = 200,
+    ) -> ReferencePath:
+        """A sine curve about the line ``start → end``: offset ``A sin(2π periods s / L)``.
+
+        Parameters
+        ----------
+        start, end : array_like
+            End points in m.
+        amplitude : float
+            Lateral amplitude ``A`` in m (positive to the left of ``start → end``).
+        periods : float, optional
+            Number of sine periods along the line.
+        n : int, optional
+            Number of points (equally spaced along the base line).
+        """
+        a, b = _point(start, "start"), _point(end, "end")
+        if not math.isfinite(amplitude):
+            raise ConfigError(f"amplitude must be finite (m), got {amplitude!r}")
+        n = positive_int(n, "n", minimum=2)
+        d = b - a
+        length = float(np.hypot(*d))
+        if length == 0.0:
+            raise ConfigError("start and end coincide")
+        t = d / length
+        normal = np.array([-t[1], t[0]])
+        s = np.linspace(0.0, 1.0, n)
+        off = amplitude * np.sin(_TWO_PI * periods * s)
+        return cls(a + s[:, None] * d + off[:, None] * normal)
+
+    @classmethod
+    def arc(
+        cls,
+        center: ArrayLike,
+        radius: float,
+        start_angle: float,
+        end_angle: float,
+        n: int = 100,
+    ) -> ReferencePath:
+        """A circular arc, counter-clockwise when ``end_angle > start_angle`` (rad; radius m)."""
+        c = _point(center, "center")
+        if not (math.isfinite(radius) and radius > 0):
+            raise ConfigError(f"radius must be positive (m), got {radius!r}")
+        n = positive_int(n, "n", minimum=2)
+        a = np.linspace(start_angle, end_angle, n)
+        return cls(c + radius * np.column_stack([np.cos(a), np.sin(a)]))
+
+    # -- geometry ------------------------------------------------------------------------------
+    @property
+    def n_points(self) -> int:
+        """int: Number of vertices."""
+        return int(self.points.shape[0])
+
+    @property
+    def length(self) -> float:
+        """float: Total arclength, m."""
+        return float(self._cum[-1])
+
+    @property
+    def arclength(self) -> np.ndarray:
+        """numpy.ndarray: Cumulative arclength at each vertex (k,), m."""
+        return self._cum
+
+    @property
+    def tangent_angles(self) -> np.ndarray:
+        """numpy.ndarray: Direction of each segment (k−1,), rad."""
+        return self._tangent
+
+    @property
+    def start(self) -> np.ndarray:
+        """numpy.ndarray: First vertex (2,), m."""
+        return self.points[0]
+
+    @property
+    def end(self) -> np.ndarray:
+        """numpy.ndarray: Last vertex (2,), m."""
+        return self.points[-1]
+
+    def point_at(self, s: ArrayLike) -> np.ndarray:
+        """Points at arclength ``s`` (m, clipped to [0, length] is *not* done: out of range raises).
+
+        Parameters
+        ----------
+        s : float or array_like
+            Arclength(s) from the start, m, within [0, length].
+
+        Returns
+        -------
+        numpy.ndarray
+            (2,) or (m, 2) points, m.
+        """
+        s_arr = np.asarray(s, dtype=float)
+        tol = 1e-12 * max(self.length, 1.0)
+        if np.any(s_arr < -tol) or np.any(s_arr > self.length + tol):
+            raise ConfigError(f"arclength must lie in [0, {self.length!r}] m")
+        x = np.interp(s_arr, self._cum, self.points[:, 0])
+        y = np.interp(s_arr, self._cum, self.points[:, 1])
+        return np.stack([x, y], axis=-1)
+
+    def resample(self, n: int) -> ReferencePath:
+        """The same polyline resampled at ``n`` points of equal arclength (vertices may move)."""
+        n = positive_int(n, "n", minimum=2)
+        return ReferencePath(self.point_at(np.linspace(0.0, self.length, n)))
+
+    def second_differences(self) -> np.ndarray:
+        """``R_{i+1} − 2 R_i + R_{i−1}`` for interior vertices (k−2, 2), m."""
+        return self.points[2:] - 2.0 * self.points[1:-1] + self.points[:-2]
+
+    def turning_angles(self) -> np.ndarray:
+        """Heading change at each interior vertex (k−2,), rad in (−π, π]."""
+        return np.asarray(wrap_angle(np.diff(self._tangent)), dtype=float).reshape(-1)
+
+    def nearest(
+        self,
+        position: ArrayLike,
+        *,
+        hint: float | None = None,
+        window: float | None = None,
+    ) -> PathPoint:
+        """Project a position onto the nearest segment.
+
+        Parameters
+        ----------
+        position : array_like
+            ``(x, y)`` in m.
+        hint : float, optional
+            Arclength (m) of the previous projection; with ``window`` the search is restricted to
+            segments overlapping ``[hint − window, hint + window]`` — this keeps a follower on
+            its branch of a path that comes back near itself.
+        window : float, optional
+            Half-width of the search window in m of arclength (``None``: whole path).
+
+        Returns
+        -------
+        PathPoint
+            Segment index, projection, signed distance ``E_d`` (eq. 12), tangent, arclength.
+            Where the distances to several segments tie (outside a corner, or the two ends of a
+            closed path) the one nearest in arclength to ``hint`` is chosen, else the later.
+        """
+        p = np.asarray(position, dtype=float)
+        if p.shape != (2,):
+            raise ConfigError(f"position must be an (x, y) pair in m, got shape {p.shape}")
+        lo, hi = 0, self._seg.shape[0]
+        if hint is not None and window is not None:
+            lo = max(int(np.searchsorted(self._cum, hint - window, side="right")) - 1, 0)
+            hi = min(int(np.searchsorted(self._cum, hint + window, side="left")) + 1, hi)
+            hi = max(hi, lo + 1)
+        base = self.points[lo:hi]
+        seg = self._seg[lo:hi]
+        rel = p - base
+        frac = np.einsum("ij,ij->i", rel, seg) / self._len2[lo:hi]
+        np.clip(frac, 0.0, 1.0, out=frac)
+        diff = rel - frac[:, None] * seg
+        d2 = np.einsum("ij,ij->i", diff, diff)
+        m = d2.shape[0]
+        j_local = m - 1 - int(np.argmin(d2[::-1]))
+        if hint is not None:
+            # several equally near segments (a closed path's start and end, a corner): take
+            # the one whose projection is nearest in arclength to the hint (later on a tie)
+            ties = np.flatnonzero(d2 <= d2[j_local] * (1.0 + 1e-9) + 1e-30)
+            if ties.size > 1:
+                s_t = self._cum[lo + ties] + frac[ties] * np.sqrt(self._len2[lo + ties])
+                gap = np.abs(s_t - hint)
+                j_local = int(ties[ties.size - 1 - int(np.argmin(gap[::-1]))])
+        j = lo + j_local
+        t = float(frac[j_local])
+        seg_j = seg[j_local]
+        proj = base[j_local] + t * seg_j
+        dist = math.sqrt(float(d2[j_local]))
+        cross = seg_j[0] * rel[j_local, 1] - seg_j[1] * rel[j_local, 0]
+        signed = dist if cross >= 0.0 else -dist
+        arclen = float(self._cum[j] + t * math.sqrt(float(self._len2[j])))
+        return PathPoint(j, t, proj, signed, float(self._tangent[j]), arclen)
+
+    def nearest_many(self, positions: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised global :meth:`nearest` for many positions (no search window).
+
+        Parameters
+        ----------
+        positions : array_like (m, 2)
+            Positions in m (rows with NaN give NaN outputs and segment −1).
+
+        Returns
+        -------
+        distance : numpy.ndarray (m,)
+            Signed ``E_d``, m.
+        segment : numpy.ndarray (m,) of int
+            Nearest segment (ties: the later one).
+        arclength : numpy.ndarray (m,)
+            Arclength of each projection, m.
+        """
+        p = np.asarray(positions, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ConfigError(f"positions must have shape (m, 2), got {p.shape}")
+        m = p.shape[0]
+        dist = np.full(m, np.nan)
+        seg_idx = np.full(m, -1, dtype=np.int64)
+        arc = np.full(m, np.nan)
+        ok = np.all(np.isfinite(p), axis=1)
+        rows = np.flatnonzero(ok)
+        k = self._seg.shape[0]
+        chunk = max(1, 2_000_000 // max(k, 1))
+        for start in range(0, rows.size, chunk):
+            r = rows[start : start + chunk]
+            rel = p[r, None, :] - self.points[None, :-1, :]  # (c, k, 2)
+            frac = np.einsum("ckj,kj->ck", rel, self._seg) / self._len2
+            np.clip(frac, 0.0, 1.0, out=frac)
+            diff = rel - frac[..., None] * self._seg
+            d2 = np.einsum("ckj,ckj->ck", diff, diff)
+            j = k - 1 - np.argmin(d2[:, ::-1], axis=1)
+            ar = np.arange(r.size)
+            t = frac[ar, j]
+            cross = self._seg[j, 0] * rel[ar, j, 1] - self._seg[j, 1] * rel[ar, j, 0]
+            dd = np.sqrt(d2[ar, j])
+            dist[r] = np.where(cross >= 0.0, dd, -dd)
+            seg_idx[r] = j
+            arc[r] = self._cum[j] + t * np.sqrt(self._len2[j])
+        return dist, seg_idx, arc
+
+    def __repr__(self) -> str:
+        return f"ReferencePath({self.n_points} points, length {self.length * 1e6:.1f} um)"
+
+
+#: The former name of :class:`ReferencePath` (``helixopt.Path``).
+Path = ReferencePath

@@ -1,0 +1,46 @@
+"""Study results as data: JSON-safe values, and metrics flattened to ``{"a.b.c": float}``."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+__all__ = ["flatten_metrics", "jsonable"]
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` with NumPy values as Python ones and NaN → ``None``, ±inf → ``"inf"``/``"-inf"``."""
+    if isinstance(obj, Mapping):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, bool | int | float | str) or obj is None:
+        return obj
+    return repr(obj)
+
+
+def flatten_metrics(metrics: Mapping[str, Any], prefix: str = "") -> dict[str, float]:
+    """Nested metrics as ``{"a.b.c": float}`` (bools as 0/1; ``"inf"`` and ``None`` kept)."""
+    out: dict[str, float] = {}
+    for key, value in metrics.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten_metrics(value, name + "."))
+        elif isinstance(value, bool):
+            out[name] = float(value)
+        elif isinstance(value, int | float):
+            out[name] = float(value)
+        elif value in ("inf", "-inf") or value is None:
+            # _jsonable wrote non-finite numbers as strings (inf) or null (nan): keep them, so
+            # a run that never settled counts as such instead of silently dropping out
+            out[name] = math.nan if value is None else float(value)
+    return out

@@ -1,0 +1,138 @@
+"""A whole study: the design, then the requested validation protocols, with their targets."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from helixopt.core.exceptions import ConfigError
+from helixopt.sim.record import TrajectoryRecord
+from helixopt.studies.config import StudyConfig
+from helixopt.studies.design_workflow import Design, design
+from helixopt.studies.protocols import (
+    run_impurities,
+    run_obstacle_avoidance,
+    run_step_tests,
+    run_tracking,
+    run_transfer,
+    run_vision_tracking,
+)
+from helixopt.studies.results import jsonable
+
+__all__ = ["PARTS", "progress_printer", "run_study", "targets"]
+
+PARTS = ("design", "steps", "tracking", "vision", "obstacles", "impurities", "transfer")
+
+
+def run_study(
+    cfg: StudyConfig,
+    *,
+    parts: Sequence[str] = PARTS,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Design, then the requested validation experiments.
+
+    Parameters
+    ----------
+    cfg : StudyConfig
+        Settings.
+    parts : sequence of str, optional
+        Any of ``"design"``, ``"steps"``, ``"tracking"``, ``"vision"``, ``"obstacles"``,
+        ``"impurities"``, ``"transfer"`` (the design always runs).
+    progress : callable, optional
+        Called with a short message at each stage.
+
+    Returns
+    -------
+    dict
+        ``metrics`` (JSON-safe), ``records`` (name → TrajectoryRecord), ``design``, ``targets``.
+    """
+    unknown = sorted(set(parts) - set(PARTS))
+    if unknown:
+        raise ConfigError(f"unknown study part(s) {unknown}; choose from {list(PARTS)}")
+    say = progress or (lambda _m: None)
+    t0 = time.perf_counter()
+    dsg = design(cfg, progress=say)
+    metrics: dict[str, Any] = {"design": dsg.summary()}
+    records: dict[str, TrajectoryRecord] = {}
+    extras: dict[str, Any] = {"design": dsg}
+    if "steps" in parts:
+        say("step tests (Fig. 9)")
+        res = run_step_tests(dsg)
+        metrics["steps"] = res["metrics"]
+        records.update({f"{cfg.robot}_step_{k}": v for k, v in res["records"].items()})
+    if "tracking" in parts:
+        say("line and curve tracking (Figs. 11-12)")
+        res = run_tracking(dsg)
+        metrics["tracking"] = res["metrics"]
+        records.update({f"{cfg.robot}_{k}": v for k, v in res["records"].items()})
+    if "obstacles" in parts:
+        say("obstacle avoidance (Fig. 13)")
+        res = run_obstacle_avoidance(dsg)
+        metrics["obstacles"] = res["metrics"]
+        records.update(res["records"])
+        extras["obstacles"] = res["obstacles"]
+    if "vision" in parts:
+        say("line tracking through the microscope camera and the OpenCV tracker")
+        res = run_vision_tracking(dsg)
+        metrics["vision"] = res["metrics"]
+        records.update(res["records"])
+    if "impurities" in parts:
+        say("tracking among impurities (Fig. 10)")
+        res = run_impurities(dsg)
+        metrics["impurities"] = res["metrics"]
+        records.update(res["records"])
+    if "transfer" in parts:
+        res = run_transfer(dsg, progress=say)
+        metrics["transfer"] = {k: v for k, v in res.items() if k not in ("records", "maps")}
+        records.update(res["records"])
+        extras["transfer"] = res
+    metrics["targets"] = targets(metrics, dsg)
+    metrics["wall_time_s"] = time.perf_counter() - t0
+    return {"metrics": jsonable(metrics), "records": records, "extras": extras}
+
+
+def targets(metrics: Mapping[str, Any], dsg: Design) -> dict[str, Any]:
+    """Check the issue's targets against the measured metrics (pass/fail, with numbers)."""
+    out: dict[str, Any] = {}
+    limit_um = 0.04 * 75.0
+    if "tracking" in metrics:
+        for shape, m in metrics["tracking"].items():
+            out[f"{dsg.robot}_{shape}_mean_distance_below_4pct"] = {
+                "value_um": m["mean_abs_distance_um"],
+                "limit_um": limit_um,
+                "met": bool(m["mean_abs_distance_um"] < limit_um),
+            }
+    if "steps" in metrics:
+        st = metrics["steps"]
+        better = {}
+        for key in st["D2-OIC"]:
+            ours = st["D2-OIC"][key]
+            better[key] = {
+                "D2-OIC": ours,
+                "PID": st["PID"][key],
+                "SVR": st["SVR"][key],
+                "met": bool(ours < st["PID"][key] and ours < st["SVR"][key]),
+            }
+        out["steps_D2OIC_better_than_PID_and_SVR"] = better
+    if "transfer" in metrics:
+        paper = {"line": 2.9, "curve": 1.5}
+        for shape, m in metrics["transfer"]["tracking"].items():
+            out[f"HS_{shape}_at_or_below_paper"] = {
+                "value_um": m["mean_abs_distance_um"],
+                "paper_um": paper[shape],
+                "met": bool(m["mean_abs_distance_um"] <= paper[shape]),
+            }
+    return out
+
+
+def progress_printer(enabled: bool) -> Callable[[str], None]:
+    """A ``progress`` callback that prints each stage with the seconds since it was made."""
+    t0 = time.perf_counter()
+
+    def say(message: str) -> None:
+        if enabled:
+            print(f"[{time.perf_counter() - t0:7.1f} s] {message}", flush=True)
+
+    return say

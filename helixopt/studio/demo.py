@@ -1,0 +1,146 @@
+"""The demo and the experiment-card runs: a study, then its outputs on disk and a short summary.
+
+:func:`write_outputs` writes ``metrics.json``, one NPZ per trajectory and ``report.md`` with its
+figures; :func:`demo` runs the default study and writes them; :func:`headline_table` is the
+compact table of the headline figures that ``helixopt demo`` prints;
+:class:`ExperimentReportCard` is the handler of ``kind = "experiment"`` cards for
+``helixopt run`` (the study of :class:`~helixopt.studies.experiment_cards.ExperimentCard`, plus
+the report).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from helixopt.studies.config import StudyConfig
+from helixopt.studies.experiment_cards import ExperimentCard
+from helixopt.studies.study import progress_printer, run_study
+from helixopt.studio.report import format_cell, study_report
+
+__all__ = ["ExperimentReportCard", "demo", "headline_table", "write_outputs"]
+
+DEMO_TITLE = "helixopt demo: D²-OIC design, validation, transfer"
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+
+
+def write_outputs(result: Mapping[str, Any], out_dir: str | Path, *, title: str) -> Path:
+    """Write ``metrics.json``, one NPZ per trajectory and ``report.md`` with figures.
+
+    Parameters
+    ----------
+    result : Mapping
+        The output of :func:`helixopt.studies.study.run_study`.
+    out_dir : str or pathlib.Path
+        The folder (created if missing).
+    title : str
+        The report's title.
+
+    Returns
+    -------
+    pathlib.Path
+        The report's path.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "metrics.json").write_text(json.dumps(result["metrics"], indent=2) + "\n")
+    traj = out_dir / "trajectories"
+    traj.mkdir(exist_ok=True)
+    for name, rec in result["records"].items():
+        rec.to_npz(traj / f"{_slug(name)}.npz")
+    return study_report(result, title=title).write(out_dir)
+
+
+def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> dict[str, Any]:
+    """The default design study: TS design and validation, then transfer to HS.
+
+    Parameters
+    ----------
+    out_dir : str or pathlib.Path
+        Folder for ``metrics.json``, the trajectories and ``report.md``.
+    fast : bool, optional
+        Use :meth:`StudyConfig.fast`.
+    progress : bool, optional
+        Print the stages as they run.
+
+    Returns
+    -------
+    dict
+        The metrics (also in ``metrics.json``).
+    """
+    cfg = StudyConfig.fast() if fast else StudyConfig()
+    result = run_study(cfg, progress=progress_printer(progress))
+    path = write_outputs(result, out_dir, title=DEMO_TITLE)
+    if progress:
+        print(f"wrote {path}")
+    return result["metrics"]
+
+
+def _cell(value: Any) -> str:
+    return "–" if value is None else format_cell(value)
+
+
+def headline_table(metrics: Mapping[str, Any]) -> str:
+    """The headline figures of a study as a fixed-width text table.
+
+    Parameters
+    ----------
+    metrics : Mapping
+        A study's metrics (``metrics.json``), with its ``targets``.
+
+    Returns
+    -------
+    str
+        Columns metric, D²-OIC, PID, SVR, target, met: one row per step metric (D²-OIC against
+        the hand-tuned PID and the SVR alone) and per tracking target (mean distance error).
+    """
+    rows = [["metric", "D²-OIC", "PID", "SVR", "target", "met"]]
+    for name, v in metrics.get("targets", {}).items():
+        if "met" not in v:  # a comparison of step metrics, one row per metric
+            for key, w in v.items():
+                rows.append(
+                    [key, _cell(w["D2-OIC"]), _cell(w["PID"]), _cell(w["SVR"]), "< PID, SVR"]
+                    + ["yes" if w["met"] else "NO"]
+                )
+            continue
+        if "limit_um" in v:
+            target = f"< {format_cell(v['limit_um'])} um"
+        else:
+            target = f"<= {format_cell(v['paper_um'])} um (paper)"
+        label = name.split("_mean_distance")[0].split("_at_or_below")[0]
+        rows.append(
+            [f"{label} mean |E_d| (um)", _cell(v["value_um"]), "–", "–", target]
+            + ["yes" if v["met"] else "NO"]
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+class ExperimentReportCard(ExperimentCard):
+    """Handler of ``kind = "experiment"`` cards: the card's study, its outputs and report."""
+
+    def run(self, out_dir: str | Path, *, progress: bool = True) -> dict[str, Any]:
+        """Run the study and write ``metrics.json``, trajectories and ``report.md``.
+
+        Parameters
+        ----------
+        out_dir : str or pathlib.Path
+            Output folder.
+        progress : bool, optional
+            Print the stages as they run.
+
+        Returns
+        -------
+        dict
+            The metrics.
+        """
+        result = self.study(progress=progress_printer(progress))
+        write_outputs(result, out_dir, title=f"helixopt: {self.card.name}")
+        return result["metrics"]
