@@ -1,7 +1,7 @@
 """The D²-OIC design from plant data (paper §IV-C, §V-B): acquire → SVR inverse model → VRFT.
 
 1. **Acquire** (§V-B): field rotation-axis angles equally spaced in (−π, π], 0.01 s sampling,
-   62 sets, a least-squares direction fit per set (:func:`helixopt.studies.config.acquire_sets`, :func:`helixopt.sim.acquisition.acquire`).
+   62 sets, a least-squares direction fit per set (:func:`helixopt.studies.config.acquire_sets`).
 2. **Inverse model** (eqs. 18–22, Fig. 8): an ε-SVR from measured motion direction to command,
    fitted on 80 % of the sets by grid search with k-fold cross-validation, scored on the other
    20 %; RBF and sigmoid kernels compared by test RMSE (:func:`fit_inverse_map`).

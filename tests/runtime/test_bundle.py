@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from helixopt.control.controllers import D2OIC
-from helixopt.control.guidance import Path
+from helixopt.control.paths import ReferencePath
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.hardware.robot import TS
@@ -68,7 +68,7 @@ def test_loaded_bundle_gives_the_in_memory_currents_on_a_recorded_run(
     bundle, inverse_map, feedback_tf, tmp_path
 ):
     cfg = LoopConfig(speed=38.5e-6)
-    path = Path([[0.0, 0.0], [120e-6, 0.0]])
+    path = ReferencePath([[0.0, 0.0], [120e-6, 0.0]])
     in_memory = D2OIC(inverse_map, feedback_tf, dt=DT, feedback_limit=1.2)
     rec = simulate(Plant("TS", "bench", seed=3), in_memory, 4.0, path=path, config=cfg)
     frames = rec.meas_status > 0
