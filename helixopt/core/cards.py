@@ -48,6 +48,7 @@ __all__ = [
 CARD_KINDS: dict[str, str] = {
     "allocation": "helixopt.studies.allocation_card:AllocationCard",
     "experiment": "helixopt.studio.demo:ExperimentReportCard",
+    "lab": "helixopt.studies.lab_workflow:LabCard",
     "svr": "helixopt.studies.svr_card:SVRCard",
     "vrft": "helixopt.studies.vrft_card:VRFTCard",
 }

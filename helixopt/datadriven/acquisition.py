@@ -33,9 +33,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
+from helixopt.hardware.coils import in_plane_axis, rotating_field
+from helixopt.solvers.allocator import allocate
 
 __all__ = [
+    "AcquisitionProtocol",
+    "SCHEDULE_COLUMNS",
+    "acquisition_schedule",
+    "dataset_from_schedule",
     "Dataset",
     "fit_direction",
     "protocol_angles",
@@ -401,3 +408,161 @@ def _parse_meta(text: str, where: str) -> dict[str, Any]:
     if missing:
         raise ConfigError(f"{where}: metadata lacks {sorted(missing)}")
     return meta
+
+
+# ------------------------------------------------------------------------------------------------
+# The protocol as a schedule a rig plays, and the data set from its film
+# ------------------------------------------------------------------------------------------------
+#: Columns of ``schedule.csv`` besides the currents ``i0_A … i{N−1}_A``.
+SCHEDULE_COLUMNS = ("t_s", "set", "record", "axis_angle_rad", "frequency_Hz", "field_T")
+
+
+@dataclass(frozen=True)
+class AcquisitionProtocol:
+    """The §V-B protocol's settings (SI units).
+
+    Attributes
+    ----------
+    n_sets : int
+        Field-axis angles (sets), equally spaced clockwise (:func:`protocol_angles`).
+    points : int
+        Trajectory points recorded over all sets (spread as evenly as possible).
+    sample_period : float
+        Camera sampling period the points count in, s (the paper's 0.01 s).
+    frequency : float
+        Field rotation frequency, Hz.
+    magnitude : float
+        Field magnitude, T.
+    settle : float
+        Time after each change of axis before the points count, s.
+    field_rate : float
+        Field and current sample rate, Hz.
+    """
+
+    n_sets: int = 62
+    points: int = 20000
+    sample_period: float = 0.01
+    frequency: float = 5.0
+    magnitude: float = 10e-3
+    settle: float = 0.5
+    field_rate: float = 1000.0
+
+    def __post_init__(self) -> None:
+        protocol_angles(self.n_sets)
+        if isinstance(self.points, bool) or not isinstance(self.points, int | np.integer):
+            raise ConfigError(f"points must be an integer, got {self.points!r}")
+        if self.points < 2 * self.n_sets:
+            raise ConfigError(f"points ({self.points}) must give every set at least 2 points")
+        for name in ("sample_period", "frequency", "magnitude", "field_rate"):
+            positive(getattr(self, name), name)
+        positive(self.settle, "settle", allow_zero=True)
+
+    def set_samples(self) -> tuple[np.ndarray, np.ndarray]:
+        """Field samples of each set: settling ones and recorded ones, as (n_sets,) ints."""
+        per = np.full(self.n_sets, self.points // self.n_sets)
+        per[: self.points % self.n_sets] += 1
+        k = self.field_rate * self.sample_period
+        settle_n = int(round(self.settle / self.sample_period))
+        return (
+            np.full(self.n_sets, int(round(settle_n * k))),
+            np.round(per * k).astype(int),
+        )
+
+
+def acquisition_schedule(coils: Any, protocol: AcquisitionProtocol) -> dict[str, np.ndarray]:
+    """The currents that play the protocol on ``coils``, one row per field sample.
+
+    Returns
+    -------
+    dict
+        ``t_s`` (from 0 at the field rate), ``i0_A … i{N−1}_A`` (allocated with
+        :func:`~helixopt.solvers.allocator.allocate`, limits respected; a field beyond reach
+        raises), ``set``, ``record`` (1 where the set's points count, after its settling),
+        ``axis_angle_rad``, ``frequency_Hz``, ``field_T``.
+    """
+    settle, rec = protocol.set_samples()
+    angles = protocol_angles(protocol.n_sets)
+    n = int(np.sum(settle + rec))
+    t = np.arange(n) / protocol.field_rate
+    B = np.empty((n, 3))
+    cols = {k: np.empty(n) for k in ("axis_angle_rad", "frequency_Hz", "field_T")}
+    sets = np.empty(n, dtype=np.int64)
+    record = np.zeros(n, dtype=np.int64)
+    a = 0
+    for k, ang in enumerate(angles):
+        m = int(settle[k] + rec[k])
+        _, B[a : a + m] = rotating_field(
+            in_plane_axis(float(ang)),
+            protocol.frequency,
+            protocol.magnitude,
+            rate=protocol.field_rate,
+            n=m,
+            t0=float(t[a]),
+        )
+        sets[a : a + m] = k
+        record[a + int(settle[k]) : a + m] = 1
+        cols["axis_angle_rad"][a : a + m] = ang
+        a += m
+    cols["frequency_Hz"][:] = protocol.frequency
+    cols["field_T"][:] = protocol.magnitude
+    currents = np.asarray(allocate(coils, B, policy="raise"))
+    out: dict[str, np.ndarray] = {"t_s": t}
+    for j in range(currents.shape[1]):
+        out[f"i{j}_A"] = currents[:, j]
+    out.update({"set": sets, "record": record})
+    out.update(cols)
+    return out
+
+
+def dataset_from_schedule(
+    schedule: dict[str, np.ndarray],
+    t: ArrayLike,
+    x: ArrayLike,
+    y: ArrayLike,
+    *,
+    where: str = "trajectory",
+    meta: dict[str, Any] | None = None,
+) -> Dataset:
+    """The acquisition :class:`Dataset` from a played schedule and the film's trajectory.
+
+    Each trajectory point (``t`` in s on the schedule's clock, ``x``, ``y`` in m) belongs to the
+    set whose ``record`` interval contains it; points in settling intervals are dropped.
+
+    Raises
+    ------
+    ConfigError
+        The trajectory's clock does not overlap the schedule's, or a set gets fewer than two
+        points (the message names the set and its interval).
+    """
+    tt, xx, yy = (np.asarray(v, dtype=float) for v in (t, x, y))
+    ts = np.asarray(schedule["t_s"], dtype=float)
+    dt_field = float(ts[1] - ts[0]) if ts.size > 1 else 0.0
+    t_end = float(ts[-1] + dt_field)
+    if tt.size == 0 or tt[-1] < ts[0] or tt[0] > t_end:
+        raise ConfigError(
+            f"{where}: its clock t_s [{tt[0] if tt.size else 'empty'} .. "
+            f"{tt[-1] if tt.size else ''}] s does not overlap the schedule's "
+            f"[{ts[0]} .. {t_end}] s; put the trajectory on the schedule's clock"
+        )
+    sets = np.asarray(schedule["set"], dtype=np.int64)
+    rec = np.asarray(schedule["record"], dtype=np.int64) == 1
+    angles = np.asarray(schedule["axis_angle_rad"], dtype=float)
+    n_sets = int(sets.max()) + 1
+    idx, keep = [], []
+    cmd = np.empty(n_sets)
+    for k in range(n_sets):
+        rows = np.flatnonzero((sets == k) & rec)
+        if rows.size == 0:
+            raise ConfigError(f"schedule: set {k} has no rows with record = 1")
+        lo, hi = ts[rows[0]], ts[rows[-1]] + dt_field
+        sel = np.flatnonzero((tt >= lo) & (tt < hi))
+        if sel.size < 2:
+            raise ConfigError(
+                f"{where}: set {k} (recorded from {lo:g} to {hi:g} s) has {sel.size} trajectory "
+                "points; a direction fit needs two; check the trajectory's clock (t_s)"
+            )
+        cmd[k] = angles[rows[0]]
+        idx.append(np.full(sel.size, k, dtype=np.int64))
+        keep.append(sel)
+    sel = np.concatenate(keep)
+    return Dataset.from_points(cmd, np.concatenate(idx), tt[sel], xx[sel], yy[sel], None, meta)

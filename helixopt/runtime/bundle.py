@@ -138,6 +138,7 @@ class Bundle:
         vrft: Mapping[str, Any] | None = None,
         certificate: Mapping[str, Any] | None = None,
         provenance: Mapping[str, Any] | None = None,
+        experiment: Mapping[str, Any] | None = None,
     ) -> Bundle:
         """A bundle of a feedforward (stage 1) or a full D²-OIC design (stage 2).
 
@@ -163,6 +164,9 @@ class Bundle:
             The VRFT certificate as JSON-safe values.
         provenance : mapping, optional
             ``card`` (text) and ``data_files`` (role → ``{"path", "sha256"}``).
+        experiment : mapping, optional
+            The VRFT experiment's settings (``duration_s``, ``hold_s``, ``step_rad``, ``seed``,
+            ``instruments``), read by ``helixopt protocol vrft``.
         """
         from helixopt import __version__  # the package root is no layer: its version only
 
@@ -192,6 +196,7 @@ class Bundle:
             "runtime": {_RUNTIME_KEYS[k]: v for k, v in rcfg.items()},
             "feedforward": {**feedforward.to_manifest(), "table_size": table_size},
             "feedback": fb,
+            "experiment": None if experiment is None else _json_safe(experiment),
             "certificate": None if certificate is None else _json_safe(certificate),
             "provenance": {
                 "helixopt_version": __version__,
@@ -424,6 +429,7 @@ _SCHEMA: dict[str, tuple[type, ...]] = {
     "feedforward": (dict,),
     "feedback": (dict, type(None)),
     "certificate": (dict, type(None)),
+    "experiment": (dict, type(None)),
     "provenance": (dict,),
     "arrays_sha256": (str,),
 }

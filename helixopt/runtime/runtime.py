@@ -180,6 +180,8 @@ class Runtime:
             "stage": b.stage,
             "created_utc": b.manifest["created_utc"],
             "arrays_sha256": b.manifest["arrays_sha256"],
+            "robot": b.manifest["robot"]["name"],
+            "robot_length_m": b.robot_length,
         }
         return cls(b.coils(), b.controller(), b.config(), info=info, **kwargs)
 

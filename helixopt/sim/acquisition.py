@@ -22,7 +22,7 @@ from helixopt.sim.disturbances import Disturbances
 from helixopt.sim.plant import Plant, PlantTrace
 from helixopt.solvers.allocator import allocate
 
-__all__ = ["drive", "acquire"]
+__all__ = ["drive", "acquire", "play_schedule"]
 
 
 def drive(
@@ -227,3 +227,54 @@ def _main() -> None:  # pragma: no cover - a reporting entry point
 
 if __name__ == "__main__":  # pragma: no cover
     _main()
+
+
+def play_schedule(
+    plant: Plant,
+    currents: np.ndarray,
+    field_rate: float,
+    *,
+    sample_period: float = 0.01,
+    measurement_noise: float = 0.3e-6,
+    seed: int = 0,
+) -> dict[str, np.ndarray]:
+    """Play an acquisition schedule's currents on the plant and film it: the trajectory.
+
+    Parameters
+    ----------
+    plant : Plant
+        The bench (its clock starts the schedule's: ``t_s = 0`` at ``plant.t``).
+    currents : numpy.ndarray (n, N)
+        The schedule's currents, A, one row per field sample.
+    field_rate : float
+        The schedule's sample rate, Hz.
+    sample_period : float, optional
+        The camera's sampling period, s (a multiple of the plant step).
+    measurement_noise : float, optional
+        s.d. of the tracking noise on the barycentre, m.
+    seed : int, optional
+        Seed of the tracking noise.
+
+    Returns
+    -------
+    dict
+        ``t_s`` (on the schedule's clock), ``x_um``, ``y_um`` — the trajectory file's columns.
+    """
+    rate = positive(field_rate, "field_rate")
+    step = min(plant.dt, 1.0 / rate)
+    every = positive(sample_period, "sample_period") / step
+    if abs(every - round(every)) > 1e-6 or round(every) < 1:
+        raise ConfigError(
+            f"sample_period ({sample_period} s) must be a multiple of the plant step ({step} s)"
+        )
+    t0 = plant.t
+    trace = plant.simulate(
+        np.asarray(currents, dtype=float), 1.0 / rate, sample_every=int(round(every))
+    )
+    noise = np.random.default_rng([int(seed), 0x7AC4])
+    n = len(trace)
+    return {
+        "t_s": np.asarray(trace.t) - t0,
+        "x_um": (np.asarray(trace.x) + measurement_noise * noise.standard_normal(n)) * 1e6,
+        "y_um": (np.asarray(trace.y) + measurement_noise * noise.standard_normal(n)) * 1e6,
+    }

@@ -380,7 +380,9 @@ def simulate(
         )
     rt = _runtime(plant, controller, cfg, coils)
     if path is not None:
-        rt.follow_path(path, robot_length=float(plant.robot.length))
+        # a loaded bundle knows its robot's length; an in-memory controller takes the plant's
+        length = rt.info.get("robot_length_m", float(plant.robot.length))
+        rt.follow_path(path, robot_length=length)
     else:
         rt.follow_heading(heading)  # type: ignore[arg-type]
     rig = _Rig(plant, rt, cfg, path)

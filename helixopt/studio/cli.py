@@ -8,6 +8,7 @@ Sub-commands::
     helixopt sweep CARD --runs N       Monte Carlo over seeds and disturbance levels
     helixopt track VIDEO --um-per-px X --out FILE   track a robot in a video
     helixopt compare BEFORE AFTER      list the metrics that differ between two study runs
+    helixopt protocol | design | evaluate | export-c   the lab workflow (studio.lab_commands)
 
 Each sub-command imports what it needs only when it runs.
 """
@@ -21,6 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from helixopt.core.exceptions import HelixoptError
+from helixopt.studio.lab_commands import add_lab_commands, inspect_bundle
 
 __all__ = ["main", "build_parser"]
 
@@ -28,6 +30,9 @@ __all__ = ["main", "build_parser"]
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from helixopt.core.cards import open_card
 
+    if Path(args.card).is_dir():  # a controller bundle folder
+        print(inspect_bundle(args.card))
+        return 0
     print(open_card(args.card).inspect())
     return 0
 
@@ -115,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("inspect", help="print a card's problem, checks and solve report")
-    p.add_argument("card", help="a problem card (TOML), e.g. problems/allocation_30mT.toml")
+    p.add_argument("card", help="a problem card (TOML) or a controller bundle folder")
     p.set_defaults(func=_cmd_inspect)
 
     p = sub.add_parser("run", help="run a card and write its results")
@@ -152,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("after", help="a metrics.json, or the folder holding it")
     p.add_argument("--rtol", type=float, default=0.0, help="relative tolerance (default 0)")
     p.set_defaults(func=_cmd_compare)
+    add_lab_commands(sub)
     return parser
 
 

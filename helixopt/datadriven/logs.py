@@ -1,0 +1,230 @@
+"""Reading the lab workflow's files: schedules, trajectories, run logs, paths, heading schedules.
+
+Every reader goes through :func:`helixopt.core.datafiles.read_table` (CSV or NPZ, units in the
+column names, SI values returned) and raises :class:`~helixopt.core.exceptions.ConfigError`
+naming the file and the column for a missing column, a NaN cell, a coil count that is not the
+expected one, or times that do not increase.
+
+=====================  =====================================================================
+file                   columns
+=====================  =====================================================================
+acquisition schedule   ``t_s, i0_A … i{N−1}_A, set, record, axis_angle_rad, frequency_Hz,
+                       field_T`` (``helixopt protocol acquisition``)
+trajectory             ``t_s`` and ``x_*``, ``y_*`` in any length unit (``x_um`` from
+                       ``helixopt track``); rows whose ``status`` is not a detection are
+                       dropped and counted
+run log                :mod:`helixopt.runtime.log` (written by ``Runtime.write_log``)
+path                   ``x_*, y_*`` in a length unit, one row per path point
+heading schedule       ``t_s, heading_rad`` (``helixopt protocol vrft``), held row to row
+=====================  =====================================================================
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from helixopt.core.datafiles import DataTable, read_table
+from helixopt.core.exceptions import ConfigError
+
+__all__ = [
+    "RUN_LOG_REQUIRED",
+    "TRACK_FOUND",
+    "RunLog",
+    "coil_columns",
+    "read_schedule",
+    "read_trajectory",
+    "read_run_log",
+    "read_path",
+    "read_heading_schedule",
+]
+
+#: Columns every run log has before its currents (see :mod:`helixopt.runtime.log`).
+RUN_LOG_REQUIRED = (
+    "t_s",
+    "frame",
+    "x_m",
+    "y_m",
+    "heading_rad",
+    "desired_heading_rad",
+    "command_angle_rad",
+    "u_nl_rad",
+    "u_lin_rad",
+    "distance_m",
+)
+#: Tracker statuses whose position is a detection (``helixopt track``'s ``status`` column).
+TRACK_FOUND = ("ok", "occluded", "edge")
+#: Length units a trajectory or path column may carry, in the order they are looked for.
+_LENGTH_SUFFIXES = ("m", "mm", "um", "µm", "nm")
+
+
+def coil_columns(table: DataTable) -> list[str]:
+    """The ``i{k}_A`` columns of a table, in coil order (they must run 0, 1, …)."""
+    cols = [n for n in table.names if n.startswith("i") and n.endswith("_A") and n[1:-2].isdigit()]
+    ks = sorted(int(n[1:-2]) for n in cols)
+    if ks != list(range(len(ks))):
+        raise ConfigError(f"{table.path}: current columns must be i0_A … i{{N-1}}_A, got {cols}")
+    return [f"i{k}_A" for k in ks]
+
+
+def _check_coils(table: DataTable, n_coils: int | None) -> list[str]:
+    cols = coil_columns(table)
+    if not cols:
+        raise ConfigError(f"{table.path} has no current columns i0_A … i{{N-1}}_A")
+    if n_coils is not None and len(cols) != int(n_coils):
+        raise ConfigError(
+            f"{table.path} has currents for {len(cols)} coils (i0_A … i{len(cols) - 1}_A) but "
+            f"the coil system has {n_coils}; it was made for another rig"
+        )
+    return cols
+
+
+def _increasing(t: np.ndarray, table: DataTable, name: str = "t_s") -> None:
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        raise ConfigError(
+            f"{table.path}: column {name!r} must increase, but row {int(bad[0]) + 1} "
+            f"({t[bad[0] + 1]!r}) follows {t[bad[0]]!r}"
+        )
+
+
+def read_schedule(
+    path: str | Path, *, n_coils: int | None = None, where: str = ""
+) -> tuple[dict[str, np.ndarray], DataTable]:
+    """An acquisition schedule: its SI columns and the table (path, SHA-256)."""
+    tab = read_table(
+        path,
+        where=where,
+        required=("t_s", "set", "record", "axis_angle_rad", "frequency_Hz", "field_T"),
+    )
+    cur = _check_coils(tab, n_coils)
+    out = {"t_s": tab.column("t_s", dimension="time")}
+    _increasing(out["t_s"], tab)
+    for name in ("set", "record"):
+        out[name] = tab.column(name).astype(np.int64)
+    out["axis_angle_rad"] = tab.column("axis_angle_rad", dimension="angle")
+    out["frequency_Hz"] = tab.column("frequency_Hz", dimension="frequency")
+    out["field_T"] = tab.column("field_T", dimension="magnetic_flux_density")
+    out["currents_A"] = np.column_stack([tab.column(c, dimension="current") for c in cur])
+    return out, tab
+
+
+def _xy_names(tab: DataTable) -> tuple[str, str]:
+    for suffix in _LENGTH_SUFFIXES:
+        if f"x_{suffix}" in tab and f"y_{suffix}" in tab:
+            return f"x_{suffix}", f"y_{suffix}"
+    raise ConfigError(
+        f"{tab.path} lacks position columns x_<unit>, y_<unit> (a length unit: "
+        f"{', '.join(_LENGTH_SUFFIXES)}); its columns: {', '.join(tab.names)}"
+    )
+
+
+def read_trajectory(
+    path: str | Path, *, where: str = ""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, DataTable, int]:
+    """A trajectory: ``t`` (s), ``x``, ``y`` (m), the table, and the rows dropped.
+
+    Rows whose ``status`` column (if any) is not a detection are dropped and counted; a NaN in
+    any other row is an error naming the file, the column and the line.
+    """
+    tab = read_table(path, where=where, required=("t_s",))
+    xn, yn = _xy_names(tab)
+    keep = np.ones(tab.n_rows, dtype=bool)
+    if "status" in tab:
+        keep = np.isin(tab.strings("status"), TRACK_FOUND)
+    t = tab.column("t_s", dimension="time")
+    x = tab.column(xn, dimension="length", nan="keep")
+    y = tab.column(yn, dimension="length", nan="keep")
+    for name, v in ((xn, x), (yn, y)):
+        bad = np.flatnonzero(keep & ~np.isfinite(v))
+        if bad.size:
+            raise ConfigError(
+                f"{tab.path}: column {name!r} is NaN or empty at data row {int(bad[0]) + 1} "
+                "(a row with a detection); drop the row or give its status"
+            )
+    t, x, y = t[keep], x[keep], y[keep]
+    if t.size < 2:
+        raise ConfigError(f"{tab.path}: fewer than two rows with a detection")
+    _increasing(t, tab)
+    return t, x, y, tab, int(np.count_nonzero(~keep))
+
+
+@dataclass(frozen=True, eq=False)
+class RunLog:
+    """A run log read back: SI columns, the currents, the header's metadata, the table."""
+
+    columns: dict[str, np.ndarray]
+    currents: np.ndarray
+    meta: dict[str, Any]
+    table: DataTable
+
+    @property
+    def n_coils(self) -> int:
+        """int: Coils in the log."""
+        return int(self.currents.shape[1])
+
+    @property
+    def frames(self) -> np.ndarray:
+        """numpy.ndarray of bool: ticks with a camera position."""
+        return self.columns["frame"] == 1
+
+
+def _header(path: Path) -> dict[str, Any]:
+    with open(path, encoding="utf-8") as f:
+        first = f.readline()
+    prefix = "# helixopt run log "
+    if not first.startswith(prefix):
+        return {}
+    try:
+        meta = json.loads(first[len(prefix) :])
+    except ValueError as exc:
+        raise ConfigError(f"{path}: its header line is not valid JSON ({exc})") from exc
+    return meta if isinstance(meta, dict) else {}
+
+
+def read_run_log(path: str | Path, *, n_coils: int | None = None, where: str = "") -> RunLog:
+    """A run log written by :meth:`helixopt.runtime.Runtime.write_log` (or by a lab's rig).
+
+    NaN is allowed where the format says so (positions before the first frame, headings until
+    two frames, ``distance_m`` off a path); anywhere else it is an error naming the column.
+    """
+    tab = read_table(path, where=where, required=RUN_LOG_REQUIRED)
+    cur = _check_coils(tab, n_coils)
+    may_be_nan = {"x_m", "y_m", "heading_rad", "distance_m"}
+    cols = {}
+    for name in RUN_LOG_REQUIRED:
+        cols[name] = tab.column(name, nan="keep" if name in may_be_nan else "raise")
+    frames = cols["frame"]
+    if not np.all(np.isin(frames, (0.0, 1.0))):
+        raise ConfigError(f"{tab.path}: column 'frame' must hold 0 or 1")
+    for name in ("x_m", "y_m"):
+        bad = np.flatnonzero((frames == 1) & ~np.isfinite(cols[name]))
+        if bad.size:
+            raise ConfigError(
+                f"{tab.path}: column {name!r} is NaN at data row {int(bad[0]) + 1}, a frame"
+            )
+    _increasing(cols["t_s"], tab)
+    currents = np.column_stack([tab.column(c) for c in cur])
+    return RunLog(cols, currents, _header(Path(path)), tab)
+
+
+def read_path(path: str | Path, *, where: str = "") -> np.ndarray:
+    """A reference path's points, (k, 2) in m."""
+    tab = read_table(path, where=where)
+    xn, yn = _xy_names(tab)
+    pts = np.column_stack([tab.column(xn, dimension="length"), tab.column(yn, dimension="length")])
+    if pts.shape[0] < 2:
+        raise ConfigError(f"{tab.path}: a path needs at least two points")
+    return pts
+
+
+def read_heading_schedule(path: str | Path, *, where: str = "") -> tuple[np.ndarray, DataTable]:
+    """A heading schedule: rows ``(t_s, heading_rad)``, held from row to row."""
+    tab = read_table(path, where=where, required=("t_s", "heading_rad"))
+    t = tab.column("t_s", dimension="time")
+    _increasing(t, tab)
+    return np.column_stack([t, tab.column("heading_rad", dimension="angle")]), tab

@@ -1,0 +1,669 @@
+"""The lab workflow through files: protocols out, logs in, a controller bundle out.
+
+Each step is a command and a documented file (units in column names, SI values unless the
+name says otherwise, ``format_version`` in every manifest):
+
+1. :func:`protocol_acquisition` — ``helixopt protocol acquisition CARD --out DIR``:
+   ``DIR/schedule.csv`` (the currents to play at the field rate, see
+   :func:`helixopt.datadriven.acquisition.acquisition_schedule`) and ``DIR/manifest.json``.
+2. The rig plays it and films; ``helixopt track VIDEO`` turns the film into a trajectory.
+3. :func:`design_from_card` — ``helixopt design CARD --out DIR`` with ``[data] schedule`` and
+   ``trajectory``: the SVR inverse model (grid search + CV, each kernel of ``[design]``), a
+   bundle with the feedforward only, and ``report.md``.
+4. :func:`protocol_vrft` — ``helixopt protocol vrft BUNDLE --out FILE``: the heading schedule
+   ``t_s, heading_rad`` of the closed-loop VRFT experiment (and ``FILE_iv.csv``, the repeat,
+   when the design uses instruments).
+5. The rig runs :class:`helixopt.runtime.Runtime` with the bundle and writes its run log.
+6. :func:`design_from_card` with ``[data] vrft_log`` (and ``vrft_iv_log``): VRFT in D²-OIC
+   mode with the stability constraint; the bundle holds the whole controller and certificate.
+7. :func:`evaluate_log` — ``helixopt evaluate LOG --path FILE``: the paper's metrics.
+
+A lab card (``kind = "lab"``) has the tables ``[robot]`` (``preset`` or ``name`` and
+``length``), ``[coils]`` (``preset = "eight"`` or a calibration ``file``), ``[acquisition]``,
+``[design]`` (``preset = "default"`` or ``"fast"`` and overrides), ``[runtime]`` and ``[data]``.
+Every file is written under a temporary name and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from helixopt.control.controllers import LinearController
+from helixopt.control.paths import ReferencePath
+from helixopt.core.cards import Card, CardReader, load_card
+from helixopt.core.checks import wrap_angle
+from helixopt.core.datafiles import write_table
+from helixopt.core.exceptions import ConfigError
+from helixopt.datadriven.acquisition import (
+    AcquisitionProtocol,
+    acquisition_schedule,
+    dataset_from_schedule,
+)
+from helixopt.datadriven.logs import (
+    RunLog,
+    read_path,
+    read_run_log,
+    read_schedule,
+    read_trajectory,
+)
+from helixopt.hardware.coils import EightCoilSystem
+from helixopt.hardware.robot import HS, TS, Robot
+from helixopt.hardware.system import CoilSystem
+from helixopt.runtime.bundle import Bundle, load_bundle
+from helixopt.runtime.feedforward import KernelDirectionMap
+from helixopt.runtime.heading import motion_headings
+from helixopt.sim.loop import LoopConfig
+from helixopt.studies.config import StudyConfig
+from helixopt.studies.design_workflow import (
+    certificate_dict,
+    fit_inverse_map,
+    tune_feedback,
+    valid_pairs,
+)
+from helixopt.studies.results import jsonable
+
+__all__ = [
+    "LAB_FORMAT_VERSION",
+    "LabCard",
+    "protocol_acquisition",
+    "design_from_card",
+    "protocol_vrft",
+    "evaluate_log",
+    "vrft_data_from_logs",
+    "atomic_table",
+]
+
+LAB_FORMAT_VERSION = 1
+_ROBOTS = {"TS": TS, "HS": HS}
+
+
+# ------------------------------------------------------------------------------------------------
+# Files written whole or not at all
+# ------------------------------------------------------------------------------------------------
+def _partial(path: Path) -> Path:
+    return path.with_name(f".{path.name}.partial{path.suffix}")
+
+
+def atomic_table(path: str | Path, columns: Mapping[str, Any], *, comments: tuple = ()) -> Path:
+    """Write a CSV/NPZ table under a temporary name and rename it when complete."""
+    path = Path(path)
+    tmp = _partial(path)
+    write_table(tmp, columns, comments=comments)
+    os.replace(tmp, path)
+    return path
+
+
+def atomic_json(path: str | Path, data: Mapping[str, Any]) -> Path:
+    """Write JSON (sorted keys, no NaN) under a temporary name and rename it."""
+    path = Path(path)
+    tmp = _partial(path)
+    tmp.write_text(json.dumps(jsonable(data), indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+def atomic_text(path: str | Path, text: str) -> Path:
+    """Write text under a temporary name and rename it."""
+    path = Path(path)
+    tmp = _partial(path)
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------
+# The lab card
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LabCard:
+    """A lab card, read and validated (see the module docstring for its tables)."""
+
+    card: Card
+    robot: Robot
+    coils: CoilSystem
+    protocol: AcquisitionProtocol
+    study: StudyConfig
+    speed: float | None
+    data: dict[str, Path]
+    text: str
+
+    @classmethod
+    def from_card(cls, card: Card) -> LabCard:
+        """Read the card's tables (unknown keys and wrong units raise, naming the key)."""
+        r = card.reader()
+        robot = _robot(r.table("robot", None))
+        coils = _coils(r.table("coils", None))
+        protocol, study = _design(r.table("acquisition", None), r.table("design", None))
+        rt = r.table("runtime", None)
+        loop = LoopConfig(
+            control_rate=rt.quantity("control_rate", "frequency", 100.0),
+            field_rate=protocol.field_rate,
+            field_frequency=rt.quantity("field_frequency", "frequency", 4.25),
+            field_magnitude=rt.quantity("field", "magnetic_flux_density", 10e-3),
+            guidance_gain=rt.number("guidance_gain", 1.0, low=0.0),
+        )
+        speed = rt.quantity("speed", "speed", None)
+        rt.finish()
+        study = replace(study, loop=loop, robot=robot.name)
+        d = r.table("data", None)
+        data = {}
+        for key in ("schedule", "trajectory", "vrft_log", "vrft_iv_log"):
+            value = d.raw(key, None)
+            if value is not None:
+                if not isinstance(value, str):
+                    raise ConfigError(f"{d.where}: {key} must be a file path (a string)")
+                base = card.path.parent if card.path is not None else Path.cwd()
+                data[key] = (base / value).resolve()
+        d.finish()
+        r.finish()
+        text = card.path.read_text(encoding="utf-8") if card.path is not None else ""
+        return cls(card, robot, coils, protocol, study, speed, data, text)
+
+    @classmethod
+    def load(cls, path: str | Path) -> LabCard:
+        """Load a lab card file."""
+        card = load_card(path)
+        if card.kind != "lab":
+            raise ConfigError(f"{path}: a lab card has kind = 'lab', this one {card.kind!r}")
+        return cls.from_card(card)
+
+    def need(self, key: str) -> Path:
+        """The ``[data]`` file ``key`` (it must be named and exist)."""
+        if key not in self.data:
+            raise ConfigError(f"{self.card.path}: [data] lacks {key} (a file path)")
+        p = self.data[key]
+        if not p.is_file():
+            raise ConfigError(f"{self.card.path}: [data] {key} = {str(p)!r}: no such file")
+        return p
+
+    def inspect(self) -> str:
+        """What the card sets up."""
+        p = self.protocol
+        lines = [
+            f"lab card {self.card.name}: robot {self.robot.name}, {self.coils.n_coils} coils",
+            f"acquisition  {p.n_sets} sets, {p.points} points every {p.sample_period:g} s, "
+            f"{p.frequency:g} Hz x {p.magnitude * 1e3:g} mT, settle {p.settle:g} s",
+            f"design       kernels {', '.join(self.study.kernels)}, {self.study.cv_folds}-fold CV",
+            "data         " + (", ".join(f"{k} = {v}" for k, v in self.data.items()) or "none"),
+        ]
+        return "\n".join(lines)
+
+    def run(self, out_dir: Path, *, progress: bool = True) -> dict[str, Any]:
+        """``helixopt run`` on a lab card: the design from its ``[data]``."""
+        return design_from_card(self, out_dir)
+
+
+def _robot(r: CardReader) -> Robot:
+    preset = r.string("preset", None, choices=sorted(_ROBOTS))
+    if preset is not None:
+        r.finish()
+        return _ROBOTS[preset]
+    name = r.string("name", "custom")
+    length = r.quantity("length", "length")
+    r.finish()
+    return Robot(name=name, length=length)
+
+
+def _coils(r: CardReader) -> CoilSystem:
+    preset = r.string("preset", None, choices=["eight"])
+    file = r.raw("file", None)
+    r.finish()
+    if file is not None:
+        base = r.base or Path.cwd()
+        return CoilSystem.from_file(base / str(file))
+    del preset
+    return EightCoilSystem()
+
+
+def _design(a: CardReader, d: CardReader) -> tuple[AcquisitionProtocol, StudyConfig]:
+    preset = d.string("preset", "default", choices=["default", "fast"])
+    base = StudyConfig.fast() if preset == "fast" else StudyConfig()
+    protocol = AcquisitionProtocol(
+        n_sets=a.integer("sets", base.n_sets, low=2),
+        points=a.integer("points", base.points, low=4),
+        sample_period=a.quantity("sample_period", "time", 0.01),
+        frequency=a.quantity("frequency", "frequency", 5.0),
+        magnitude=a.quantity("field", "magnetic_flux_density", 10e-3),
+        settle=a.quantity("settle", "time", 0.5),
+        field_rate=a.quantity("field_rate", "frequency", 1000.0),
+    )
+    a.finish()
+    changes: dict[str, Any] = {"n_sets": protocol.n_sets, "points": protocol.points}
+    if "kernels" in d:
+        changes["kernels"] = tuple(d.raw("kernels"))
+    for key, name in (("C", "svr_C"), ("gamma", "svr_gamma"), ("epsilon", "svr_epsilon")):
+        if key in d:
+            changes[name] = tuple(float(v) for v in d.raw(key))
+    for key in ("seed", "cv_folds", "vrft_order"):
+        if key in d:
+            changes[key] = d.integer(key, low=0)
+    if "test_fraction" in d:
+        changes["test_fraction"] = d.number("test_fraction", low=0.0, high=0.5)
+    if "vrft_iv" in d:
+        changes["vrft_iv"] = d.boolean("vrft_iv")
+    for key in ("vrft_duration", "reference_time_constant"):
+        if key in d:
+            changes[key] = d.quantity(key, "time")
+    if "vrft_hold" in d:
+        changes["vrft_hold"] = tuple(d.quantities("vrft_hold", "time", length=2))
+    for key in ("vrft_step", "feedback_limit"):
+        if key in d:
+            changes[key] = d.quantity(key, "angle")
+    if d.raw("stability", None) == "off":  # no small-gain constraint (the design says so)
+        changes["stability"] = None
+    elif "stability" in d:
+        changes["stability"] = d.number("stability", low=0.0, high=1.0)
+    for key in ("vrft_max_gain", "vrft_zero_radius"):
+        if key in d:
+            changes[key] = d.number(key, low=0.0)
+    d.finish()
+    return protocol, base.replace(**changes)
+
+
+def _lab(card: LabCard | str | Path) -> LabCard:
+    return card if isinstance(card, LabCard) else LabCard.load(card)
+
+
+# ------------------------------------------------------------------------------------------------
+# 1. Acquisition protocol out
+# ------------------------------------------------------------------------------------------------
+def protocol_acquisition(card: LabCard | str | Path, out_dir: str | Path) -> Path:
+    """Write ``schedule.csv`` and ``manifest.json`` of the acquisition protocol.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out_dir``.
+    """
+    lab = _lab(card)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sched = acquisition_schedule(lab.coils, lab.protocol)
+    atomic_table(out / "schedule.csv", sched)
+    p = lab.protocol
+    atomic_json(
+        out / "manifest.json",
+        {
+            "format": "helixopt acquisition protocol",
+            "format_version": LAB_FORMAT_VERSION,
+            "n_coils": lab.coils.n_coils,
+            "sets": p.n_sets,
+            "points": p.points,
+            "sample_period_s": p.sample_period,
+            "frequency_Hz": p.frequency,
+            "field_T": p.magnitude,
+            "settle_s": p.settle,
+            "field_rate_Hz": p.field_rate,
+            "duration_s": float(len(sched["t_s"]) / p.field_rate),
+            "robot": lab.robot.name,
+            "columns": list(sched),
+            "film": "film the whole schedule; track it into t_s, x_um, y_um on this clock",
+        },
+    )
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# 3 and 6. Design from logs
+# ------------------------------------------------------------------------------------------------
+def _file_entry(table: Any) -> dict[str, str]:
+    return {"path": str(table.path), "sha256": table.sha256}
+
+
+def _frame_heading(log: RunLog, u: np.ndarray) -> tuple[np.ndarray, int]:
+    """The measured heading at the frames, on the command's branch, interpolated per tick."""
+    c = log.columns
+    fresh = log.frames & np.isfinite(c["heading_rad"])
+    if fresh.sum() < 10:
+        raise ConfigError(
+            f"{log.table.path}: fewer than 10 frames with a heading; run the VRFT experiment "
+            "longer or check the camera"
+        )
+    ticks = np.flatnonzero(fresh)
+    on_branch = u[ticks] + np.asarray(wrap_angle(c["heading_rad"][ticks] - u[ticks]))
+    return np.interp(np.arange(u.size), ticks, np.unwrap(on_branch)), int(ticks[0])
+
+
+def vrft_data_from_logs(log: RunLog, log_iv: RunLog | None = None) -> dict[str, np.ndarray]:
+    """VRFT's signals from the experiment's run log(s): ``t, u, y, y_iv, r`` (rad, unwrapped).
+
+    ``u`` is the logged command, ``y`` the measured heading at the frames interpolated per
+    tick (a held staircase would make spikes in the virtual reference); ``y_iv`` is the same
+    from the repeat (same schedule, same feedforward, so the same input), the instrument.
+
+    Raises
+    ------
+    ConfigError
+        The repeat has another clock or another input than the first run.
+    """
+    c = log.columns
+    u = np.unwrap(c["command_angle_rad"])
+    y, first = _frame_heading(log, u)
+    y_iv = None
+    if log_iv is not None:
+        c2 = log_iv.columns
+        if c2["t_s"].size != c["t_s"].size or not np.allclose(
+            c2["t_s"] - c2["t_s"][0], c["t_s"] - c["t_s"][0], atol=1e-9
+        ):
+            raise ConfigError(
+                f"{log_iv.table.path}: the repeat's t_s is not the first run's "
+                f"({log.table.path}); both must play the same heading schedule"
+            )
+        du = np.max(
+            np.abs(np.asarray(wrap_angle(c2["command_angle_rad"] - c["command_angle_rad"])))
+        )
+        if du > 1e-6:
+            raise ConfigError(
+                f"{log_iv.table.path}: column 'command_angle_rad' differs from "
+                f"{log.table.path} by up to {du:.3g} rad; the repeat must have the same input"
+            )
+        y_iv, first_iv = _frame_heading(log_iv, u)
+        first = max(first, first_iv)
+    t = c["t_s"]
+    return {
+        "t": t[first:] - t[first],
+        "u": u[first:],
+        "y": y[first:],
+        "y_iv": None if y_iv is None else y_iv[first:],
+        "r": np.unwrap(c["desired_heading_rad"][first:]),
+    }
+
+
+def _speed(lab: LabCard, ds: Any) -> float:
+    """``v_f`` for the guidance: the card's, or the acquisition's median set speed scaled to the
+    run's field frequency (speed ∝ frequency below step-out)."""
+    if lab.speed is not None:
+        return lab.speed
+    ok = np.asarray(ds.valid_sets, dtype=bool)
+    return float(np.median(ds.speed[ok])) * lab.study.loop.field_frequency / lab.protocol.frequency
+
+
+def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[str, Any]:
+    """Design from the card's ``[data]`` files; write ``bundle/``, ``report.md``, ``design.json``.
+
+    Stage 1 (``schedule`` and ``trajectory``): the SVR feedforward. Stage 2 (also ``vrft_log``,
+    optionally ``vrft_iv_log``): plus VRFT in D²-OIC mode with the stability constraint.
+
+    Returns
+    -------
+    dict
+        The design's figures (also in ``design.json``).
+    """
+    lab = _lab(card)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    n = lab.coils.n_coils
+    sched, stab = read_schedule(lab.need("schedule"), n_coils=n, where="[data] schedule")
+    t, x, y, ttab, dropped = read_trajectory(lab.need("trajectory"), where="[data] trajectory")
+    ds = dataset_from_schedule(sched, t, x, y, where=str(ttab.path))
+    motion, command = valid_pairs(ds)
+    scores: dict[str, Any] = {}
+    models: dict[str, Any] = {}
+    for kernel in lab.study.kernels:
+        models[kernel], scores[kernel] = fit_inverse_map(motion, command, lab.study, kernel=kernel)
+    chosen = min(scores, key=lambda k: scores[k]["cv_rmse_deg"])
+    scores["selected"] = chosen
+    ff = KernelDirectionMap.from_model(models[chosen])
+    loop = replace(lab.study.loop, speed=_speed(lab, ds))
+    rcfg = loop.runtime_config(lab.robot)
+    files = {"schedule": _file_entry(stab), "trajectory": _file_entry(ttab)}
+    study = lab.study
+    summary: dict[str, Any] = {
+        "stage": "feedforward",
+        "sets": ds.n_sets,
+        "valid_sets": int(np.sum(ds.valid_sets)),
+        "trajectory_rows_dropped": dropped,
+        "kernels": scores,
+        "speed_m_per_s": rcfg.speed,
+    }
+    fb = vrft = cert = None
+    if "vrft_log" in lab.data:
+        log = read_run_log(lab.need("vrft_log"), n_coils=n, where="[data] vrft_log")
+        files["vrft_log"] = _file_entry(log.table)
+        log_iv = None
+        if "vrft_iv_log" in lab.data:
+            log_iv = read_run_log(lab.need("vrft_iv_log"), n_coils=n, where="[data] vrft_iv_log")
+            files["vrft_iv_log"] = _file_entry(log_iv.table)
+        elif study.vrft_iv:
+            study = study.replace(vrft_iv=False)
+            summary["note"] = "no vrft_iv_log: plain least squares (no instrument)"
+        _check_feedforward(log, ff)
+        result = tune_feedback(vrft_data_from_logs(log, log_iv), ff, study)
+        fb = LinearController(result, dt=1.0 / rcfg.control_rate, limit=study.feedback_limit)
+        vrft = {
+            "theta": [float(v) for v in np.ravel(result.theta)],
+            "basis": ", ".join(result.names),
+        }
+        cert = jsonable(certificate_dict(result.certificate))
+        summary.update(stage="d2oic", vrft_theta=vrft["theta"], vrft_certificate=cert)
+    bundle = Bundle.from_design(
+        robot=lab.robot,
+        coils=lab.coils,
+        config=rcfg,
+        feedforward=ff,
+        feedback=fb,
+        feedback_limit=study.feedback_limit,
+        vrft=vrft,
+        certificate=cert,
+        provenance={"card": lab.text, "data_files": files},
+        experiment=_experiment(study),
+    )
+    bundle.write(out / "bundle")
+    atomic_json(out / "design.json", summary)
+    atomic_text(out / "report.md", _report(lab, ds, summary, bundle))
+    return summary
+
+
+def _check_feedforward(log: RunLog, ff: KernelDirectionMap) -> None:
+    """The VRFT log must come from this design's feedforward (its u_nl is C_nl(θ_r))."""
+    c = log.columns
+    want = np.asarray(ff.predict(c["desired_heading_rad"]), dtype=float)
+    gap = float(np.max(np.abs(np.asarray(wrap_angle(c["u_nl_rad"] - want)))))
+    if gap > 1e-6:
+        raise ConfigError(
+            f"{log.table.path}: column 'u_nl_rad' differs from this design's feedforward by up "
+            f"to {gap:.3g} rad; run the VRFT experiment with the stage-1 bundle of these data"
+        )
+
+
+def _experiment(study: StudyConfig) -> dict[str, Any]:
+    return {
+        "duration_s": study.vrft_duration,
+        "hold_s": [float(v) for v in study.vrft_hold],
+        "step_rad": study.vrft_step,
+        "seed": study.seed + 1,
+        "instruments": bool(study.vrft_iv),
+    }
+
+
+def _report(lab: LabCard, ds: Any, summary: Mapping[str, Any], bundle: Bundle) -> str:
+    k = summary["kernels"]
+    lines = [
+        f"# Design from logs: {lab.card.name}",
+        "",
+        f"Stage: **{summary['stage']}**. Robot {lab.robot.name}, {lab.coils.n_coils} coils.",
+        "",
+        "## SVR inverse model (Fig. 8)",
+        "",
+        "| kernel | C | gamma | epsilon | CV RMSE (deg) | test RMSE (deg) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in lab.study.kernels:
+        s = k[name]
+        p = s["params"]
+        lines.append(
+            f"| {name}{' (selected)' if name == k['selected'] else ''} | {p['C']:g} | "
+            f"{p['gamma']:g} | {p['epsilon']:g} | {s['cv_rmse_deg']:.3f} | "
+            f"{s['test_rmse_deg']:.3f} |"
+        )
+    ok = np.asarray(ds.valid_sets, dtype=bool)
+    motion = np.sort(np.asarray(ds.motion_angle)[ok])
+    gaps = np.diff(np.concatenate([motion, motion[:1] + 2 * math.pi]))
+    lines += [
+        "",
+        "## Data coverage and fit residuals",
+        "",
+        f"- {ds.n_sets} sets, {int(ok.sum())} valid; {ds.n_points} trajectory points "
+        f"({summary['trajectory_rows_dropped']} rows without a detection dropped)",
+        f"- largest gap between measured motion directions: {math.degrees(gaps.max()):.1f} deg",
+        f"- direction-fit residual per set: median {np.median(ds.residual) * 1e6:.2f} um, "
+        f"max {np.max(ds.residual) * 1e6:.2f} um",
+        f"- open-loop miss: mean |miss| {math.degrees(np.mean(np.abs(ds.miss[ok]))):.1f} deg, "
+        f"max {math.degrees(np.max(np.abs(ds.miss[ok]))):.1f} deg",
+        f"- guidance speed v_f: {summary['speed_m_per_s'] * 1e6:.2f} um/s",
+        "",
+        "## Bundle",
+        "",
+        "```",
+        bundle.describe(),
+        "```",
+    ]
+    if summary["stage"] == "feedforward":
+        lines += ["", "Next: `helixopt protocol vrft bundle --out vrft.csv`, run it, log it."]
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------------------------
+# 4. VRFT experiment out
+# ------------------------------------------------------------------------------------------------
+def vrft_schedule_rows(
+    duration: float, hold: tuple[float, float], step: float, seed: int
+) -> np.ndarray:
+    """The VRFT experiment's random heading schedule: rows ``(t_s, heading_rad)``.
+
+    Held headings for ``hold`` (min, max) seconds each, steps uniform in ±``step``; the last
+    row, at ``duration``, marks the end of the experiment.
+    """
+    rng = np.random.default_rng(seed)
+    times, values = [0.0], [float(rng.uniform(-math.pi, math.pi))]
+    while times[-1] < duration:
+        times.append(times[-1] + float(rng.uniform(*hold)))
+        values.append(float(wrap_angle(values[-1] + rng.uniform(-step, step))))
+    keep = [i for i, tt in enumerate(times) if tt < duration]
+    rows = [(times[i], values[i]) for i in keep]
+    rows.append((float(duration), rows[-1][1]))
+    return np.array(rows)
+
+
+def protocol_vrft(bundle: str | Path, out_file: str | Path) -> list[Path]:
+    """Write the VRFT experiment's heading schedule (and its repeat when instruments are used).
+
+    Returns
+    -------
+    list of pathlib.Path
+        ``[out_file]`` or ``[out_file, out_file_iv]`` (the repeat plays the same schedule with
+        fresh noise: the instrument of VRFT's IV estimate).
+    """
+    b = load_bundle(bundle)
+    if b.stage != "feedforward":
+        raise ConfigError(f"{bundle}: the VRFT experiment runs on a stage-1 (feedforward) bundle")
+    e = b.manifest.get("experiment")
+    if not isinstance(e, Mapping):
+        raise ConfigError(f"{bundle}: the manifest has no 'experiment' (VRFT settings)")
+    rows = vrft_schedule_rows(e["duration_s"], tuple(e["hold_s"]), e["step_rad"], int(e["seed"]))
+    out = Path(out_file)
+    cols = {"t_s": rows[:, 0], "heading_rad": rows[:, 1]}
+    comments = ("helixopt VRFT heading schedule format_version=1; hold each row to the next",)
+    paths = [atomic_table(out, cols, comments=comments)]
+    if e.get("instruments"):
+        paths.append(
+            atomic_table(out.with_name(f"{out.stem}_iv{out.suffix}"), cols, comments=comments)
+        )
+    return paths
+
+
+# ------------------------------------------------------------------------------------------------
+# 7. Validate a run
+# ------------------------------------------------------------------------------------------------
+def evaluate_log(
+    log_path: str | Path,
+    *,
+    path: str | Path | None = None,
+    body_length: float | None = None,
+    heading_window: float = 0.2,
+    finish_tolerance: float = 1e-6,
+) -> dict[str, Any]:
+    """The paper's metrics of a run log, from its measured positions.
+
+    With ``path`` (a path file): mean and max ``|E_d|`` (µm and % of the body length), mean and
+    max ``|E_θ|`` (deg) and the time to finish. Without: step metrics of each step of the
+    logged heading schedule (errors of the measured heading).
+    """
+    log = read_run_log(log_path)
+    c = log.columns
+    fr = log.frames
+    t, x, y = c["t_s"][fr], c["x_m"][fr], c["y_m"][fr]
+    if body_length is None:
+        body_length = (log.meta.get("bundle") or {}).get("robot_length_m")
+    out: dict[str, Any] = {
+        "log": str(log_path),
+        "ticks": int(c["t_s"].size),
+        "frames": int(fr.sum()),
+        "duration_s": float(c["t_s"][-1] - c["t_s"][0]),
+    }
+    if path is None:
+        out["steps"] = _step_table(c)
+        return out
+    ref = ReferencePath(read_path(path))
+    e_d, seg, arc = ref.nearest_many(np.column_stack([x, y]))
+    h = motion_headings(t, x, y, heading_window)
+    ok = np.isfinite(h) & (seg >= 0)
+    e_th = np.asarray(wrap_angle(h[ok] - ref.tangent_angles[seg[ok]]), dtype=float)
+    d = np.abs(e_d)
+    done = np.flatnonzero(arc >= ref.length - finish_tolerance)
+    out.update(
+        mean_abs_distance_um=float(d.mean() * 1e6),
+        max_abs_distance_um=float(d.max() * 1e6),
+        mean_abs_yaw_deg=float(np.degrees(np.abs(e_th).mean())) if e_th.size else math.nan,
+        max_abs_yaw_deg=float(np.degrees(np.abs(e_th).max())) if e_th.size else math.nan,
+        final_progress=float(arc[-1] / ref.length),
+        time_to_finish_s=float(t[done[0]] - c["t_s"][0]) if done.size else None,
+    )
+    if body_length:
+        out["mean_abs_distance_pct"] = float(d.mean() / body_length * 100)
+        out["max_abs_distance_pct"] = float(d.max() / body_length * 100)
+    return out
+
+
+def _step_table(
+    c: Mapping[str, np.ndarray], band: float = math.radians(10.0)
+) -> list[dict[str, Any]]:
+    """Step metrics of each change of ``desired_heading_rad`` (measured heading)."""
+    t = c["t_s"] - c["t_s"][0]
+    r = c["desired_heading_rad"]
+    h = c["heading_rad"]
+    edges = np.concatenate([[0], np.flatnonzero(np.abs(np.diff(r)) > 1e-12) + 1, [t.size]])
+    rows = []
+    for a, b in zip(edges[1:-1], edges[2:], strict=True):
+        e = np.asarray(wrap_angle(r[a] - h[a:b]), dtype=float)
+        tt = t[a:b] - t[a]
+        fin = np.isfinite(e)
+        after = fin & (tt >= 1.0)
+        steady = fin & (tt >= 0.6 * tt[-1])
+        outside = ~(np.abs(e) <= band)
+        settle = (
+            0.0
+            if not outside.any()
+            else (math.inf if outside[-1] else float(tt[np.flatnonzero(outside)[-1] + 1]))
+        )
+        es = e[steady]
+        rows.append(
+            {
+                "t_step_s": float(t[a]),
+                "target_rad": float(r[a]),
+                "max_error_deg": float(np.degrees(np.abs(e[after]).max())) if after.any() else None,
+                "steady_state_error_deg": float(
+                    np.degrees(abs(math.atan2(np.sin(es).mean(), np.cos(es).mean())))
+                ) if es.size else None,
+                "settling_time_s": None if math.isinf(settle) else settle,
+            }
+        )  # fmt: skip
+    return rows

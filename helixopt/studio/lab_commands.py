@@ -1,0 +1,125 @@
+"""The lab workflow's commands: ``protocol``, ``design``, ``evaluate``, ``export-c``.
+
+::
+
+    helixopt protocol acquisition CARD --out DIR   schedule.csv + manifest.json to play
+    helixopt protocol vrft BUNDLE --out FILE       heading schedule(s) of the VRFT experiment
+    helixopt design CARD --out DIR                 bundle (+ report.md) from the card's [data]
+    helixopt evaluate LOG [--path FILE]            the paper's metrics of a run log
+    helixopt export-c BUNDLE --out DIR             C code of the bundle's allocation QP
+    helixopt inspect BUNDLE                        what a controller bundle holds
+
+Each command imports what it needs only when it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_lab_commands", "inspect_bundle"]
+
+
+def inspect_bundle(folder: str | Path) -> str:
+    """The text ``helixopt inspect BUNDLE`` prints."""
+    from helixopt.runtime.bundle import load_bundle
+
+    return load_bundle(folder).describe()
+
+
+def _cmd_protocol(args: argparse.Namespace) -> int:
+    from helixopt.studies import lab_workflow as lw
+
+    if args.kind == "acquisition":
+        out = lw.protocol_acquisition(args.source, args.out)
+        print(f"wrote {out / 'schedule.csv'} and {out / 'manifest.json'}")
+    else:
+        for p in lw.protocol_vrft(args.source, args.out):
+            print(f"wrote {p}")
+    return 0
+
+
+def _cmd_design(args: argparse.Namespace) -> int:
+    from helixopt.studies.lab_workflow import design_from_card
+
+    summary = design_from_card(args.card, args.out)
+    out = Path(args.out)
+    if not args.no_figures:
+        _figure(args.card, out)
+    print(f"stage {summary['stage']}: wrote {out / 'bundle'}, {out / 'report.md'}")
+    return 0
+
+
+def _figure(card: Any, out: Path) -> None:
+    """Fig. 8 of the design: measured (motion, command) pairs and the fitted feedforward."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from helixopt.datadriven.acquisition import dataset_from_schedule
+    from helixopt.datadriven.logs import read_schedule, read_trajectory
+    from helixopt.runtime.bundle import load_bundle
+    from helixopt.studies.lab_workflow import LabCard
+
+    lab = LabCard.load(card)
+    sched, _ = read_schedule(lab.need("schedule"))
+    t, x, y, _, _ = read_trajectory(lab.need("trajectory"))
+    ds = dataset_from_schedule(sched, t, x, y)
+    ff = load_bundle(out / "bundle").feedforward()
+    a = np.linspace(-np.pi, np.pi, 721)
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ax.plot(np.degrees(ds.motion_angle), np.degrees(ds.command_angle), ".", label="sets")
+    ax.plot(np.degrees(a), np.degrees(ff.predict(a)), "-", label="SVR feedforward")
+    ax.set_xlabel("motion direction (deg)")
+    ax.set_ylabel("field axis command (deg)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "fig08_inverse_model.png", dpi=120)
+    plt.close(fig)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from helixopt.studies.lab_workflow import evaluate_log
+
+    metrics = evaluate_log(args.log, path=args.path, body_length=args.body_length)
+    print(json.dumps(metrics, indent=2))
+    return 0
+
+
+def _cmd_export_c(args: argparse.Namespace) -> int:
+    from helixopt.studio.export_c import export_c
+
+    report = export_c(args.bundle, args.out, build=not args.no_build)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+def add_lab_commands(sub: Any) -> None:
+    """Add the lab workflow's sub-commands to the ``helixopt`` parser."""
+    p = sub.add_parser("protocol", help="write a protocol for the rig to play")
+    p.add_argument("kind", choices=["acquisition", "vrft"])
+    p.add_argument("source", help="a lab card (acquisition) or a stage-1 bundle folder (vrft)")
+    p.add_argument("--out", required=True, help="a folder (acquisition) or a CSV file (vrft)")
+    p.set_defaults(func=_cmd_protocol)
+
+    p = sub.add_parser("design", help="design a controller bundle from a lab card's [data] files")
+    p.add_argument("card")
+    p.add_argument("--out", required=True, help="output folder (bundle/, report.md)")
+    p.add_argument("--no-figures", action="store_true", help="skip fig08_inverse_model.png")
+    p.set_defaults(func=_cmd_design)
+
+    p = sub.add_parser("evaluate", help="the paper's metrics of a run log")
+    p.add_argument("log", help="a run log (CSV) written by the runtime")
+    p.add_argument("--path", default=None, help="the path file (x_*, y_*) the run tracked")
+    p.add_argument("--body-length", type=float, default=None, help="robot length, m")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("export-c", help="generate (and build) C for a bundle's allocation QP")
+    p.add_argument("bundle")
+    p.add_argument("--out", required=True, help="output folder for the generated code")
+    p.add_argument("--no-build", action="store_true", help="generate only")
+    p.set_defaults(func=_cmd_export_c)
