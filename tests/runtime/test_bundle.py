@@ -6,7 +6,6 @@ import json
 import subprocess
 import sys
 import zipfile
-from pathlib import Path as Path_
 
 import numpy as np
 import pytest
@@ -168,14 +167,6 @@ def test_pickled_arrays_are_never_loaded(bundle, tmp_path):
     assert zipfile.is_zipfile(folder / "arrays.npz")
 
 
-#: Until the guidance split lands on main, control/guidance.py still holds the cvxpy planner.
-_GUIDANCE_HAS_CVXPY = (
-    "import cvxpy"
-    in (Path_(__file__).resolve().parents[2] / "helixopt/control/guidance.py").read_text()
-)
-
-
-@pytest.mark.xfail(_GUIDANCE_HAS_CVXPY, reason="control/guidance.py still imports cvxpy")
 def test_loading_imports_only_numpy_scipy_daqp(bundle, tmp_path):
     folder = bundle.write(tmp_path / "b")
     code = (
