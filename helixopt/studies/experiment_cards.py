@@ -201,6 +201,11 @@ class ExperimentCard:
         lines += describe_settings(
             loop, written=data.get("loop", {}), units=LOOP_UNITS, indent="    ", width=22
         )
+        metrics = ", ".join(self.sweep_metrics) or "all"
+        lines.append(
+            f"  sweep: disturbance levels {list(self.sweep_levels)} (scale of the preset, "
+            f"dimensionless), metrics {metrics}"
+        )
         return "\n".join(lines)
 
     def study(self, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
