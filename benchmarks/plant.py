@@ -4,7 +4,8 @@ Timed side by side in one run, with the currents precomputed (the lab side is no
 in the end-to-end row):
 
 * averaged plant, 1 ms steps, ``apply_currents`` with 1 s blocks and with 10 ms blocks (the
-  control period) under ``"bench"``, and 1 s blocks under ``"harsh"`` (40 impurities);
+  control period; target ≥ 1000× real time, with the per-call overhead beside the kernel's own
+  time) under ``"bench"``, and 1 s blocks under ``"harsh"`` (40 impurities);
 * the same averaged kernel run as plain Python (numba's ``py_func``) — the peer for the
   compiled integrator — and the ratio;
 * end to end: ``sim.acquisition.drive`` (rotating field + real-time allocation + plant);
@@ -171,6 +172,11 @@ def main() -> None:
     )
     res["target_averaged_realtime_factor"] = 1000.0
     res["meets_target_1s_blocks"] = bool(res["averaged_1s_blocks"] >= 1000.0)
+    res["meets_target_10ms_blocks"] = bool(res["averaged_10ms_blocks"] >= 1000.0)
+    # wall time of one 10 ms call, and the part of it the kernel's steps would take alone
+    res["us_per_10ms_call"] = 1e4 / res["averaged_10ms_blocks"]
+    res["us_kernel_per_10ms_call"] = 1e4 / res["kernel_numba"]
+    res["us_overhead_per_10ms_call"] = res["us_per_10ms_call"] - res["us_kernel_per_10ms_call"]
     rows = [
         ("averaged, bench, 1 s blocks", res["averaged_1s_blocks"]),
         ("averaged, bench, 10 ms blocks", res["averaged_10ms_blocks"]),
@@ -184,6 +190,12 @@ def main() -> None:
     print(f"{'configuration':<48} {'sim s / wall s':>16}")
     for name, v in rows:
         print(f"{name:<48} {v:>16.1f}")
+    print(
+        f"10 ms call: {res['us_per_10ms_call']:.1f} µs, of which the kernel's steps "
+        f"{res['us_kernel_per_10ms_call']:.1f} µs and per-call overhead "
+        f"{res['us_overhead_per_10ms_call']:.1f} µs (target: 10 ms blocks ≥ 1000x real time: "
+        f"{'met' if res['meets_target_10ms_blocks'] else 'NOT met'})"
+    )
     print(
         f"numba / Python kernel: {res['ratio_numba_vs_python_kernel']:.0f}x;  resolved / "
         f"solve_ivp: {res['ratio_resolved_vs_solve_ivp']:.0f}x;  mean speed at {FREQ:g} Hz: "

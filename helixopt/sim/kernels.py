@@ -505,3 +505,60 @@ def _resolved_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags, cperp): 
         step += 1
     for i in range(9):
         S[_Q + i] = Q[i]
+
+
+@njit(cache=True)
+def _status_bits(S):  # pragma: no cover - numba
+    """The status flags of ``S``: 1 stepped out, 2 in the dish, 4 stuck (as in ``flags``)."""
+    fl = 0
+    if S[_SO] > 0.5:
+        fl |= 1
+    if S[_IND] > 0.5:
+        fl |= 2
+    if S[_STUCKI] >= 0.0:
+        fl |= 4
+    return fl
+
+
+#: Returned by :func:`averaged_step` when the field samples are not all finite (nothing ran).
+NOT_FINITE = -2
+
+
+@njit(cache=True)
+def averaged_step(
+    B, noise, scale, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags
+):  # pragma: no cover
+    """One call of the averaged plant: checks, field noise, the kernel, the first status change.
+
+    Parameters
+    ----------
+    B : ndarray (k, 3)
+        Noiseless field samples, T; the noise ``scale · noise`` (T) is added in place, with the
+        same two roundings as ``B += scale * noise`` in NumPy (``noise`` may have 0 rows: none).
+    nsub, S, P, imp, nrm, uni, imp_nrm, out, flags
+        As for ``_averaged_kernel``.
+
+    Returns
+    -------
+    int
+        :data:`NOT_FINITE` (S untouched) if a field sample is NaN or infinite; else the index of
+        the first step whose status flags differ from those before the call, or -1. The step
+        counter ``S[_STEP]`` has advanced by the number of steps.
+    """
+    k = B.shape[0]
+    add = noise.shape[0] > 0
+    for i in range(k):
+        for j in range(3):
+            b = B[i, j]
+            if add:
+                b = b + scale * noise[i, j]
+            if not math.isfinite(b):
+                return NOT_FINITE
+            B[i, j] = b
+    prev = _status_bits(S)
+    _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags)
+    S[_STEP] += flags.shape[0]
+    for i in range(flags.shape[0]):
+        if flags[i] != prev:
+            return i
+    return -1

@@ -62,6 +62,7 @@ controllers or learning code.
 from __future__ import annotations
 
 import math
+import operator
 import zlib
 from dataclasses import dataclass
 from typing import Any
@@ -133,8 +134,9 @@ from helixopt.sim.kernels import (
     _X,
     _Y,
     NOISE_EVERY,
-    _averaged_kernel,
+    NOT_FINITE,
     _resolved_kernel,
+    averaged_step,
 )
 
 __all__ = [
@@ -287,6 +289,12 @@ class _Pool:
 
 
 _NO_UNI = np.zeros((1 << 16, 2))
+_NO_NOISE = np.zeros((0, 3))
+_F64 = np.dtype(np.float64)
+_new_state = object.__new__
+_set_dict = object.__setattr__
+#: Picks t, x, y, heading, vx, vy, phase, stepped-out, in-dish, stuck index from the state.
+_state_items = operator.itemgetter(_T, _X, _Y, _HEAD, _VXF, _VYF, _PHASE, _SO, _IND, _STUCKI)
 _NO_IMP = np.zeros((1 << 16, 0, 2))
 _EVENT_BITS = ((1, "stepped_out", "resynchronised"), (4, "stuck", "released"))
 
@@ -345,17 +353,20 @@ class Plant:
         self._trial = positive_int(trial, "trial", minimum=0)
         self._robot = _as_robot(robot)
         self._dist = _as_disturbances(disturbances)
+        self._field_noise = self._dist.field_noise
         if coils is None:
             coils = EightCoilSystem()
         if not isinstance(coils, CoilSystem):
             raise ConfigError(f"coils must be a CoilSystem, got {type(coils).__name__}")
         self._coils = coils
+        self._n_coils = int(coils.n_coils)
         self._dt = positive(dt, "dt")
         if self._dt > MAX_DT:
             raise ConfigError(f"dt must be a time step in s in (0, {MAX_DT:g}], got {dt!r}")
         if mode not in MODES:
             raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
         self._mode = mode
+        self._averaged = mode == "averaged"
         self._substeps = positive_int(substeps, "substeps")
         if mode == "resolved" and self._dist.impurity_count > 0:
             raise ConfigError(
@@ -406,19 +417,26 @@ class Plant:
     @property
     def state(self) -> PlantState:
         """The current :class:`PlantState`."""
-        S = self._S
-        return PlantState(
-            t=float(S[_T]),
-            x=float(S[_X]),
-            y=float(S[_Y]),
-            heading=wrap_angle(float(S[_HEAD])),
-            motion_heading=float(math.atan2(S[_VYF], S[_VXF])),
-            phase=float(S[_PHASE]),
-            speed=float(math.hypot(S[_VXF], S[_VYF])),
-            stepped_out=bool(S[_SO] > 0.5),
-            in_dish=bool(S[_IND] > 0.5),
-            stuck=bool(S[_STUCKI] >= 0),
+        t, x, y, head, vx, vy, phase, so, ind, stuck_i = _state_items(self._S.tolist())
+        st = _new_state(PlantState)
+        # a frozen dataclass built without its __init__ (a fraction of the cost, same fields)
+        _set_dict(
+            st,
+            "__dict__",
+            {
+                "t": t,
+                "x": x,
+                "y": y,
+                "heading": wrap_angle(head),
+                "motion_heading": math.atan2(vy, vx),
+                "phase": phase,
+                "speed": math.hypot(vx, vy),
+                "stepped_out": so > 0.5,
+                "in_dish": ind > 0.5,
+                "stuck": stuck_i >= 0,
+            },
         )
+        return st
 
     @property
     def impurities(self) -> NDArray[np.float64]:
@@ -463,6 +481,7 @@ class Plant:
             axis_sigma=d.coil_axis_sigma,
             position_sigma=d.coil_position_sigma,
         )
+        self._has_offset = bool(self._true_coils.has_offset)
         tex = float(dish.uniform(-math.pi, math.pi))
         flow_dir = float(dish.uniform(-math.pi, math.pi))
         if d.floor_texture_angle is not None:
@@ -555,6 +574,8 @@ class Plant:
         self._B_off = np.zeros(3)
         self._events: list[PlantEvent] = []
         self._flags = self._current_flags()
+        self._dtf = math.nan  # the sample period of the last call (set by _set_period)
+        self._bufs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def reset(
         self,
@@ -598,77 +619,136 @@ class Plant:
         return self._G
 
     def _check_currents(self, currents: ArrayLike, dt_field: float) -> tuple[np.ndarray, float]:
-        n = self._coils.n_coils
-        try:
-            cur = np.asarray(currents, dtype=float)
-        except (TypeError, ValueError):
-            raise ConfigError(f"currents must be numbers in A of shape (k, {n})") from None
-        if cur.ndim == 1 and cur.shape == (n,):
-            cur = cur[None, :]
-        if cur.ndim != 2 or cur.shape[1] != n or cur.shape[0] < 1:
-            raise ConfigError(f"currents must have shape (k, {n}) in A with k ≥ 1, got {cur.shape}")
-        if not np.isfinite(cur).all():
-            bad = int(np.flatnonzero(~np.isfinite(cur).all(axis=1))[0])
+        """Shape, type and sample period; finiteness is checked by the kernels' callers.
+
+        A C-ordered float64 ``(k, n_coils)`` array and the float ``dt_field`` of the previous call
+        (what the loop sends every control period) take a fast path of a few attribute checks.
+        """
+        if (
+            type(currents) is np.ndarray
+            and currents.dtype is _F64
+            and currents.ndim == 2
+            and currents.shape[1] == self._n_coils
+            and currents.shape[0] >= 1
+        ):
+            cur = currents
+        else:
+            n = self._n_coils
+            arr = np.asarray(currents)
+            if arr.dtype.kind not in "fiu":
+                raise ConfigError(
+                    f"currents must be numbers in A of shape (k, {n}), got dtype {arr.dtype}"
+                )
+            cur = arr.astype(float, copy=False)
+            if cur.ndim == 1 and cur.shape == (n,):
+                cur = cur[None, :]
+            if cur.ndim != 2 or cur.shape[1] != n or cur.shape[0] < 1:
+                raise ConfigError(
+                    f"currents must have shape (k, {n}) in A with k ≥ 1, got {cur.shape}"
+                )
+        if type(dt_field) is float and dt_field == self._dtf:
+            return cur, dt_field
+        return cur, positive(dt_field, "dt_field")
+
+    @staticmethod
+    def _refuse_currents(cur: np.ndarray) -> None:
+        """Raise the ConfigError for currents whose field is not finite."""
+        ok = np.isfinite(cur).all(axis=1)
+        if not ok.all():
+            bad = int(np.flatnonzero(~ok)[0])
             raise ConfigError(
                 f"currents contain NaN or Inf (first at sample {bad}); give finite currents in A"
             )
-        return cur, positive(dt_field, "dt_field")
+        raise ConfigError(
+            "currents are so large that the field overflows (not finite); give currents in A"
+        )
+
+    def _set_period(self, dt_field: float) -> None:
+        """Sub-steps per field sample and the block length for the sample period ``dt_field``."""
+        n = max(1, math.ceil(dt_field / self._dt - 1e-9))
+        self._nsub = n if self._mode == "averaged" else self._substeps * n
+        self._steps_per_sample = n if self._mode == "averaged" else 1
+        self._chunk = max(1, int(_CHUNK_TIME / dt_field))
+        self._params[_P_HS] = dt_field
+        self._dtf = dt_field
+
+    def _buffers(self, nsteps: int) -> tuple[np.ndarray, np.ndarray]:
+        """New output rows and flags for ``nsteps`` steps (``_bufs`` keeps them for reuse)."""
+        if len(self._bufs) > 8:
+            self._bufs.clear()
+        buf = (np.empty((nsteps, 7)), np.empty(nsteps, dtype=np.int8))
+        self._bufs[nsteps] = buf
+        return buf
 
     def _run(
         self, cur: np.ndarray, dt_field: float, sample_every: int | None
     ) -> list[np.ndarray] | None:
-        if self._mode == "averaged":
-            nsub = max(1, math.ceil(dt_field / self._dt - 1e-9))
-        else:
-            nsub = self._substeps * max(1, math.ceil(dt_field / self._dt - 1e-9))
-        steps_per_sample = nsub if self._mode == "averaged" else 1
-        self._params[_P_HS] = dt_field
-        chunk = max(1, int(_CHUNK_TIME / dt_field))
-        d = self._dist
-        m = self._imp.shape[0]
+        if dt_field != self._dtf:
+            self._set_period(dt_field)
+        chunk = self._chunk
+        if sample_every is None and cur.shape[0] <= chunk:  # one control period: the fast path
+            self._block(cur)
+            return None
+        if cur.shape[0] > chunk and not np.isfinite(cur).all():
+            self._refuse_currents(cur)  # several blocks: refuse before integrating any
         pieces: list[np.ndarray] = []
         flag_pieces: list[np.ndarray] = []
         for start in range(0, cur.shape[0], chunk):
-            block = cur[start : start + chunk]
-            k = block.shape[0]
-            G = self._true_field_matrix()
-            B = block @ G.T
-            if self._true_coils.has_offset:
-                B += self._B_off
-            if d.field_noise > 0:
-                B += d.field_noise * self._noise.get(self._samples, k)
-            nsteps = k * steps_per_sample
-            if self._mode == "averaged":
-                nc = int(self._S[_NC])
-                first = nc // NOISE_EVERY
-                self._S[_NC0] = first
-                rows = (nc + nsteps - 1) // NOISE_EVERY - first + 1
-            else:
-                first, rows = self._samples, nsteps
-            nrm = self._nrm.get(first, rows)
-            if m:
-                uni, imp_nrm = self._uni.get(first, rows), self._imp_nrm.get(first, rows)
-            else:
-                uni, imp_nrm = _NO_UNI, _NO_IMP
-            self._samples += k
-            out = np.empty((nsteps, 7))
-            flags = np.empty(nsteps, dtype=np.int8)
-            if self._mode == "averaged":
-                _averaged_kernel(B, nsub, self._S, self._params, self._imp, nrm, uni, imp_nrm,
-                                 out, flags)  # fmt: skip
-            else:
-                _resolved_kernel(B, nsub, self._S, self._params, self._imp, nrm, uni, imp_nrm,
-                                 out, flags, self._cperp_resolved)  # fmt: skip
-            self._log_events(out, flags)
+            base = int(self._S[_STEP])
+            out, flags = self._block(cur[start : start + chunk])
             if sample_every is not None:
-                base = int(self._S[_STEP])
+                nsteps = flags.shape[0]
                 idx = np.flatnonzero((base + np.arange(1, nsteps + 1)) % sample_every == 0)
                 pieces.append(out[idx])
                 flag_pieces.append(flags[idx])
-            self._S[_STEP] += nsteps
         if sample_every is None:
             return None
         return [np.concatenate(pieces), np.concatenate(flag_pieces)]
+
+    def _block(self, block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Integrate one block of currents (at most ``_CHUNK_TIME`` s) with the kernel.
+
+        The output rows and flags it returns are reused by the next call of the same size.
+        """
+        S = self._S
+        k = block.shape[0]
+        B = block @ self._true_field_matrix().T
+        if self._has_offset:  # background field, present at zero current
+            B += self._B_off
+        fn = self._field_noise
+        noise = self._noise.get(self._samples, k) if fn > 0.0 else _NO_NOISE
+        nsteps = k * self._steps_per_sample
+        if self._averaged:
+            nc = int(S[_NC])
+            first = nc // NOISE_EVERY
+            S[_NC0] = first
+            rows = (nc + nsteps - 1) // NOISE_EVERY - first + 1
+        else:
+            first, rows = self._samples, nsteps
+        nrm = self._nrm.get(first, rows)
+        if self._imp.shape[0]:
+            uni, imp_nrm = self._uni.get(first, rows), self._imp_nrm.get(first, rows)
+        else:
+            uni, imp_nrm = _NO_UNI, _NO_IMP
+        out, flags = self._bufs.get(nsteps) or self._buffers(nsteps)
+        if self._averaged:
+            change = averaged_step(B, noise, fn, self._nsub, S, self._params, self._imp, nrm,
+                                   uni, imp_nrm, out, flags)  # fmt: skip
+            if change == NOT_FINITE:
+                self._refuse_currents(block)
+        else:
+            if fn > 0.0:
+                B += fn * noise
+            if not np.isfinite(B).all():
+                self._refuse_currents(block)
+            _resolved_kernel(B, self._nsub, S, self._params, self._imp, nrm, uni, imp_nrm,
+                             out, flags, self._cperp_resolved)  # fmt: skip
+            S[_STEP] += nsteps
+            change = 0
+        self._samples += k
+        if change >= 0:
+            self._log_events(out, flags)
+        return out, flags
 
     def _log_events(self, out: np.ndarray, flags: np.ndarray) -> None:
         prev = self._flags

@@ -1,0 +1,97 @@
+"""The plant's per-call fast path (what the loop sends every 10 ms) is the plain path, bit for bit.
+
+``averaged_step`` adds the field noise and checks finiteness inside numba; these tests compare
+it with the NumPy addition followed by the bare kernel, and check that bad currents sent in
+small blocks are refused before anything is integrated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from helixopt.core.exceptions import ConfigError
+from helixopt.hardware.coils import in_plane_axis, rotating_field
+from helixopt.sim import kernels as K
+from helixopt.sim.plant import Plant
+from helixopt.solvers.allocator import allocate
+
+
+def _currents(plant: Plant, seconds: float) -> np.ndarray:
+    _, B = rotating_field(in_plane_axis(0.5), 8.0, 10e-3, rate=1000.0, n=int(seconds * 1000))
+    return allocate(plant.coils, B)
+
+
+def test_averaged_step_equals_numpy_noise_and_the_bare_kernel() -> None:
+    rng = np.random.default_rng(3)
+    p = Plant("TS", "harsh", seed=4)
+    P = p._params.copy()
+    P[K._P_HS] = 1e-3
+    k = 40
+    B = rng.normal(0.0, 5e-3, (k, 3))
+    noise = rng.standard_normal((k, 3))
+    rows = k // K.NOISE_EVERY + 2
+    nrm = rng.standard_normal((rows, 7))
+    uni = rng.uniform(size=(rows, 2))
+    imp_nrm = rng.standard_normal((rows, p._imp.shape[0], 2))
+    outs = []
+    for fast in (True, False):
+        S, imp = p._S.copy(), p._imp.copy()
+        out, flags = np.empty((k, 7)), np.empty(k, np.int8)
+        if fast:
+            ret = K.averaged_step(
+                B.copy(), noise, 1e-4, 1, S, P, imp, nrm, uni, imp_nrm, out, flags
+            )
+            assert ret == -1 or 0 <= ret < k
+        else:
+            Bn = B.copy()
+            Bn += 1e-4 * noise
+            K._averaged_kernel(Bn, 1, S, P, imp, nrm, uni, imp_nrm, out, flags)
+            S[K._STEP] += k  # averaged_step also counts the steps
+        outs.append((S, imp, out, flags))
+    for a, b in zip(*outs, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_ten_ms_blocks_equal_one_call_bit_for_bit() -> None:
+    """0.5 s on the bench: one block (no field-matrix refresh), so 10 ms calls equal one call."""
+    a, b = Plant("TS", "bench", seed=5), Plant("TS", "bench", seed=5)
+    cur = _currents(a, 0.5)  # 0.5 s: one block, the robot moves < 50 µm (no G refresh)
+    ta = a.simulate(cur, sample_every=1)
+    xs = []
+    for i in range(0, cur.shape[0], 10):
+        xs.append(b.apply_currents(cur[i : i + 10]).x)
+    assert xs[-1] == ta.x[-1]
+    np.testing.assert_array_equal(np.array(xs), ta.x[9::10])
+    assert a.state == b.state
+
+
+def test_bad_currents_in_a_small_block_are_refused_before_integrating() -> None:
+    p = Plant("TS", "bench", seed=1)
+    cur = _currents(p, 0.05)
+    p.apply_currents(cur[:10])
+    before = p.state
+    bad = cur[10:20].copy()
+    bad[4, 1] = np.inf
+    with pytest.raises(ConfigError, match="first at sample 4"):
+        p.apply_currents(bad)
+    with pytest.raises(ConfigError, match="numbers in A"):
+        p.apply_currents([["1.0"] * 8] * 10)
+    with pytest.raises(ConfigError, match="dt_field"):
+        p.apply_currents(cur[10:20], dt_field="0.001")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="dt_field"):
+        p.apply_currents(cur[10:20], dt_field=True)  # type: ignore[arg-type]
+    assert p.state == before  # nothing ran
+    # and the run goes on exactly as if the bad calls had never been made
+    q = Plant("TS", "bench", seed=1)
+    q.apply_currents(cur[:10])
+    assert p.apply_currents(cur[10:20]) == q.apply_currents(cur[10:20])
+
+
+def test_state_is_a_plain_frozen_record() -> None:
+    p = Plant("TS", "bench", seed=1)
+    s = p.apply_currents(_currents(p, 0.02))
+    assert type(s.x) is float and type(s.stepped_out) is bool and type(s.stuck) is bool
+    assert -np.pi < s.heading <= np.pi
+    with pytest.raises(AttributeError):
+        s.x = 1.0  # type: ignore[misc]
