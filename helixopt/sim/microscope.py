@@ -30,6 +30,24 @@ from helixopt.vision.helix import check_point, helix_body_points, helix_geometry
 
 __all__ = ["MicroscopeRenderer", "SyntheticVideo", "synthetic_video"]
 
+#: Noise banks: this many pre-drawn Gaussian fields, each larger than the frame by ...
+NOISE_BANKS = 4
+#: ... this many pixels, so a random crop of a bank is a fresh-looking noise field.
+NOISE_PAD_PX = 32
+#: Noisy backgrounds (the illumination plus a crop of a bank) kept ready: the frame outside the
+#: drawn objects is one of them, picked at random per frame.
+NOISY_BACKGROUNDS = 16
+_INV255 = 1.0 / 255.0
+_POSE_NAMES = ("x", "y", "heading", "phase", "wobble", "com_offset")
+#: Pixels added around an object's analytic extent (anti-aliasing and rounding).
+_EXTENT_SLACK_PX = 3
+#: Composing one more region costs about as much as this many pixels of a region (the calls'
+#: fixed cost): nearby regions are merged when that adds fewer pixels.
+_REGION_COST_PX = 20000
+#: When the regions around the drawn objects would cost more than composing this fraction of
+#: the frame, the frame is composed as a whole (cheaper than many regions).
+_WHOLE_FRAME_FRACTION = 0.5
+
 
 def _blur_drawn(mask: NDArray[np.uint8], sigma: float) -> NDArray[np.uint8]:
     """Gaussian blur of a mask that is zero except where something was drawn.
@@ -51,6 +69,44 @@ def _blur_drawn(mask: NDArray[np.uint8], sigma: float) -> NDArray[np.uint8]:
     out = np.zeros_like(mask)
     out[y0:y1, x0:x1] = cv2.GaussianBlur(np.ascontiguousarray(mask[y0:y1, x0:x1]), (0, 0), sigma)
     return out
+
+
+def _area(b: list[int]) -> int:
+    return (b[2] - b[0]) * (b[3] - b[1])
+
+
+def _merge_regions(
+    boxes: list[tuple[int, int, int, int]], grow: int, width: int, height: int
+) -> list[tuple[int, int, int, int]]:
+    """Grow the boxes ``(u0, v0, u1, v1)`` by ``grow`` px, clip them to the frame, merge overlaps.
+
+    Returns disjoint regions that hold every drawn pixel plus ``grow`` px of margin, or the
+    whole frame when composing them would cost more than half of it. Two regions are also
+    merged when their union adds fewer than ``_REGION_COST_PX`` pixels (composing a region
+    has a fixed cost).
+    """
+    out: list[list[int]] = []
+    for u0, v0, u1, v1 in boxes:
+        b = [max(u0 - grow, 0), max(v0 - grow, 0), min(u1 + grow, width), min(v1 + grow, height)]
+        if b[0] < b[2] and b[1] < b[3]:
+            out.append(b)
+    merged = True
+    while merged and len(out) > 1:
+        merged = False
+        for i in range(len(out)):
+            for j in range(len(out) - 1, i, -1):
+                a, c = out[i], out[j]
+                u = [min(a[0], c[0]), min(a[1], c[1]), max(a[2], c[2]), max(a[3], c[3])]
+                extra = (u[2] - u[0]) * (u[3] - u[1]) - _area(a) - _area(c)
+                overlap = a[0] <= c[2] and c[0] <= a[2] and a[1] <= c[3] and c[1] <= a[3]
+                if overlap or extra <= _REGION_COST_PX:
+                    out[i] = u
+                    del out[j]
+                    merged = True
+    cost = sum(_area(b) for b in out) + _REGION_COST_PX * len(out)
+    if cost > _WHOLE_FRAME_FRACTION * width * height:
+        return [(0, 0, width, height)]
+    return [(b[0], b[1], b[2], b[3]) for b in out]
 
 
 class MicroscopeRenderer:
@@ -79,8 +135,14 @@ class MicroscopeRenderer:
         Default fraction of the light an impurity absorbs, in (0, 1].
     fresh_noise : bool
         If True, draw new noise for every pixel of every frame (slow: ≈ 1 ms per 640 × 480
-        frame). If False (default), crop a random window of a pre-drawn bank of four noise
-        fields, which is ten times faster and has the same per-pixel statistics.
+        frame). If False (default), noise comes from pre-drawn fields with the same per-pixel
+        statistics, and the cost of a frame scales with the area of the drawn objects: around
+        each object (robot, impurity; its extent plus the blur's reach) the frame is composed
+        with a random crop of one of ``NOISE_BANKS`` noise fields, re-drawn for every frame;
+        elsewhere it is one of ``NOISY_BACKGROUNDS`` pre-composed noisy backgrounds, picked at
+        random per frame. Every pixel of every frame carries N(0, noise²) noise (rounded); the
+        noise of the empty background repeats among those frames, the noise on and around the
+        robot does not.
 
     Notes
     -----
@@ -127,14 +189,21 @@ class MicroscopeRenderer:
         self._rng = np.random.default_rng(self.seed)
         self._background = self._make_background()
         self._mask = np.zeros((self.height, self.width), np.uint8)
+        self._geometry_key: tuple | None = None
+        self._geometry: dict = {}
+        self._center: tuple[float, float] = (0.0, 0.0)
         self._noise_pos: NDArray[np.uint8] | None = None
         self._noise_neg: NDArray[np.uint8] | None = None
+        self._noisy: NDArray[np.uint8] | None = None
         if self.noise > 0 and not self.fresh_noise:
-            pad = 32
-            bank = self._rng.normal(0.0, self.noise, (4, self.height + pad, self.width + pad))
+            pad, h, w = NOISE_PAD_PX, self.height, self.width
+            bank = self._rng.normal(0.0, self.noise, (NOISE_BANKS, h + pad, w + pad))
             bank = np.rint(bank)
             self._noise_pos = np.clip(bank, 0, 255).astype(np.uint8)
             self._noise_neg = np.clip(-bank, 0, 255).astype(np.uint8)
+            self._noisy = np.empty((NOISY_BACKGROUNDS, h, w), np.uint8)
+            for i in range(NOISY_BACKGROUNDS):
+                self._noisy[i] = self._add_noise(self._background, self._crop(), (0, 0, w, h))
 
     @property
     def background(self) -> NDArray[np.uint8]:
@@ -233,27 +302,32 @@ class MicroscopeRenderer:
         ndarray of uint8, shape (height, width)
             The grayscale frame.
         """
-        g = helix_geometry(length, radius, pitch, turns, wire_radius)
-        x = finite(x, "x")
-        y = finite(y, "y")
-        heading = finite(heading, "heading")
-        phase = finite(phase, "phase")
-        wobble = finite(wobble, "wobble")
-        com_offset = finite(com_offset, "com_offset")
-        center = check_point(center, "center")
+        key = (length, radius, pitch, turns, wire_radius)
+        if key != self._geometry_key:  # checked once per geometry, not once per frame
+            self._geometry = helix_geometry(length, radius, pitch, turns, wire_radius)
+            self._geometry_key = key
+        g = self._geometry
+        x, y, heading, phase, wobble, com_offset = (
+            v if type(v) is float and v - v == 0.0 else finite(v, n)  # finite floats pass
+            for v, n in zip((x, y, heading, phase, wobble, com_offset), _POSE_NAMES, strict=True)
+        )
+        if type(center) is not tuple or center != self._center:
+            self._center = check_point(center, "center")
+        center = self._center
         s_px = self.um_per_px * 1e-6
         mask = self._mask
         mask.fill(0)
+        boxes: list[tuple[int, int, int, int]] = []  # drawn extents, px (u0, v0, u1, v1)
 
         ch, sh = math.cos(heading), math.sin(heading)
         if impurities is not None:
             imp = self._impurity_array("impurities", impurities)
-            self._draw_discs(mask, imp[:, 0], imp[:, 1], imp[:, 2], imp[:, 3], center)
+            self._draw_discs(mask, imp[:, 0], imp[:, 1], imp[:, 2], imp[:, 3], center, boxes)
         if robot and attached is not None:
             att = self._impurity_array("attached", attached)
             ax = x + att[:, 0] * ch - att[:, 1] * sh
             ay = y + att[:, 0] * sh + att[:, 1] * ch
-            self._draw_discs(mask, ax, ay, att[:, 2], att[:, 3], center)
+            self._draw_discs(mask, ax, ay, att[:, 2], att[:, 3], center, boxes)
         if robot:
             # the robot is drawn last: where it overlaps an impurity, its own absorption shows
             # body frame -> world: rotate by the wobble cone about the lateral/depth axes, then
@@ -279,21 +353,53 @@ class MicroscopeRenderer:
             thick = max(1, int(round(2.0 * g["wire_radius"] / s_px)))
             level = int(round(255 * self.contrast))
             cv2.polylines(mask, [pts], False, level, thick, cv2.LINE_AA, 4)
+            e = thick // 2 + _EXTENT_SLACK_PX
+            lo, hi = pts.min(axis=0) >> 4, pts.max(axis=0) >> 4
+            boxes.append((int(lo[0]) - e, int(lo[1]) - e, int(hi[0]) + e + 1, int(hi[1]) + e + 1))
 
+        if self.fresh_noise:
+            return self._compose_whole(mask)
+        grow = int(math.ceil(4.0 * self.blur)) + 3 if self.blur > 0 else 0
+        regions = _merge_regions(boxes, grow, self.width, self.height)
+        if self._noisy is None:
+            frame = self._background.copy()
+            crop = None
+        else:
+            frame = self._noisy[int(self._rng.integers(NOISY_BACKGROUNDS))].copy()
+            crop = self._crop()
+        for box in regions:
+            u0, v0, u1, v1 = box
+            m = mask[v0:v1, u0:u1]
+            if self.blur > 0:
+                m = cv2.GaussianBlur(np.ascontiguousarray(m), (0, 0), self.blur)
+            sub = cv2.multiply(self._background[v0:v1, u0:u1], cv2.bitwise_not(m), scale=_INV255)
+            frame[v0:v1, u0:u1] = sub if crop is None else self._add_noise(sub, crop, box)
+        return frame
+
+    def _crop(self) -> tuple[int, int, int]:
+        """A random noise field: bank index and crop offsets (rows, columns)."""
+        k = int(self._rng.integers(NOISE_BANKS))
+        dy, dx = (int(q) for q in self._rng.integers(0, NOISE_PAD_PX, 2))
+        return k, dy, dx
+
+    def _add_noise(
+        self, img: NDArray[np.uint8], crop: tuple[int, int, int], box: tuple[int, int, int, int]
+    ) -> NDArray[np.uint8]:
+        """``img`` (the frame's window ``box``) plus the noise field ``crop``, saturated."""
+        assert self._noise_pos is not None and self._noise_neg is not None
+        k, dy, dx = crop
+        u0, v0, u1, v1 = box
+        sl = (k, slice(dy + v0, dy + v1), slice(dx + u0, dx + u1))
+        return cv2.subtract(cv2.add(img, self._noise_pos[sl]), self._noise_neg[sl])
+
+    def _compose_whole(self, mask: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """The whole frame with fresh noise for every pixel (``fresh_noise=True``)."""
         if self.blur > 0:
             mask = _blur_drawn(mask, self.blur)
-        frame = cv2.multiply(self._background, cv2.bitwise_not(mask), scale=1.0 / 255.0)
+        frame = cv2.multiply(self._background, cv2.bitwise_not(mask), scale=_INV255)
         if self.noise > 0:
-            if self.fresh_noise:
-                n = np.rint(self._rng.normal(0.0, self.noise, frame.shape))
-                frame = np.clip(frame + n, 0, 255).astype(np.uint8)
-            else:
-                assert self._noise_pos is not None and self._noise_neg is not None
-                k = int(self._rng.integers(4))
-                dy, dx = (int(q) for q in self._rng.integers(0, 32, 2))
-                sl = (k, slice(dy, dy + self.height), slice(dx, dx + self.width))
-                frame = cv2.add(frame, self._noise_pos[sl])
-                frame = cv2.subtract(frame, self._noise_neg[sl])
+            n = np.rint(self._rng.normal(0.0, self.noise, frame.shape))
+            frame = np.clip(frame + n, 0, 255).astype(np.uint8)
         return frame
 
     def empty(self) -> NDArray[np.uint8]:
@@ -316,22 +422,17 @@ class MicroscopeRenderer:
             raise ConfigError(f"{name}: absorption (column 3) must lie in (0, 1]")
         return arr
 
-    def _draw_discs(self, mask, x, y, r, absorb, center) -> None:
+    def _draw_discs(self, mask, x, y, r, absorb, center, boxes) -> None:
         u, v = self.world_to_pixel(x, y, center)
         rp = np.asarray(r) / (self.um_per_px * 1e-6)
         lim = 4 * max(self.width, self.height)
         for ui, vi, ri, ai in zip(u, v, rp, absorb, strict=True):
             if abs(ui) > lim or abs(vi) > lim or ui + ri < -2 or vi + ri < -2:
                 continue
-            cv2.circle(
-                mask,
-                (int(round(ui * 16)), int(round(vi * 16))),
-                max(1, int(round(ri * 16))),
-                int(round(255 * ai)),
-                -1,
-                cv2.LINE_AA,
-                4,
-            )
+            cu, cv_, cr = int(round(ui * 16)), int(round(vi * 16)), max(1, int(round(ri * 16)))
+            cv2.circle(mask, (cu, cv_), cr, int(round(255 * ai)), -1, cv2.LINE_AA, 4)
+            e = (cr >> 4) + _EXTENT_SLACK_PX
+            boxes.append(((cu >> 4) - e, (cv_ >> 4) - e, (cu >> 4) + e + 1, (cv_ >> 4) + e + 1))
 
 
 # --------------------------------------------------------------------------------------------
