@@ -122,6 +122,14 @@ def test_resonant_card_stability_binds_near_the_resonance(
     # checked on the true plant, which the card never saw: the loop is stable
     G = vrft_data.resonant_plant()
     assert np.abs(ct.feedback(res.controller * G, 1).poles()).max() < 1.0
+    # and the data-driven estimate of ‖δ‖∞ tells the truth: the true δ = M − C(1 − M)G of the
+    # card's controller is within 0.02 of the estimate, the plain design's is above 1
+    z = np.exp(1j * np.linspace(1e-3, np.pi, 4096))
+    Mz = res.reference_model(z)
+    for design, estimate in ((res, cert.delta_hinf), (plain, plain.certificate.delta_hinf)):
+        true = np.abs(Mz - design.controller(z) * (1 - Mz) * G(z)).max()
+        assert abs(true - estimate) < 0.02
+    assert np.abs(Mz - plain.controller(z) * (1 - Mz) * G(z)).max() > 1.0
 
 
 def _card(tmp_path: Path, text: str, data: dict | None = None) -> Path:
