@@ -24,6 +24,11 @@ Constraints, each labelled:
     |δ̂(e^{jω_k}, θ)| ≤ δ_N < 1 on a grid of K frequencies (K second-order cones). The
     Parameters ``delta_re0``/``delta_im0`` (K,) and ``delta_re``/``delta_im`` (K, p) hold
     δ̂(e^{jω_k}, θ) = (delta_re0 − delta_re θ) + j (delta_im0 − delta_im θ); ``delta_n`` is δ_N.
+    Built with ``robust=True``, the bound becomes |δ̂(e^{jω_k}, θ)| + s_k ‖T (1, −θ)‖ ≤ δ_N:
+    ``noise_scale`` (K,) holds s_k and ``noise_factor`` (p+1, p+1) holds T, the factor of the
+    FIR fit's residual Gram matrix, so the second term is a confidence band of the FIR
+    estimate whose width grows with the residual at θ (labelled ``noise_level``:
+    ‖T (1, −θ)‖ ≤ σ, σ an auxiliary variable).
 ``gain_lower``, ``gain_upper``
     θ_i ≥ ``theta_lower`` and θ_i ≤ ``theta_upper`` for the indices given at build time.
 ``zero_location``
@@ -129,6 +134,8 @@ class VRFTProblem(ConvexProblem):
         Sign s of the leading gain χ₀ assumed by ``zero_location``.
     n_magnitude : int, optional
         Number J of frequencies of the ``controller_gain`` constraint.
+    robust : bool, optional
+        Add the FIR noise band to the ``stability`` constraint (see the module docstring).
 
     Raises
     ------
@@ -149,9 +156,11 @@ class VRFTProblem(ConvexProblem):
         zero_radius: float | None = None,
         gain_sign: int = 1,
         n_magnitude: int = 0,
+        robust: bool = False,
     ) -> None:
         p = positive_int(n_params, "n_params")
         theta = cp.Variable(p, name="theta")
+        variables: dict[str, cp.Variable] = {"theta": theta}
         params: dict[str, cp.Parameter] = {}
         cons: dict[str, cp.Constraint] = {}
         if n_samples is None:
@@ -175,6 +184,7 @@ class VRFTProblem(ConvexProblem):
         if k < 0:
             raise ConfigError(f"n_freq must be >= 0, got {n_freq!r}")
         self.n_freq = k
+        self.robust = bool(robust) and k > 0
         if k:
             re0 = cp.Parameter(k, name="delta_re0")
             im0 = cp.Parameter(k, name="delta_im0")
@@ -183,7 +193,16 @@ class VRFTProblem(ConvexProblem):
             dn = cp.Parameter(nonneg=True, name="delta_n")
             params.update(delta_re0=re0, delta_im0=im0, delta_re=re, delta_im=im, delta_n=dn)
             stacked = cp.vstack([re0 - re @ theta, im0 - im @ theta])
-            cons["stability"] = cp.norm(stacked, 2, axis=0) <= dn
+            if robust:
+                scale = cp.Parameter(k, nonneg=True, name="noise_scale")
+                factor = cp.Parameter((p + 1, p + 1), name="noise_factor")
+                params.update(noise_scale=scale, noise_factor=factor)
+                sigma = cp.Variable(name="sigma")
+                variables["sigma"] = sigma
+                cons["stability"] = cp.norm(stacked, 2, axis=0) + scale * sigma <= dn
+                cons["noise_level"] = cp.norm(factor @ cp.hstack([1.0, -theta]), 2) <= sigma
+            else:
+                cons["stability"] = cp.norm(stacked, 2, axis=0) <= dn
 
         for label, idx, sense in (("gain_lower", lower, 1), ("gain_upper", upper, -1)):
             if idx is None or len(idx) == 0:
@@ -232,7 +251,7 @@ class VRFTProblem(ConvexProblem):
                 cp.norm(cp.vstack([cre @ theta, cim @ theta]), 2, axis=0) <= cmax
             )
 
-        self._build(objective, cons, variables={"theta": theta}, parameters=params)
+        self._build(objective, cons, variables=variables, parameters=params)
 
     def _explain_failure(self, status: str) -> str:
         if status.startswith("infeasible"):

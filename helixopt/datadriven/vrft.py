@@ -24,6 +24,10 @@ Karimi & Bonvin (2011): with ε(θ) = M u − C(θ)(1 − M) y = δ(θ) u (noise
 δ(θ) = M − C(θ)(1 − M) G, the closed-loop sensitivity is S = (1 − M)/(1 − δ); for a stable
 plant and ‖δ‖∞ < 1 the loop is stable. δ̂(θ) is an FIR of length ℓ fitted by least squares
 from u to ε (affine in θ), and |δ̂(e^{jω_k}, θ)| ≤ δ_N < 1 is imposed on a frequency grid.
+The fit uses every row (the data start from rest, so u is known to be 0 before it) and ℓ is
+chosen from the data by the Bayesian information criterion, up to min(N/2, 512); the
+certificate carries a noise band for δ̂ (``Stability(robust=True)`` imposes |δ̂| + band ≤ δ_N),
+and an infeasible design names its dominant cause (:mod:`~helixopt.datadriven.vrft_diagnosis`).
 The estimate is consistent for open-loop data (noise uncorrelated with u) as N → ∞; with
 finite data 1 − δ_N is the margin left for its error, so the certificate is a data-based
 estimate, not a worst-case bound.
@@ -54,6 +58,7 @@ The published pyvrft example (P = 0.5/(z − 0.9), M = 0.6/(z − 0.4)): the ide
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -75,9 +80,10 @@ from helixopt.datadriven.vrft_config import (
     Stability,
     VRFTBounds,
     VRFTDefaults,
-    default_fir_length,
+    grid_size,
 )
-from helixopt.datadriven.vrft_delta import DeltaModel, delta_model, delta_response
+from helixopt.datadriven.vrft_delta import DeltaModel, delta_model, delta_response, max_fir_length
+from helixopt.datadriven.vrft_diagnosis import diagnose, fir_tail
 from helixopt.datadriven.vrft_result import VRFTCertificate, VRFTResult
 from helixopt.datadriven.vrft_signals import (
     Filters,
@@ -342,14 +348,14 @@ def assemble(
         As :func:`vrft`.
     """
     stab = _as_stability(stability)
-    basis, n, dt = data.basis, data.n_samples, data.dt
+    basis, dt = data.basis, data.dt
     p = basis.n_params
-    ell = stab.fir_length if (stab is not None and stab.fir_length) else default_fir_length(n)
-    dmodel = _stability_model(data, stab, ell)
+    dmodel = _stability_model(data, stab)
+    ell = 0 if dmodel is None else dmodel.ell
     if stab is not None:
-        grid = stab.grid(dt)
+        grid = stab.grid(dt, ell)
     elif dmodel is not None:
-        grid = np.linspace(0.0, np.pi, DEFAULTS.n_freq)
+        grid = np.linspace(0.0, np.pi, grid_size(ell))
     else:
         grid = np.zeros(0)
     bnd = bounds if bounds is not None else VRFTBounds()
@@ -363,14 +369,16 @@ def assemble(
     if bnd.zero_radius is not None and not basis.supports_zero_location:
         raise ConfigError("bounds.zero_radius applies to the ExtendedPID class only")
     mag_w, mag_c = _magnitude_limits(bnd, basis, dt)
-    prob = VRFTProblem(
+    robust = stab is not None and stab.robust
+    prob = _problem(
         p,
-        n_freq=grid.size if stab is not None else 0,
-        lower=lo_idx,
-        upper=hi_idx,
-        zero_radius=bnd.zero_radius,
-        gain_sign=bnd.gain_sign,
-        n_magnitude=mag_w.size,
+        grid.size if stab is not None else 0,
+        tuple(lo_idx.tolist()),
+        tuple(hi_idx.tolist()),
+        bnd.zero_radius,
+        bnd.gain_sign,
+        mag_w.size,
+        robust,
     )
     values: dict[str, Any] = {"R": data.R, "c": data.c, "r2": data.r2}
     if stab is not None:
@@ -382,6 +390,11 @@ def assemble(
             delta_im=A.imag,
             delta_n=stab.delta_n,
         )
+        if robust:
+            values.update(
+                noise_scale=dmodel.band_scale(grid, stab.confidence),  # type: ignore[union-attr]
+                noise_factor=dmodel.noise_factor,  # type: ignore[union-attr]
+            )
     if lo_idx.size:
         values["theta_lower"] = lo[lo_idx]
     if hi_idx.size:
@@ -400,9 +413,34 @@ def _as_stability(stability: Any) -> Stability | None:
     return stability
 
 
-def _stability_model(data: VRFTData, stab: Stability | None, ell: int) -> DeltaModel | None:
-    """The FIR estimate of δ(θ) (None if ℓ < 2), with the checks of the stability constraint."""
+@functools.lru_cache(maxsize=32)
+def _problem(
+    p: int,
+    n_freq: int,
+    lower: tuple[int, ...],
+    upper: tuple[int, ...],
+    zero_radius: float | None,
+    gain_sign: int,
+    n_magnitude: int,
+    robust: bool,
+) -> VRFTProblem:
+    """The VRFT problem of one structure, built once and re-used (its data are Parameters)."""
+    return VRFTProblem(
+        p,
+        n_freq=n_freq,
+        lower=lower,
+        upper=upper,
+        zero_radius=zero_radius,
+        gain_sign=gain_sign,
+        n_magnitude=n_magnitude,
+        robust=robust,
+    )
+
+
+def _stability_model(data: VRFTData, stab: Stability | None) -> DeltaModel | None:
+    """The FIR estimate of δ(θ), ℓ given or chosen from the data, with the constraint's checks."""
     n, M = data.n_samples, data.reference_model
+    ell = None if stab is None else stab.fir_length
     if stab is not None and data.basis.integrator:
         dc = complex(M(1.0))
         if abs(dc - 1.0) > 1e-6:
@@ -411,19 +449,19 @@ def _stability_model(data: VRFTData, stab: Stability | None, ell: int) -> DeltaM
                 f"reference model with unit DC gain, M(1) = 1 (got {dc.real:.6g}): otherwise "
                 "δ = M − C(1 − M)G has a pole at z = 1 and no controller meets ‖δ‖∞ < 1"
             )
-    if stab is not None and n < 4 * ell:
+    if ell is not None and n < 2 * ell:
         raise ConfigError(
-            f"the stability constraint needs N >= 4 ℓ samples (ℓ = {ell}), got N = {n}; "
-            "collect more data or give a shorter Stability(fir_length=...)"
+            f"the stability constraint needs N >= 2 ℓ samples (ℓ = {ell}), got N = {n}; "
+            "collect more data or give a shorter Stability(fir_length=...), or leave "
+            "fir_length unset to choose it from the data"
         )
-    if ell < 2:
-        return None
     dmodel, rcond = delta_model(data.u, data.y, M, data.basis, ell)
     if dmodel is None and stab is not None:
         raise ConfigError(
-            f"u is not exciting enough to estimate an FIR of length {ell} for the "
-            f"stability constraint (reciprocal condition {rcond:.2e}); excite the plant "
-            "with a broadband input or shorten fir_length"
+            f"u is not exciting enough to estimate an FIR of length "
+            f"{ell or max_fir_length(n)} for the stability constraint (reciprocal condition "
+            f"{rcond:.2e}); excite the plant with a broadband input or give a shorter "
+            "Stability(fir_length=...)"
         )
     return dmodel
 
@@ -447,7 +485,9 @@ def _magnitude_limits(bnd: VRFTBounds, basis: Basis, dt: float) -> tuple[np.ndar
 # --------------------------------------------------------------------------------------------
 # step 3: certify the solution
 # --------------------------------------------------------------------------------------------
-def certify(data: VRFTData, assembly: VRFTAssembly, report: SolveReport) -> VRFTResult:
+def certify(
+    data: VRFTData, assembly: VRFTAssembly, report: SolveReport, *, solver: str = "CLARABEL"
+) -> VRFTResult:
     """Turn a solve of the assembled problem into θ, the controller and the certificate.
 
     Parameters
@@ -458,6 +498,8 @@ def certify(data: VRFTData, assembly: VRFTAssembly, report: SolveReport) -> VRFT
         From :func:`assemble`.
     report : SolveReport
         ``assembly.problem.solve(...)``.
+    solver : str, optional
+        Solver for the re-solves of the infeasibility diagnosis.
 
     Returns
     -------
@@ -467,19 +509,15 @@ def certify(data: VRFTData, assembly: VRFTAssembly, report: SolveReport) -> VRFT
     Raises
     ------
     InfeasibleError
-        No controller in the class meets the constraints.
+        No controller in the class meets the constraints. With the stability constraint, its
+        message names the dominant cause and its ``diagnosis`` attribute holds the
+        :class:`~helixopt.datadriven.vrft_diagnosis.InfeasibilityDiagnosis`.
     InaccurateSolutionError, SolverError
         The solver failed.
     """
     prob, stab, basis = assembly.problem, assembly.stability, data.basis
     if report.status.startswith("infeasible"):
-        raise InfeasibleError(
-            f"VRFT: no controller in the class ({type(basis).__name__}, {basis.n_params} "
-            f"parameters) meets the constraints {', '.join(prob.constraints)}"
-            + (f" (δ_N = {stab.delta_n})" if stab is not None else "")
-            + ". Try a slower reference model (larger time constant), a larger controller "
-            "class (higher order), a larger δ_N or looser bounds."
-        )
+        _raise_infeasible(data, assembly, solver)
     report.raise_for_status()
     theta = np.array(report.primal["theta"], dtype=float)
     theta.setflags(write=False)
@@ -487,9 +525,11 @@ def certify(data: VRFTData, assembly: VRFTAssembly, report: SolveReport) -> VRFT
     cert_kw = _delta_figures(assembly, theta, data.dt)
     if stab is not None and "stability" in binding:
         tol = DEFAULTS.binding_tol * max(stab.delta_n, 1.0)
-        bind_f = cert_kw["grid"][cert_kw["delta_on_grid"] >= stab.delta_n - 1e3 * tol]
+        level = cert_kw["delta_on_grid"] + (cert_kw.pop("_band") if stab.robust else 0.0)
+        bind_f = cert_kw["grid"][level >= stab.delta_n - 1e3 * tol]
     else:
         bind_f = np.zeros(0)
+    cert_kw.pop("_band", None)
     for key in ("grid", "delta_on_grid"):
         cert_kw[key] = _readonly(cert_kw[key])
     cert = VRFTCertificate(
@@ -522,6 +562,33 @@ def certify(data: VRFTData, assembly: VRFTAssembly, report: SolveReport) -> VRFT
     )
 
 
+def _raise_infeasible(data: VRFTData, assembly: VRFTAssembly, solver: str) -> None:
+    """Raise InfeasibleError, with the diagnosis of :mod:`~helixopt.datadriven.vrft_diagnosis`
+    when the stability constraint is imposed."""
+    prob, stab, basis = assembly.problem, assembly.stability, data.basis
+    head = (
+        f"VRFT: no controller in the class ({type(basis).__name__}, {basis.n_params} "
+        f"parameters) meets the constraints {', '.join(prob.constraints)}"
+    )
+    if stab is None or assembly.delta is None:
+        raise InfeasibleError(
+            head + ". Try a larger controller class (higher order) or looser bounds."
+        )
+    diag = diagnose(
+        prob,
+        dict(assembly.values),
+        assembly.delta,
+        assembly.grid,
+        stab.delta_n,
+        stab.confidence,
+        data.n_samples,
+        solver,
+    )
+    err = InfeasibleError(f"{head} (δ_N = {stab.delta_n}). Dominant cause: {diag.suggestion}.")
+    err.diagnosis = diag  # type: ignore[attr-defined]
+    raise err
+
+
 def _delta_figures(assembly: VRFTAssembly, theta: np.ndarray, dt: float) -> dict[str, Any]:
     """The certificate's figures of δ̂(θ) (all None / empty without an FIR)."""
     dmodel, grid, ell = assembly.delta, assembly.grid, assembly.fir_length
@@ -535,20 +602,30 @@ def _delta_figures(assembly: VRFTAssembly, theta: np.ndarray, dt: float) -> dict
             delta_on_grid=np.zeros(0),
             small_gain=None,
         )
+    stab = assembly.stability
+    confidence = DEFAULTS.confidence if stab is None else stab.confidence
     h = dmodel.h(theta)
     dense = np.abs(np.fft.rfft(h, 2 * DEFAULTS.dense_grid))
     a0, A = dmodel.response(grid)
     on_grid = np.abs(a0 - A @ theta)
-    tail = h[-max(1, ell // 10) :]
+    band = dmodel.band_scale(grid, confidence) * dmodel.noise_level(theta)
     delta_hinf = float(dense.max())
+    upper = float(np.max(on_grid + band))
     return dict(
         delta_hinf=delta_hinf,
         delta_grid_max=float(on_grid.max()),
         fir_length=ell,
-        fir_tail=float(np.linalg.norm(tail) / max(np.linalg.norm(h), 1e-300)),
+        fir_tail=fir_tail(h),
         grid=grid / dt,
         delta_on_grid=on_grid,
         small_gain=bool(delta_hinf < 1.0),
+        fir_rule=dmodel.rule,
+        noise_band=float(band.max()),
+        delta_upper=upper,
+        confidence=confidence,
+        robust=bool(stab is not None and stab.robust),
+        small_gain_upper=bool(max(upper, delta_hinf) < 1.0),
+        _band=band,
     )
 
 
@@ -645,7 +722,7 @@ def vrft(
     )
     assembly = assemble(data, stability, bounds)
     report = assembly.problem.solve(solver, **assembly.values)
-    return certify(data, assembly, report)
+    return certify(data, assembly, report, solver=solver)
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:

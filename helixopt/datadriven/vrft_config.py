@@ -29,10 +29,14 @@ class VRFTDefaults:
 
     Attributes
     ----------
-    fir_length : int
-        Samples of the FIR estimate δ̂ when none is given (capped at N // 10).
+    max_fir_length : int
+        Longest FIR estimate δ̂ considered when ℓ is chosen from the data (also capped at
+        N // 2).
     n_freq : int
-        Frequencies of the stability grid, linear in [0, π] rad/sample.
+        Fewest frequencies of the stability grid, linear in [0, π] rad/sample (the grid has
+        at least 2ℓ, rounded up to a multiple of 64).
+    confidence : float
+        Level of the FIR noise band in the certificate (and of the robust constraint).
     dense_grid : int
         FFT points used to report ‖δ̂‖∞ in the certificate.
     ar_order : int
@@ -45,8 +49,9 @@ class VRFTDefaults:
         Relative slack below which a constraint counts as binding.
     """
 
-    fir_length: int = 100
+    max_fir_length: int = 512
     n_freq: int = 200
+    confidence: float = 0.95
     dense_grid: int = 8192
     ar_order: int = 8
     arx_order: tuple[int, int, int] = (2, 2, 1)
@@ -58,9 +63,10 @@ class VRFTDefaults:
 DEFAULTS = VRFTDefaults()
 
 
-def default_fir_length(n_samples: int) -> int:
-    """The FIR length ℓ used when none is given: ``min(DEFAULTS.fir_length, N // 10)``."""
-    return min(DEFAULTS.fir_length, n_samples // 10)
+def grid_size(ell: int) -> int:
+    """Frequencies of the default grid for an FIR of ℓ taps: max(n_freq, 2ℓ), rounded up to a
+    multiple of 64 (so designs of similar ℓ share one compiled problem)."""
+    return max(DEFAULTS.n_freq, 64 * math.ceil(2 * ell / 64))
 
 
 @dataclass(frozen=True)
@@ -73,13 +79,21 @@ class Stability:
         Bound δ_N ∈ (0, 1) on |δ̂(e^{jω}, θ)| over the grid; 1 − δ_N is the robustness margin
         left for the FIR estimation error.
     fir_length : int, optional
-        Length ℓ (samples) of the FIR estimate δ̂; default ``min(100, N // 10)``. It must cover
-        the settling of δ(θ) = M − C(θ)(1 − M) G, i.e. of the plant and the reference model.
+        Length ℓ (samples) of the FIR estimate δ̂, 2 ≤ ℓ ≤ N/2. Default: chosen from the data
+        by the Bayesian information criterion among ℓ ≤ min(N/2, ``DEFAULTS.max_fir_length``)
+        (:func:`~helixopt.datadriven.vrft_delta.select_fir_length`). It must cover the
+        settling of δ(θ) = M − C(θ)(1 − M) G, i.e. of the plant and the reference model.
     n_freq : int, optional
-        Number K of grid frequencies, linearly spaced over [0, π/dt] rad/s (default 200).
-        K ≥ 2ℓ resolves the FIR's frequency response well.
+        Number K of grid frequencies, linearly spaced over [0, π/dt] rad/s. Default:
+        max(200, 2ℓ) rounded up to a multiple of 64, so that the grid resolves the FIR.
     freqs : array_like, optional
         Explicit grid in rad/s (in [0, π/dt]); overrides ``n_freq``.
+    robust : bool, optional
+        Impose |δ̂(e^{jω}, θ)| + b(ω, θ) ≤ δ_N, with b the FIR noise band at ``confidence``
+        (pointwise in ω, see :meth:`~helixopt.datadriven.vrft_delta.DeltaModel.band_scale`),
+        instead of |δ̂| ≤ δ_N. Still convex (a sum of two norms of affine functions of θ).
+    confidence : float, optional
+        Level of the noise band, in (0, 1) (default 0.95).
 
     Raises
     ------
@@ -89,8 +103,10 @@ class Stability:
 
     delta_n: float
     fir_length: int | None = None
-    n_freq: int = DEFAULTS.n_freq
+    n_freq: int | None = None
     freqs: ArrayLike | None = None
+    robust: bool = False
+    confidence: float = DEFAULTS.confidence
 
     def __post_init__(self) -> None:
         d = finite(self.delta_n, "stability delta_n")
@@ -101,8 +117,14 @@ class Stability:
             )
         if self.fir_length is not None:
             positive_int(self.fir_length, "fir_length", minimum=2)
+        c = finite(self.confidence, "stability confidence")
+        if not 0.0 < c < 1.0:
+            raise ConfigError(f"stability confidence must lie in (0, 1), got {c!r}")
+        if not isinstance(self.robust, bool):
+            raise ConfigError(f"stability robust must be True or False, got {self.robust!r}")
         if self.freqs is None:
-            positive_int(self.n_freq, "n_freq")
+            if self.n_freq is not None:
+                positive_int(self.n_freq, "n_freq")
         else:
             grid = np.asarray(self.freqs, dtype=float).reshape(-1)
             if grid.size == 0 or np.any(~np.isfinite(grid)) or grid.min() < 0:
@@ -110,13 +132,15 @@ class Stability:
                     "Stability freqs must be a non-empty array of finite frequencies >= 0 rad/s"
                 )
 
-    def grid(self, dt: float) -> np.ndarray:
+    def grid(self, dt: float, ell: int) -> np.ndarray:
         """The constraint grid in rad/sample, in [0, π].
 
         Parameters
         ----------
         dt : float
             Sampling time in s.
+        ell : int
+            FIR length ℓ (sets the default number of frequencies, :func:`grid_size`).
 
         Returns
         -------
@@ -129,7 +153,8 @@ class Stability:
             If an explicit frequency exceeds the Nyquist frequency π/dt.
         """
         if self.freqs is None:
-            return np.linspace(0.0, np.pi, int(self.n_freq))
+            k = grid_size(ell) if self.n_freq is None else int(self.n_freq)
+            return np.linspace(0.0, np.pi, k)
         grid = np.asarray(self.freqs, dtype=float).reshape(-1) * dt
         if grid.max() > np.pi * (1 + 1e-12):
             raise ConfigError(
@@ -210,6 +235,9 @@ class AutoPrefilter:
     """
 
     ar_order: int = DEFAULTS.ar_order
+
+    def __post_init__(self) -> None:
+        positive_int(self.ar_order, "AutoPrefilter ar_order")
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,21 @@ class VRFTCertificate:
         ``"none"``, ``"second experiment"`` or ``"arx(na, nb, nk)"``.
     linear_loop_only : bool
         True in D²-OIC mode: the stability estimate concerns the linear loop (u, y) only.
+    fir_rule : str or None
+        How ℓ was chosen: ``"bic"`` (from the data) or ``"given"``.
+    noise_band : float or None
+        max over the grid of the FIR noise band b(ω, θ) at ``confidence``: with white
+        Gaussian residuals, |δ̂ − δ_ℓ| ≤ b at each grid frequency with that probability
+        (δ_ℓ the best ℓ-tap FIR; the truncation beyond ℓ is not covered, see ``fir_tail``).
+    delta_upper : float or None
+        max over the grid of |δ̂| + b: the upper confidence edge of ‖δ̂‖∞ on the grid.
+    confidence : float or None
+        Level of the band.
+    robust : bool
+        Whether the constraint included the band (``Stability(robust=True)``).
+    small_gain_upper : bool or None
+        The small-gain condition holds at the band's upper edge too (``delta_upper < 1``
+        and ``delta_hinf < 1``).
     """
 
     delta_hinf: float | None
@@ -72,6 +87,12 @@ class VRFTCertificate:
     prefilter: str
     instrument: str
     linear_loop_only: bool = False
+    fir_rule: str | None = None
+    noise_band: float | None = None
+    delta_upper: float | None = None
+    confidence: float | None = None
+    robust: bool = False
+    small_gain_upper: bool | None = None
 
     def summary(self) -> str:
         """Printable multi-line summary."""
@@ -88,7 +109,10 @@ class VRFTCertificate:
                 f"‖δ̂‖∞ (dense)     {f(self.delta_hinf)}",
                 f"max |δ̂| on grid  {f(self.delta_grid_max)}",
                 f"δ_N              {f(self.delta_n)}",
-                f"FIR length ℓ     {self.fir_length}  (tail {f(self.fir_tail)})",
+                f"FIR length ℓ     {self.fir_length}  ({self.fir_rule}, tail {f(self.fir_tail)})",
+                f"noise band       ±{f(self.noise_band)} at {f(self.confidence)}"
+                + (" (in the constraint)" if self.robust else ""),
+                f"|δ̂| + band max   {f(self.delta_upper)}",
                 f"grid             {self.grid.size} frequencies"
                 + (f" up to {self.grid.max():.4g} rad/s" if self.grid.size else ""),
                 f"small gain holds {self.small_gain}",

@@ -15,6 +15,7 @@ Units: kernels are unit-agnostic; ``gamma`` is in 1/(input unit)².
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from contextlib import AbstractContextManager, nullcontext
@@ -29,9 +30,9 @@ import scipy.linalg as sla
 from helixopt.core.exceptions import ConfigError
 
 try:  # threadpoolctl ships with scikit-learn; the runtime may not have it
-    from threadpoolctl import threadpool_limits
+    from threadpoolctl import ThreadpoolController
 except ImportError:  # pragma: no cover
-    threadpool_limits = None
+    ThreadpoolController = None
 
 __all__ = [
     "KERNELS",
@@ -299,9 +300,15 @@ def single_blas_thread() -> AbstractContextManager[Any]:
     contextlib.AbstractContextManager
         The limit, active inside a ``with`` block.
     """
-    if threadpool_limits is None:  # pragma: no cover
+    if ThreadpoolController is None:  # pragma: no cover
         return nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+    return _controller().limit(limits=1, user_api="blas")
+
+
+@functools.lru_cache(maxsize=1)
+def _controller() -> Any:
+    """One ThreadpoolController (finding the BLAS libraries costs ~40 ms; do it once)."""
+    return ThreadpoolController()
 
 
 def _pivoted_cholesky(

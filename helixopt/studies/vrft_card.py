@@ -531,7 +531,7 @@ class VRFTCard:
         st, b = s.stability, s.bounds
         for label in prob.constraints:
             if label == "stability" and st is not None:
-                fir = st.fir_length or f"min({DEFAULTS.fir_length}, N // 10)"
+                fir = st.fir_length or f"auto (BIC, ≤ min(N/2, {DEFAULTS.max_fir_length}))"
                 out.append(
                     f"  stability: |δ̂(e^{{jω}}, θ)| <= δ_N = {st.delta_n:g} on "
                     f"{_grid_size(st)} frequencies in [0, {math.pi / s.data.dt:.4g} rad/s], "

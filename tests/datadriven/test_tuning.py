@@ -360,8 +360,8 @@ def test_more_typed_errors_and_options(rng: np.random.Generator) -> None:
         vrft(u, y, M, [ct.tf([1.0], [1.0, 1.0])])
     with pytest.raises(TimebaseError, match="prefilter"):
         vrft(u, y, M, pid, prefilter=ct.tf([1.0], [1.0, -0.5], 0.1))
-    with pytest.raises(ConfigError, match="4 ℓ"):
-        vrft(u[:100], y[:100], M, pid, stability=Stability(0.5, fir_length=50))
+    with pytest.raises(ConfigError, match="2 ℓ"):
+        vrft(u[:100], y[:100], M, pid, stability=Stability(0.5, fir_length=60))
     with pytest.raises(ConfigError, match=r"\[0, π/dt\]"):
         vrft(u, y, M, pid, stability=Stability(0.5, freqs=[0.1, 4.0]))
     with pytest.raises(ConfigError, match="unit DC gain"):
@@ -380,10 +380,10 @@ def test_more_typed_errors_and_options(rng: np.random.Generator) -> None:
 
 
 def test_defaults_are_one_immutable_source() -> None:
-    assert DEFAULTS.fir_length == 100 and DEFAULTS.n_freq == 200
+    assert DEFAULTS.max_fir_length == 512 and DEFAULTS.n_freq == 200
     with pytest.raises(dataclasses.FrozenInstanceError):
         DEFAULTS.n_freq = 10  # type: ignore[misc]
     # the options take their defaults from it
-    assert Stability(0.5).n_freq == DEFAULTS.n_freq
+    assert Stability(0.5).confidence == DEFAULTS.confidence
     assert AutoPrefilter().ar_order == DEFAULTS.ar_order
     assert (ARXInstrument().na, ARXInstrument().nb, ARXInstrument().nk) == DEFAULTS.arx_order

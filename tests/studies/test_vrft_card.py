@@ -116,7 +116,14 @@ def test_resonant_card_stability_binds_near_the_resonance(
         upper=50.0, magnitude=[(2 * np.pi * f, 3.0) for f in np.linspace(20, 50, 6)]
     )
     same = vrft(
-        u, y, M, ExtendedPID(2), dt=0.01, iv=y2, stability=Stability(0.8, 150), bounds=bounds
+        u,
+        y,
+        M,
+        ExtendedPID(2),
+        dt=0.01,
+        iv=y2,
+        stability=Stability(0.8, 150, n_freq=200),
+        bounds=bounds,
     )
     np.testing.assert_allclose(res.theta, same.theta, rtol=1e-9)
     # checked on the true plant, which the card never saw: the loop is stable
