@@ -43,12 +43,20 @@ SIM = 5.0 if FAST else 30.0  # simulated seconds for the averaged rows
 FREQ, MAG = 10.0, 10e-3
 
 
-def _rate(fn, sim_seconds: float, repeat: int = 5) -> float:
-    best = np.inf
+#: Simulated seconds per CPU second of each row (the process's CPU time: on a shared machine
+#: the wall time also counts the time other processes hold the core).
+CPU: dict[str, float] = {}
+
+
+def _rate(fn, sim_seconds: float, repeat: int = 5, name: str | None = None) -> float:
+    best, best_cpu = np.inf, np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    if name is not None:
+        CPU[name] = sim_seconds / max(best_cpu, 1e-9)
     return sim_seconds / best
 
 
@@ -68,9 +76,13 @@ def averaged_rows() -> dict[str, float]:
         for k in range(0, n, size):
             p.apply_currents(cur[k : k + size])
 
-    out["averaged_1s_blocks"] = _rate(lambda: blocks(1000, cur.shape[0]), SIM)
+    out["averaged_1s_blocks"] = _rate(
+        lambda: blocks(1000, cur.shape[0]), SIM, name="averaged_1s_blocks"
+    )
     n10 = min(cur.shape[0], 20000)
-    out["averaged_10ms_blocks"] = _rate(lambda: blocks(10, n10), n10 * 1e-3)
+    out["averaged_10ms_blocks"] = _rate(
+        lambda: blocks(10, n10), n10 * 1e-3, name="averaged_10ms_blocks"
+    )
     h = Plant("TS", "harsh", seed=1)
     h.apply_currents(cur[:10])
 
@@ -79,7 +91,7 @@ def averaged_rows() -> dict[str, float]:
         for k in range(0, cur.shape[0], 1000):
             h.apply_currents(cur[k : k + 1000])
 
-    out["averaged_harsh_1s_blocks"] = _rate(harsh, SIM)
+    out["averaged_harsh_1s_blocks"] = _rate(harsh, SIM, name="averaged_harsh_1s_blocks")
 
     # peer: the same kernel interpreted by CPython
     q = Plant("TS", "bench", seed=1)
@@ -100,8 +112,8 @@ def averaged_rows() -> dict[str, float]:
         plant_mod._averaged_kernel(B, 1, S.copy(), P, imp, nrm, uni, imp_nrm, o, f)
 
     nb()
-    out["kernel_numba"] = _rate(nb, n_py * 1e-3, repeat=5)
-    out["kernel_python_peer"] = _rate(py, n_py * 1e-3, repeat=1)
+    out["kernel_numba"] = _rate(nb, n_py * 1e-3, repeat=5, name="kernel_numba")
+    out["kernel_python_peer"] = _rate(py, n_py * 1e-3, repeat=1, name="kernel_python_peer")
 
     e = Plant("TS", "bench", seed=1)
     drive(e, 0.4, frequency=FREQ, magnitude=MAG, duration=0.01)
@@ -112,7 +124,7 @@ def averaged_rows() -> dict[str, float]:
         for _ in range(int(dur)):
             drive(e, 0.4, frequency=FREQ, magnitude=MAG, duration=1.0)
 
-    out["end_to_end_drive_1s"] = _rate(e2e, dur)
+    out["end_to_end_drive_1s"] = _rate(e2e, dur, name="end_to_end_drive_1s")
     return out
 
 
@@ -149,7 +161,7 @@ def resolved_rows() -> dict[str, float]:
         r.reset()
         r.apply_currents(cur)
 
-    out["resolved_20_substeps"] = _rate(run, sim)
+    out["resolved_20_substeps"] = _rate(run, sim, name="resolved_20_substeps")
     peer_sim = 0.5 if FAST else 1.0
     t0 = time.perf_counter()
     v_peer = _ode_peer(TS, FREQ, peer_sim)
@@ -187,14 +199,26 @@ def main() -> None:
         ("resolved 6-DOF, 20 sub-steps / ms", res["resolved_20_substeps"]),
         ("resolved 6-DOF, scipy solve_ivp (peer)", res["resolved_solve_ivp_peer"]),
     ]
-    print(f"{'configuration':<48} {'sim s / wall s':>16}")
-    for name, v in rows:
-        print(f"{name:<48} {v:>16.1f}")
+    keys = [
+        "averaged_1s_blocks",
+        "averaged_10ms_blocks",
+        "averaged_harsh_1s_blocks",
+        "kernel_numba",
+        "kernel_python_peer",
+        "end_to_end_drive_1s",
+        "resolved_20_substeps",
+        None,
+    ]
+    print(f"{'configuration':<48} {'sim s / wall s':>16} {'sim s / CPU s':>15}")
+    for (name, v), key in zip(rows, keys, strict=True):
+        cpu = f"{CPU[key]:>15.1f}" if key in CPU else f"{'':>15}"
+        print(f"{name:<48} {v:>16.1f} {cpu}")
     print(
         f"10 ms call: {res['us_per_10ms_call']:.1f} µs, of which the kernel's steps "
         f"{res['us_kernel_per_10ms_call']:.1f} µs and per-call overhead "
         f"{res['us_overhead_per_10ms_call']:.1f} µs (target: 10 ms blocks ≥ 1000x real time: "
-        f"{'met' if res['meets_target_10ms_blocks'] else 'NOT met'})"
+        f"wall {'met' if res['meets_target_10ms_blocks'] else 'NOT met'}, CPU time "
+        f"{'met' if CPU['averaged_10ms_blocks'] >= 1000.0 else 'NOT met'})"
     )
     print(
         f"numba / Python kernel: {res['ratio_numba_vs_python_kernel']:.0f}x;  resolved / "
@@ -202,6 +226,8 @@ def main() -> None:
         f"resolved {res['resolved_mean_speed_um_s']:.2f} µm/s, solve_ivp "
         f"{res['solve_ivp_mean_speed_um_s']:.2f} µm/s"
     )
+    res.update({f"cpu_{k}": v for k, v in CPU.items()})
+    res["cpu_meets_target_10ms_blocks"] = bool(CPU["averaged_10ms_blocks"] >= 1000.0)
     print(json.dumps(res))
 
 
