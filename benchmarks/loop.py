@@ -5,7 +5,10 @@ plant, camera at 30 fps) tracks a long straight line with the TS robot under the
 plant. Timed side by side in one run:
 
 * vision off, the loop's fast path (inlined in-plane rotating field) — target ≥ 100× real
-  time; the allocator takes its own least-norm path for batches where no limit binds;
+  time; the allocator takes its own least-norm path for batches where no limit binds; the
+  loop runs through :class:`helixopt.runtime.Runtime`, the code a rig runs;
+* vision off, the bare cascade (the same guidance, estimator, controller, allocator and plant
+  calls inlined, nothing recorded) — the peer that shows what the runtime and record cost;
 * vision off, the reference path (``hardware.coils.rotating_field`` every period) — the peer
   the fast path must equal;
 * vision on, 320 × 240 px at 1 µm/px (the loop's default camera) and 640 × 480 px at
@@ -64,6 +67,38 @@ def _run(cfg: LoopConfig, duration: float, path: ReferencePath) -> tuple[float, 
     return rec.duration, wall
 
 
+def _bare_run(duration: float, path: ReferencePath) -> tuple[float, float]:
+    """The peer: the same cascade inlined — no runtime object, no record, no camera model
+    beyond the same noisy position every third tick — to show what the runtime costs."""
+    from helixopt.control.guidance import PathFollower
+    from helixopt.runtime.heading import MotionEstimator
+    from helixopt.runtime.runtime import in_plane_field
+
+    start = (float(path.start[0]), float(path.start[1]), float(path.tangent_angles[0]))
+    plant = Plant("TS", "bench", seed=1, start=start)
+    ctrl = _controller()
+    cfg = LoopConfig().runtime_config(plant.robot)
+    alloc = Allocator(plant.coils)
+    follow = PathFollower(path, cfg.guidance_gain, speed=cfg.speed, window=2 * 75e-6 + cfg.speed)
+    est = MotionEstimator(cfg.heading_window)
+    rng = np.random.default_rng(0)
+    offsets = np.arange(10) / 1e3
+    theta = float(path.tangent_angles[0])
+    n = int(duration * 100)
+    t0 = time.perf_counter()
+    state = plant.state
+    for i in range(n):
+        t = i * 0.01
+        if i % 3 == 0:
+            x = state.x + 0.5e-6 * rng.standard_normal()
+            y = state.y + 0.5e-6 * rng.standard_normal()
+            est.update(t, x, y)
+            theta = follow((x, y)).desired_heading
+        u = ctrl(t, theta, est.heading)
+        state = plant.apply_currents(alloc(in_plane_field(u, 4.25, 10e-3, t + offsets)), 1e-3)
+    return n * 0.01, time.perf_counter() - t0
+
+
 def main() -> None:
     long_line = ReferencePath.line((0, 0), (5e-3, 0), 101)  # never finished within the run
     # a circle of radius 60 µm (≈ 9.8 s at ≈ 39 µm/s) stays in the 320 × 240 µm view
@@ -100,6 +135,10 @@ def main() -> None:
         sim, wall = min((_run(cfg, dur, path) for _ in range(2)), key=lambda r: r[1] / r[0])
         rows.append((name, sim, wall, sim / wall))
         figures[name] = sim / wall
+    name = "vision off, bare cascade (peer: no runtime)"
+    sim, wall = min((_bare_run(DURATION, long_line) for _ in range(2)), key=lambda r: r[1] / r[0])
+    rows.insert(1, (name, sim, wall, sim / wall))
+    figures[name] = sim / wall
 
     # components per simulated second
     plant = Plant("TS", "bench", seed=2)
@@ -148,12 +187,15 @@ def main() -> None:
         print(f"  render + track {k:<9} (30 frames)      {v:8.2f}")
     off = figures["vision off, fast paths"]
     ref = figures["vision off, reference paths"]
+    bare = figures["vision off, bare cascade (peer: no runtime)"]
     out = {
         "benchmark": "loop",
         "fast": FAST,
         "realtime_factor_vision_off": round(off, 2),
         "realtime_factor_vision_off_reference_paths": round(ref, 2),
         "ratio_fast_vs_reference_paths": round(off / ref, 3),
+        "realtime_factor_bare_cascade": round(bare, 2),
+        "ratio_runtime_loop_vs_bare_cascade": round(off / bare, 3),
         "realtime_factor_vision_on_640x480": round(figures["vision on, 640x480 @ 0.5 um/px"], 2),
         "realtime_factor_vision_on_320x240": round(
             figures["vision on, 320x240 @ 1.0 um/px (default)"], 2

@@ -1,0 +1,156 @@
+"""Benchmark: the rig runtime — start-up of ``Runtime.load`` and the cost of one ``rt.step``.
+
+Timed side by side in one run (one core):
+
+* ``Runtime.load(bundle)`` in a fresh interpreter (imports numpy, scipy, daqp and helixopt's
+  runtime, validates the bundle, builds the allocator and tabulates the SVR feedforward) —
+  target < 0.5 s; the peer is ``python -c "import numpy, scipy.linalg, daqp"`` alone;
+* ``rt.step(t, position)`` at 100 Hz with allocation of the period's 10 field samples, camera
+  positions on every third tick: a field within reach (the least-norm path) and one beyond the
+  coils' limits on every sample (coils limited to 40 % of the field's least-norm peak current:
+  the QP path) — target ≤ 50 µs median; the peer is the same computation without the runtime
+  (controller call, inlined field, ``Allocator`` call), to show the runtime's own overhead.
+
+Prints a table; the last line is one JSON object with the figures and ratios.
+
+Run::
+
+    /work/venv/bin/python benchmarks/runtime.py
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import control
+import numpy as np
+
+from helixopt.control.controllers import D2OIC, LinearController
+from helixopt.datadriven.inverse_model import DirectionInverseMap
+from helixopt.hardware.coils import EightCoilSystem
+from helixopt.hardware.robot import TS
+from helixopt.runtime.bundle import Bundle
+from helixopt.runtime.feedforward import KernelDirectionMap
+from helixopt.runtime.runtime import Runtime, RuntimeConfig, in_plane_field
+
+TICKS = 3000
+
+
+def _bundle(folder: Path, coils: EightCoilSystem) -> Path:
+    rng = np.random.default_rng(0)
+    m = rng.uniform(-np.pi, np.pi, 62)
+    imap = DirectionInverseMap(kernel="rbf", C=10.0, gamma=1.0, epsilon=0.02)
+    imap.fit(m, m + 0.3 * np.sin(m + 0.4))
+    tf = control.tf([0.8, -0.98, 0.22], [1.0, -1.0, 0.0], 0.01)
+    b = Bundle.from_design(
+        robot=TS,
+        coils=coils,
+        config=RuntimeConfig(allocation_policy="scale"),
+        feedforward=KernelDirectionMap.from_model(imap),
+        feedback=LinearController(tf, dt=0.01, limit=0.26),
+        vrft={"theta": [0.8, -0.98, 0.22], "basis": "ExtendedPID"},
+    )
+    return b.write(folder)
+
+
+def _startup(folder: Path, reps: int = 5) -> tuple[float, float]:
+    code = (
+        "import time; t = time.perf_counter(); from helixopt.runtime import Runtime; "
+        f"Runtime.load({str(folder)!r}); print(time.perf_counter() - t)"
+    )
+    peer = (
+        "import time; t = time.perf_counter(); import numpy, scipy.linalg, daqp; "
+        "print(time.perf_counter() - t)"
+    )
+    run = [float(subprocess.check_output([sys.executable, "-c", code])) for _ in range(reps)]
+    base = [float(subprocess.check_output([sys.executable, "-c", peer])) for _ in range(reps)]
+    return float(np.median(run)), float(np.median(base))
+
+
+def _positions(n: int) -> list[tuple[float, float] | None]:
+    return [(i * 0.4e-6, 1e-6 * np.sin(i / 30)) if i % 3 == 0 else None for i in range(n)]
+
+
+def _time_runtime(rt: Runtime) -> np.ndarray:
+    rt.follow_path([[0.0, 0.0], [5e-3, 0.0]], robot_length=TS.length)
+    pos = _positions(TICKS)
+    out = np.empty(TICKS)
+    for i in range(TICKS):
+        t0 = time.perf_counter()
+        rt.step(i * 0.01, pos[i])
+        out[i] = time.perf_counter() - t0
+    return out
+
+
+def _time_bare(rt: Runtime) -> np.ndarray:
+    """The same computation without the runtime: controller, inlined field, allocator."""
+    ctrl, alloc, cfg = rt.controller, rt.allocator, rt.config
+    ctrl.reset()
+    offsets = np.arange(cfg.samples_per_period) / cfg.field_rate
+    out = np.empty(TICKS)
+    for i in range(TICKS):
+        t0 = time.perf_counter()
+        u = ctrl(i * 0.01, 0.0, 0.01 * np.sin(i / 50))
+        alloc(in_plane_field(u, cfg.field_frequency, cfg.field_magnitude, i * 0.01 + offsets))
+        out[i] = time.perf_counter() - t0
+    return out
+
+
+def main() -> None:
+    free = EightCoilSystem()
+    # a current limit that binds on every sample: 40 % of the field's least-norm peak current
+    probe = Runtime(free, D2OIC(lambda a: a, control.tf([0.0], [1.0], 0.01), dt=0.01))
+    peak = float(
+        np.abs(probe.allocator(in_plane_field(0.3, 4.25, 10e-3, np.arange(10) / 1e3))).max()
+    )
+    tight = EightCoilSystem(max_current=0.4 * peak)
+    rows, fig = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, coils in (("free", free), ("saturated", tight)):
+            folder = _bundle(Path(tmp) / name, coils)
+            if name == "free":
+                start, base = _startup(folder)
+            rt = Runtime.load(folder)
+            _time_runtime(rt)  # warm-up
+            a = _time_runtime(rt)
+            b = _time_bare(rt)
+            probe_currents = rt.allocator(in_plane_field(0.3, 4.25, 10e-3, np.arange(10) / 1e3))
+            sat = float(np.abs(probe_currents).max()) >= 0.999 * float(coils.max_current.max())
+            fig[name] = {
+                "step_median_us": float(np.median(a) * 1e6),
+                "step_p99_us": float(np.percentile(a, 99) * 1e6),
+                "bare_median_us": float(np.median(b) * 1e6),
+                "limit_binds": bool(sat),
+            }
+            rows.append((name, fig[name]))
+    print("rt.step at 100 Hz with allocation (10 field samples per tick); one core, shared machine")
+    print(f"{'case':<12} {'median us':>10} {'p99 us':>8} {'bare median us':>15} {'ratio':>7} "
+          f"{'limit binds':>12}")  # fmt: skip
+    for name, f in rows:
+        ratio = f["step_median_us"] / f["bare_median_us"]
+        print(f"{name:<12} {f['step_median_us']:10.1f} {f['step_p99_us']:8.1f} "
+              f"{f['bare_median_us']:15.1f} {ratio:7.2f} {str(f['limit_binds']):>12}")  # fmt: skip
+    print(f"Runtime.load start-up (fresh interpreter, median of 5): {start:.3f} s; "
+          f"import numpy, scipy.linalg, daqp alone: {base:.3f} s")  # fmt: skip
+    out = {
+        "benchmark": "runtime",
+        "startup_s": round(start, 4),
+        "startup_peer_imports_s": round(base, 4),
+        "startup_target_s": 0.5,
+        "step_target_us": 50.0,
+    }
+    for name, f in fig.items():
+        out[f"step_median_us_{name}"] = round(f["step_median_us"], 2)
+        out[f"step_p99_us_{name}"] = round(f["step_p99_us"], 2)
+        out[f"ratio_runtime_vs_bare_{name}"] = round(f["step_median_us"] / f["bare_median_us"], 3)
+        out[f"limit_binds_{name}"] = f["limit_binds"]
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
