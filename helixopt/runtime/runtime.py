@@ -67,6 +67,8 @@ class StepOutput:
         Signed distance error the guidance saw, m (``nan`` for a heading schedule).
     finished : bool
         The path's end is reached.
+    current_peak : float
+        Largest ``|I|`` over the coils and samples of the period, A.
     """
 
     currents: np.ndarray
@@ -77,6 +79,7 @@ class StepOutput:
     measured_heading: float
     distance: float
     finished: bool
+    current_peak: float
 
 
 def in_plane_field(angle: float, freq: float, mag: float, t: np.ndarray) -> np.ndarray:
@@ -302,6 +305,7 @@ class Runtime:
         u = self.controller(t, self._theta_r, heading)
         currents = np.asarray(self.allocator(self._field(u, t)))
         last = self.controller.last
+        peak = float(max(currents.max(), -currents.min()))
         out = StepOutput(
             currents,
             self._theta_r,
@@ -311,10 +315,11 @@ class Runtime:
             heading,
             self._e_meas,
             self._finished,
+            peak,
         )
         self._rows.append(
             (t, float(frame), self._x, self._y, heading, self._theta_r, u, out.u_nl, out.u_lin,
-             self._e_meas, float(np.abs(currents).max()))
+             self._e_meas, peak)
         )  # fmt: skip
         self._currents.append(currents[0].copy())
         return out

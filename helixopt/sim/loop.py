@@ -548,7 +548,7 @@ class _Columns:
         c["u_lin"][i] = out.u_lin
         c["distance_error_measured"][i] = out.distance
         self.currents[i] = out.currents[0]
-        c["current_peak"][i] = float(np.abs(out.currents).max())
+        c["current_peak"][i] = out.current_peak
         f = self.flags
         f["stepped_out"][i] = bool(state.stepped_out)
         f["in_dish"][i] = bool(state.in_dish)
