@@ -35,7 +35,7 @@ class StepMetrics:
     ----------
     max_error : float
         Largest ``|e|`` after ``t_step + transient``, rad: the error once the transient is
-        over (the transient itself is excluded, see ``overshoot``).
+        over. The transient itself is excluded (an overshoot within it shows in ``overshoot``).
     steady_state_error : float
         ``|circular mean of e|`` over the steady window (the last ``steady`` seconds), rad.
     settling_time : float
@@ -44,6 +44,14 @@ class StepMetrics:
         Standard deviation of ``e`` over the steady window, rad.
     band : float
         Settling band, rad.
+    overshoot : float
+        Largest ``|e|`` from the first time the motion direction reaches the target (``e``
+        crosses zero, followed continuously: a turn the long way round passes ±π, not the
+        target) to the end of the run, transient included, rad; 0 if it never reaches the
+        target. The heading swinging past a 90° target to 175° is an 85° overshoot.
+    iae : float
+        Integral of ``|e|`` over the run after the step, rad·s (the approach included; samples
+        without a heading are skipped).
     """
 
     max_error: float
@@ -51,6 +59,8 @@ class StepMetrics:
     settling_time: float
     jitter: float
     band: float
+    overshoot: float
+    iae: float
 
     def to_dict(self, *, degrees: bool = True) -> dict[str, float | None]:
         """As a JSON-safe dict (angles in degrees by default; ``inf`` settling → ``None``)."""
@@ -62,6 +72,8 @@ class StepMetrics:
             "settling_time_s": None if math.isinf(self.settling_time) else self.settling_time,
             "jitter" + unit: f(self.jitter),
             "band" + unit: f(self.band),
+            "overshoot" + unit: f(self.overshoot),
+            "iae" + unit + "_s": f(self.iae),
         }
 
 
@@ -73,6 +85,29 @@ def _settling_time(e: np.ndarray, t: np.ndarray, t_step: float, band: float) -> 
         return math.inf
     last_out = int(np.flatnonzero(outside)[-1])
     return float(t[last_out + 1] - t_step)
+
+
+def _overshoot(e: np.ndarray) -> float:
+    """Peak ``|e|`` once the error has first crossed zero (unwrapped: not through ±π)."""
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return math.nan
+    side = np.sign(e[0])
+    continuous = np.unwrap(e)  # a turn the long way round passes ±π, which is not the target
+    reached = np.flatnonzero(np.sign(continuous) != side) if side != 0 else np.array([0])
+    if reached.size == 0:
+        return 0.0
+    return float(np.max(np.abs(e[reached[0] :])))
+
+
+def _iae(e: np.ndarray, t: np.ndarray) -> float:
+    """∫|e| dt over the samples, each held until the next (the last for the mean step)."""
+    if e.size < 2:
+        return math.nan
+    dt = np.diff(t)
+    dt = np.r_[dt, np.median(dt)]
+    ok = np.isfinite(e)
+    return float(np.sum(np.abs(e[ok]) * dt[ok]))
 
 
 def step_metrics(
@@ -98,7 +133,7 @@ def step_metrics(
     band : float, optional
         Settling band, rad (default 10°).
     transient : float, optional
-        Time after the step excluded from ``max_error``, s.
+        Time after the step excluded from ``max_error`` (not from ``overshoot`` or ``iae``), s.
     steady : float, optional
         Length of the steady window at the end of the run, s; default: the last 40 % of the
         post-step interval.
@@ -127,4 +162,6 @@ def step_metrics(
     else:
         sse = jitter = math.nan
     settle = _settling_time(e[post], t[post], t_step, band)
-    return StepMetrics(max_err, float(sse), settle, jitter, float(band))
+    overshoot = _overshoot(e[post])
+    iae = _iae(e[post], t[post])
+    return StepMetrics(max_err, float(sse), settle, jitter, float(band), overshoot, iae)

@@ -75,6 +75,8 @@ def run_step_tests(
                     "steady_state_error_deg": math.degrees(m.steady_state_error),
                     "settling_time_s": m.settling_time,
                     "jitter_deg": math.degrees(m.jitter),
+                    "overshoot_deg": math.degrees(m.overshoot),
+                    "iae_deg_s": math.degrees(m.iae),
                 }
             )
             if i == 0:

@@ -17,6 +17,7 @@ Examples
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -27,13 +28,22 @@ import numpy as np
 from scipy import stats
 
 from helixopt.core.cards import Card, load_card
-from helixopt.core.exceptions import ConfigError
+from helixopt.core.checks import positive
+from helixopt.core.exceptions import ConfigError, HelixoptError
 from helixopt.studies.config import StudyConfig
 from helixopt.studies.experiment_cards import ExperimentCard
 from helixopt.studies.results import flatten_metrics, jsonable
 from helixopt.studies.study import run_study
 
-__all__ = ["run_sweep", "aggregate", "confidence_interval", "sweep"]
+__all__ = [
+    "CONNECT_TIMEOUT_S",
+    "RUNS_FILE",
+    "SweepError",
+    "aggregate",
+    "confidence_interval",
+    "run_sweep",
+    "sweep",
+]
 
 RunFunction = Callable[[int, float], Mapping[str, float]]
 
@@ -105,6 +115,82 @@ def aggregate(results: Iterable[Mapping[str, float]], level: float = 0.95) -> di
     return out
 
 
+class SweepError(HelixoptError, RuntimeError):
+    """A sweep stopped before its end (scheduler unreachable or lost, a worker died).
+
+    The message names the scheduler's address and says how many runs were kept.
+    """
+
+
+#: Seconds to wait for a Dask scheduler to answer before giving up (a closed port or a wrong
+#: address otherwise hangs for distributed's default 30 s).
+CONNECT_TIMEOUT_S = 10.0
+
+#: Errors of a Dask cluster that stop a sweep (not errors raised by the run function itself).
+_CLUSTER_ERRORS: tuple[type[BaseException], ...] = (OSError, TimeoutError)
+
+
+def _grid(seeds: Iterable[int], levels: Iterable[float]) -> list[tuple[int, float]]:
+    seeds = [int(s) for s in seeds]
+    levels = [float(v) for v in levels]
+    if not seeds:
+        raise ConfigError("seeds: need at least one seed")
+    if not levels or any(not math.isfinite(v) or v < 0 for v in levels):
+        raise ConfigError(f"levels: need finite non-negative disturbance scales, got {levels}")
+    return [(s, v) for v in levels for s in seeds]
+
+
+def _run_local(
+    run: RunFunction,
+    todo: list[tuple[int, float]],
+    n_jobs: int,
+    progress: bool,
+    on_row: Callable[[dict[str, Any]], None],
+) -> None:
+    from joblib import Parallel, delayed
+
+    tasks = (delayed(_run_one)(run, s, v) for s, v in todo)
+    rows = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(tasks)
+    if progress:
+        from tqdm.auto import tqdm
+
+        rows = tqdm(rows, total=len(todo), desc="sweep", unit="run")
+    for row in rows:
+        on_row(row)
+
+
+def _run_dask(
+    run: RunFunction,
+    todo: list[tuple[int, float]],
+    scheduler: str,
+    on_row: Callable[[dict[str, Any]], None],
+    connect_timeout: float,
+) -> str:
+    from distributed import Client, as_completed
+    from distributed.client import FutureCancelledError
+    from distributed.scheduler import KilledWorker
+
+    try:
+        client = Client(scheduler, timeout=f"{connect_timeout}s")
+    except _CLUSTER_ERRORS as exc:
+        raise SweepError(
+            f"cannot reach the Dask scheduler at {scheduler} within {connect_timeout:g} s "
+            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no answer'}); "
+            "start it (dask scheduler) or check the address"
+        ) from None
+    with client:
+        futures = {client.submit(_run_one, run, s, v, pure=False): (s, v) for s, v in todo}
+        try:
+            for fut in as_completed(futures):
+                on_row(fut.result())
+        except (KilledWorker, FutureCancelledError, *_CLUSTER_ERRORS) as exc:
+            raise SweepError(
+                f"the Dask cluster at {scheduler} failed mid-sweep ({type(exc).__name__}: "
+                f"{str(exc).splitlines()[0] if str(exc) else 'lost'})"
+            ) from None
+        return f"dask ({client.scheduler.address})"
+
+
 def run_sweep(
     run: RunFunction,
     *,
@@ -114,6 +200,9 @@ def run_sweep(
     scheduler: str | None = None,
     level: float = 0.95,
     progress: bool = False,
+    done: Sequence[Mapping[str, Any]] = (),
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+    connect_timeout: float = CONNECT_TIMEOUT_S,
 ) -> dict[str, Any]:
     """Run ``run(seed, level)`` over a grid and aggregate the metrics per disturbance level.
 
@@ -129,43 +218,55 @@ def run_sweep(
     n_jobs : int, optional
         Local worker processes (``-1`` = all cores). Ignored when ``scheduler`` is given.
     scheduler : str, optional
-        Address of a Dask scheduler (``"tcp://host:port"``); the runs are then distributed
-        over that cluster with joblib's ``dask`` back end.
+        Address of a Dask scheduler (``"tcp://host:port"``); the runs are then submitted to that
+        cluster.
     level : float, optional
         Confidence level of the reported intervals.
     progress : bool, optional
         Show a progress bar (local runs only).
+    done : sequence of Mapping, optional
+        Runs finished earlier (``{"seed", "level", "metrics"}``): they are not run again.
+    on_row : callable, optional
+        Called with each run as soon as it finishes (to keep it on disk).
+    connect_timeout : float, optional
+        Seconds to wait for the scheduler.
 
     Returns
     -------
     dict
         ``{"runs": [...], "by_level": {level: aggregate}, "backend": ...}``.
+
+    Raises
+    ------
+    SweepError
+        The scheduler cannot be reached, or the cluster fails mid-sweep; the runs finished
+        before have been passed to ``on_row``.
     """
-    from joblib import Parallel, delayed, parallel_config
+    grid = _grid(seeds, levels)
+    rows = [dict(r) for r in done]
+    finished = {(int(r["seed"]), float(r["level"])) for r in rows}
+    todo = [(s, v) for s, v in grid if (s, v) not in finished]
 
-    seeds = [int(s) for s in seeds]
-    levels = [float(v) for v in levels]
-    if not seeds:
-        raise ConfigError("seeds: need at least one seed")
-    if not levels or any(not math.isfinite(v) or v < 0 for v in levels):
-        raise ConfigError(f"levels: need finite non-negative disturbance scales, got {levels}")
-    grid = [(s, v) for v in levels for s in seeds]
-    tasks = (delayed(_run_one)(run, s, v) for s, v in grid)
-    if scheduler is not None:
-        from distributed import Client
+    def keep(row: dict[str, Any]) -> None:
+        rows.append(row)
+        if on_row is not None:
+            on_row(row)
 
-        with Client(scheduler) as client, parallel_config(backend="dask"):
-            rows = Parallel()(tasks)
-            backend = f"dask ({client.scheduler.address})"
+    if not todo:
+        backend = "none (all runs done)"
+    elif scheduler is not None:
+        backend = _run_dask(run, todo, scheduler, keep, positive(connect_timeout, "timeout"))
     else:
-        if progress:
-            from tqdm.auto import tqdm
-
-            tasks = tqdm(list(tasks), desc="sweep", unit="run")
-        rows = Parallel(n_jobs=n_jobs)(tasks)
+        _run_local(run, todo, n_jobs, progress, keep)
         backend = f"loky (n_jobs={n_jobs})"
+    order = {key: i for i, key in enumerate(grid)}
+    rows = sorted(
+        (r for r in rows if (int(r["seed"]), float(r["level"])) in order),
+        key=lambda r: order[(int(r["seed"]), float(r["level"]))],
+    )
+    levels_ = sorted({v for _, v in grid}, key=[v for _, v in grid].index)
     by_level = {
-        _key(v): aggregate((r["metrics"] for r in rows if r["level"] == v), level) for v in levels
+        _key(v): aggregate((r["metrics"] for r in rows if r["level"] == v), level) for v in levels_
     }
     return {"runs": rows, "by_level": by_level, "backend": backend, "confidence": level}
 
@@ -190,14 +291,48 @@ def _sweep_run(
     return flat
 
 
+#: The file of a sweep's output folder that keeps each finished run, one JSON object a line.
+RUNS_FILE = "sweep_runs.jsonl"
+
+
+def _fingerprint(handler: ExperimentCard) -> str:
+    text = repr((handler.config, handler.parts, handler.sweep_metrics))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _load_runs(path: Path, fingerprint: str) -> list[dict[str, Any]]:
+    """The runs kept in ``path`` by an earlier sweep of the same card (non-finite restored)."""
+    if not path.exists():
+        return []
+    rows = []
+    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+            seed, lvl, metrics = int(row["seed"]), float(row["level"]), dict(row["metrics"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"{path}:{i}: not a sweep run ({exc}); delete the line") from None
+        if row.get("card") != fingerprint:
+            raise ConfigError(
+                f"{path}:{i}: kept by a sweep of another card or configuration; use another "
+                "--out folder, or delete the file to start over"
+            )
+        restored = {k: math.nan if v is None else float(v) for k, v in metrics.items()}
+        rows.append({"seed": seed, "level": lvl, "metrics": restored})
+    return rows
+
+
 def sweep(
     card: str | Path | Card,
     *,
     runs: int,
     n_jobs: int = -1,
     scheduler: str | None = None,
-    out_dir: Path | None = None,
+    out_dir: str | Path | None = None,
     progress: bool = True,
+    resume: bool = False,
+    connect_timeout: float = CONNECT_TIMEOUT_S,
 ) -> dict[str, Any]:
     """Monte Carlo over seeds (benches) and disturbance levels of an experiment card.
 
@@ -211,15 +346,25 @@ def sweep(
         Local processes (joblib).
     scheduler : str, optional
         A Dask scheduler address; the runs go to that cluster.
-    out_dir : pathlib.Path, optional
-        Write ``sweep.json`` there.
+    out_dir : str or pathlib.Path, optional
+        Write ``sweep.json`` there, and keep each run in :data:`RUNS_FILE` as soon as it ends.
     progress : bool, optional
         Show a progress bar.
+    resume : bool, optional
+        Skip the runs already kept in ``out_dir`` (needs ``out_dir``).
+    connect_timeout : float, optional
+        Seconds to wait for the scheduler.
 
     Returns
     -------
     dict
         Per level: mean, std, 95 % CI per metric, and the runs.
+
+    Raises
+    ------
+    SweepError
+        The scheduler cannot be reached or the cluster fails: the message names the address and
+        how many runs were kept for ``resume``.
     """
     loaded = card if isinstance(card, Card) else load_card(card)
     if loaded.kind != "experiment":
@@ -229,19 +374,44 @@ def sweep(
     handler = ExperimentCard.from_card(loaded)
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ConfigError(f"runs must be a positive integer, got {runs!r}")
+    if resume and out_dir is None:
+        raise ConfigError("resume needs the output folder of the sweep to resume (--out DIR)")
     base = handler.config
     fn = functools.partial(_sweep_run, base, handler.parts, handler.sweep_metrics)
-    result = run_sweep(
-        fn,
-        seeds=range(base.seed, base.seed + runs),
-        levels=handler.sweep_levels,
-        n_jobs=n_jobs,
-        scheduler=scheduler,
-        progress=progress,
-    )
+    fingerprint = _fingerprint(handler)
+    runs_path = None if out_dir is None else Path(out_dir) / RUNS_FILE
+    done: list[dict[str, Any]] = []
+    if runs_path is not None:
+        runs_path.parent.mkdir(parents=True, exist_ok=True)
+        if resume:
+            done = _load_runs(runs_path, fingerprint)
+        else:
+            runs_path.write_text("")
+    kept = [len(done)]
+
+    def keep(row: dict[str, Any]) -> None:
+        kept[0] += 1
+        if runs_path is not None:
+            with runs_path.open("a", encoding="utf-8") as f:
+                f.write(json.dumps({"card": fingerprint, **jsonable(row)}) + "\n")
+
+    try:
+        result = run_sweep(
+            fn,
+            seeds=range(base.seed, base.seed + runs),
+            levels=handler.sweep_levels,
+            n_jobs=n_jobs,
+            scheduler=scheduler,
+            progress=progress,
+            done=done,
+            on_row=keep,
+            connect_timeout=connect_timeout,
+        )
+    except SweepError as exc:
+        where = f"kept in {runs_path}; rerun with --resume" if runs_path else "not kept (no --out)"
+        total = runs * len(handler.sweep_levels)
+        raise SweepError(f"{exc}; {kept[0]} of {total} runs {where}") from None
     result = jsonable(result)
     if out_dir is not None:
-        out_dir = Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "sweep.json").write_text(json.dumps(result, indent=2) + "\n")
+        (Path(out_dir) / "sweep.json").write_text(json.dumps(result, indent=2) + "\n")
     return {"by_level": result["by_level"], "backend": result["backend"], "runs": runs}

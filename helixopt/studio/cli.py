@@ -75,6 +75,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         out_dir=Path(args.out) if args.out else None,
         progress=not args.quiet,
+        resume=args.resume,
+        connect_timeout=args.timeout,
     )
     print(json.dumps(result, indent=2, default=float))
     return 0
@@ -143,6 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=-1, help="local worker processes (default all)")
     p.add_argument("--scheduler", default=None, help="a Dask scheduler address (tcp://host:port)")
     p.add_argument("--out", default=None, help="folder for the aggregated results")
+    p.add_argument("--resume", action="store_true", help="skip the runs kept in --out")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to reach the scheduler")
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("track", help="track a robot in a microscope video")

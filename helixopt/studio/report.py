@@ -34,7 +34,14 @@ from helixopt.studio.plotting import (
 __all__ = ["Report", "format_cell", "study_report", "STEP_KEYS", "TRACK_KEYS"]
 
 #: The step metrics of the report's tables (degrees, seconds).
-STEP_KEYS = ("max_error_deg", "steady_state_error_deg", "settling_time_s", "jitter_deg")
+STEP_KEYS = (
+    "max_error_deg",
+    "steady_state_error_deg",
+    "settling_time_s",
+    "jitter_deg",
+    "overshoot_deg",
+    "iae_deg_s",
+)
 #: The tracking metrics of the report's tables.
 TRACK_KEYS = (
     "mean_abs_distance_um",
@@ -157,6 +164,11 @@ def _steps(rep: Report, metrics: Mapping, records: Mapping, extras: Mapping) -> 
     robot = metrics["design"]["robot"]
     rep.heading("Step tests (Fig. 9)")
     rep.table(_rows(metrics["steps"], STEP_KEYS), ["controller", *STEP_KEYS])
+    rep.text(
+        "Means over the step pairs. `max_error_deg`: the largest error after the 1 s transient "
+        "(the transient excluded); `overshoot_deg`: the largest error once the heading has "
+        "reached the target, transient included; `iae_deg_s`: the integral of |e| after the step."
+    )
     prefix = f"{robot}_step_"
     step_recs = {k[len(prefix) :]: v for k, v in records.items() if k.startswith(prefix)}
     if step_recs:
