@@ -5,4 +5,12 @@ Importing it registers every coil-system implementation and the calibration read
 ``CoilSystem.from_file``, ``CoilSystem.fit`` and ``CoilSystem.from_dict`` work on any of them.
 """
 
-from helixopt.hardware import calibration, coils, matrix, mpem, system  # noqa: F401
+from helixopt.hardware import (  # noqa: F401
+    calibration,
+    coils,
+    fitting,
+    matrix,
+    mpem,
+    polynomial,
+    system,
+)

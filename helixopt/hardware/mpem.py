@@ -30,7 +30,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 import numpy as np
-from numpy.polynomial import legendre
 
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
@@ -42,13 +41,22 @@ __all__ = ["MPEMSystem", "multipole_field"]
 OFFSET_COIL = -1
 
 
-def _legendre_tables(order: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Legendre-series coefficients of ``P_n``, ``P_n'`` and ``P_n''`` for ``n = 1..order``."""
-    out = []
-    for n in range(1, order + 1):
-        e = np.zeros(n + 1)
-        e[n] = 1.0
-        out.append((e, legendre.legder(e, 1), legendre.legder(e, 2)))
+def _legendre(c: np.ndarray, order: int, second: bool) -> list[tuple[Any, Any, Any]]:
+    """``(P_n, P_n', P_n'')`` at ``c`` for ``n = 1..order`` (Bonnet's recurrence).
+
+    ``(n+1) P_{n+1} = (2n+1) c P_n - n P_{n-1}``, ``P'_{n+1} = P'_{n-1} + (2n+1) P_n`` and
+    ``P''_{n+1} = P''_{n-1} + (2n+1) P'_n``.
+    """
+    out = [(c, 1.0, 0.0)]
+    p_prev, p = 1.0, c
+    d_prev, d = 0.0, 1.0
+    s_prev, s2 = 0.0, 0.0
+    for n in range(1, order):
+        p_next = ((2 * n + 1) * c * p - n * p_prev) / (n + 1)
+        d_next = d_prev + (2 * n + 1) * p
+        s_next = s_prev + (2 * n + 1) * d if second else 0.0
+        p_prev, p, d_prev, d, s_prev, s2 = p, p_next, d, d_next, s2, s_next
+        out.append((p, d, s2))
     return out
 
 
@@ -59,6 +67,7 @@ def multipole_field(
     b_coeff: np.ndarray,
     a_coeff: np.ndarray,
     jac: bool,
+    orders: tuple[tuple[int, ...], tuple[int, ...]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Field of each multipole source at each point, and optionally its Jacobian.
 
@@ -71,6 +80,10 @@ def multipole_field(
     b_coeff, a_coeff : numpy.ndarray (K, L)
         Exterior and interior coefficients of orders ``1..L`` (zero where absent), in the
         calibration's units (T·m^(n+2)/A and T/m^(n-1)/A for a coil; without /A for an offset).
+    jac : bool
+        Also return the Jacobian.
+    orders : (tuple of int, tuple of int), optional
+        The orders with a non-zero exterior / interior coefficient (default: found here).
 
     Returns
     -------
@@ -79,49 +92,55 @@ def multipole_field(
     J : numpy.ndarray (n, K, 3, 3) or None
         ``∂B_i/∂x_j`` of each source, T/m.
     """
+    if orders is None:
+        orders = _orders(b_coeff, a_coeff)
     d = points[:, None, :] - position[None, :, :]
     r = np.sqrt(np.einsum("nki,nki->nk", d, d))
-    u = d / r[..., None]
+    inv_r = 1.0 / r
+    u = d * inv_r[..., None]
     z = direction[None, :, :]
     c = np.clip(np.einsum("nki,nki->nk", u, z), -1.0, 1.0)
+    L = max(orders[0] + orders[1], default=0)
+    leg = _legendre(c, L, jac) if L else []
     alpha = np.zeros_like(r)
     beta = np.zeros_like(r)
     if jac:
-        alpha_r = np.zeros_like(r)
-        beta_r = np.zeros_like(r)
-        alpha_c = np.zeros_like(r)
-        beta_c = np.zeros_like(r)
-    L = b_coeff.shape[1]
-    for n, (e0, e1, e2) in enumerate(_legendre_tables(L), start=1):
-        P = legendre.legval(c, e0)
-        dP = legendre.legval(c, e1)
-        ddP = legendre.legval(c, e2) if jac else None
-        for coeff, m in ((b_coeff[:, n - 1], -(n + 1)), (a_coeff[:, n - 1], n)):
-            if not np.any(coeff):
-                continue
-            k = coeff[None, :] * r ** (m - 1)
+        alpha_r, beta_r, alpha_c, beta_c = (np.zeros_like(r) for _ in range(4))
+    for coeffs, ords, exterior in ((b_coeff, orders[0], True), (a_coeff, orders[1], False)):
+        for n in ords:
+            P, dP, ddP = leg[n - 1]
+            m = -(n + 1) if exterior else n  # the potential's power of r
+            k = coeffs[:, n - 1] * (inv_r ** (n + 2) if exterior else r ** (n - 1))
             a_term = k * (c * dP - m * P)
             b_term = -k * dP
             alpha += a_term
             beta += b_term
             if jac:
-                alpha_r += (m - 1) * a_term / r
-                beta_r += (m - 1) * b_term / r
+                alpha_r += (m - 1) * a_term * inv_r
+                beta_r += (m - 1) * b_term * inv_r
                 alpha_c += k * ((1 - m) * dP + c * ddP)
-                beta_c += -k * ddP
+                beta_c -= k * ddP
     B = alpha[..., None] * u + beta[..., None] * z
     if not jac:
         return B, None
-    w = (z - c[..., None] * u) / r[..., None]  # ∇c
+    w = (z - c[..., None] * u) * inv_r[..., None]  # ∇c
     grad_alpha = alpha_r[..., None] * u + alpha_c[..., None] * w
     grad_beta = beta_r[..., None] * u + beta_c[..., None] * w
-    proj = (np.eye(3) - u[..., :, None] * u[..., None, :]) / r[..., None, None]
+    proj = (np.eye(3) - u[..., :, None] * u[..., None, :]) * inv_r[..., None, None]
     J = (
         u[..., :, None] * grad_alpha[..., None, :]
         + alpha[..., None, None] * proj
         + np.broadcast_to(z, u.shape)[..., :, None] * grad_beta[..., None, :]
     )
     return B, J
+
+
+def _orders(b_coeff: np.ndarray, a_coeff: np.ndarray) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """The multipole orders (1-based) with a non-zero exterior / interior coefficient."""
+    return (
+        tuple(int(n) + 1 for n in np.flatnonzero(np.any(b_coeff != 0, axis=0))),
+        tuple(int(n) + 1 for n in np.flatnonzero(np.any(a_coeff != 0, axis=0))),
+    )
 
 
 def _array(value: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -206,9 +225,14 @@ class MPEMSystem(CoilSystem):
         missing = [names[k] for k in range(len(names)) if not onehot[:, k].any()]
         if missing:
             raise ConfigError(f"coil(s) {', '.join(missing)} have no source")
+        off_rows = np.flatnonzero(coil == OFFSET_COIL)
         s(self, "_coil_rows", coil_rows)
         s(self, "_onehot", onehot[coil_rows])
-        s(self, "_offset_rows", np.flatnonzero(coil == OFFSET_COIL))
+        s(self, "_offset_rows", off_rows)
+        # per-row-set arrays and orders, computed once (G(p) is evaluated at every sample)
+        for key, rows in (("_coil_src", coil_rows), ("_offset_src", off_rows)):
+            arrs = (pos[rows], dirs[rows], b[rows], a[rows])
+            s(self, key, (*arrs, _orders(arrs[2], arrs[3])))
         self._init_limits()
 
     @property
@@ -237,16 +261,9 @@ class MPEMSystem(CoilSystem):
         """bool: whether the calibration has an ``Offset`` (background-field) entry."""
         return len(self._offset_rows) > 0
 
-    def _rows(self, rows: np.ndarray) -> tuple[np.ndarray, ...]:
-        return (
-            self.source_position[rows],
-            self.source_direction[rows],
-            self.b_coeff[rows],
-            self.a_coeff[rows],
-        )
-
     def _model(self, pts: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        F, J = multipole_field(pts, *self._rows(self._coil_rows), jac)
+        *arrs, orders = self._coil_src
+        F, J = multipole_field(pts, *arrs, jac, orders)
         B = np.einsum("nki,kc->nic", F, self._onehot)
         if J is None:
             return B, None
@@ -255,7 +272,8 @@ class MPEMSystem(CoilSystem):
     def _offset_model(self, pts: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
         if not self.has_offset:
             return super()._offset_model(pts, jac)
-        F, J = multipole_field(pts, *self._rows(self._offset_rows), jac)
+        *arrs, orders = self._offset_src
+        F, J = multipole_field(pts, *arrs, jac, orders)
         return F.sum(axis=1), (None if J is None else J.sum(axis=1))
 
     def _model_dict(self) -> dict[str, Any]:
