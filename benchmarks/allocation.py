@@ -8,7 +8,15 @@ current exceeds 8 A, so the min-power QP must be solved). Timed side by side, pe
 (c) the real-time path ``helixopt.solvers.allocator.Allocator``: single calls and one batch call,
 (d) the pseudo-inverse ``Gᵀ(GGᵀ)⁻¹B``, which ignores the limits,
 
-plus the dense QP libraries considered for the saturated samples (DAQP, quadprog, OSQP).
+plus the dense QP libraries considered for the saturated samples (DAQP, quadprog, OSQP), and,
+for the calibrated systems (the bundled OctoMag MPEM calibration beside the eight-coil model):
+
+(e) ``field_matrix(p)`` at a new point each call (single, and a batch of points),
+(f) allocation at a moving point (``G(p)`` re-evaluated every sample,
+    :class:`helixopt.solvers.moving.MovingPointAllocator`), single calls and one batch call,
+    against re-solving the cvxpy problem with ``G_mT`` and ``B_target_mT`` as new Parameter
+    values each sample.
+
 Prints a table; the last line is one JSON object with the figures and ratios.
 
 Run::
@@ -30,7 +38,9 @@ import scipy.sparse as sp
 
 from helixopt.convex.allocation import CoilAllocation
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
+from helixopt.hardware.system import CoilSystem
 from helixopt.solvers.allocator import Allocator
+from helixopt.solvers.moving import MovingPointAllocator
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 AXIS = in_plane_axis(0.3)
@@ -57,6 +67,60 @@ def pick_magnitude(system: EightCoilSystem, target: float = 0.10) -> float:
         if abs(frac - target) < best_err:
             best, best_err = float(mag), abs(frac - target)
     return best
+
+
+def _moving_case(system: CoilSystem, magnitude: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A 30 Hz rotating request at a point circling 5 mm about the centre at 2 Hz."""
+    t, B = rotating_field(AXIS, FREQ, magnitude, rate=RATE, n=n)
+    P = 5e-3 * np.column_stack(
+        [np.cos(2 * np.pi * 2 * t), np.sin(2 * np.pi * 2 * t), 0.2 * np.sin(2 * np.pi * t)]
+    )
+    return P, B
+
+
+def calibrated_rows() -> dict:
+    """(e) G(p) at a new point and (f) allocation at a moving point, MPEM beside eight-coil."""
+    n = 500 if FAST else 4000
+    out: dict = {}
+    systems = {"octomag_mpem": CoilSystem.from_file("octomag"), "eight_coil": EightCoilSystem()}
+    for name, system in systems.items():
+        rng = np.random.default_rng(0)
+        pts = rng.uniform(-5e-3, 5e-3, (n, 3))
+        single_g = _best(lambda: [system.field_matrix(p) for p in pts]) / n  # noqa: B023
+        batch_g = _best(lambda: system.field_matrix(pts)) / n  # noqa: B023
+        # a magnitude where some samples saturate along the moving path
+        mag = 0.9 * min(
+            Allocator(system, p=p).reach(b)
+            for p, b in zip(*_moving_case(system, 1.0, 50), strict=True)
+        )
+        P, B = _moving_case(system, mag, n)
+        alloc = MovingPointAllocator(system, policy="scale")
+        single_a = _best(lambda: [alloc(p, b) for p, b in zip(P, B, strict=True)]) / n  # noqa: B023
+        batch_a = _best(lambda: alloc.solve(P, B)) / n  # noqa: B023
+        cur = alloc.solve(P, B)
+        sat = float(np.mean(np.any(np.abs(cur) >= system.max_current * (1 - 1e-9), axis=1)))
+        prob = CoilAllocation(system, policy="scale")
+        k_cv = np.linspace(0, n - 1, min(n, N_CVXPY // 2)).astype(int)
+        prob.solve(G_mT=system.field_matrix(P[0]) * 1e3, B_target_mT=B[0] * 1e3)  # compile
+        t0 = time.perf_counter()
+        dev = 0.0
+        for k in k_cv:
+            prob.set_parameters(G_mT=system.field_matrix(P[k]) * 1e3)
+            rep = prob.allocate(B[k])
+            dev = max(dev, float(np.max(np.abs(rep.primal["currents"] - cur[k]))))
+        cvx = (time.perf_counter() - t0) / len(k_cv)
+        out[name] = {
+            "field_matrix_single_us": single_g * 1e6,
+            "field_matrix_batch_us_per_point": batch_g * 1e6,
+            "moving_single_us": single_a * 1e6,
+            "moving_batch_us": batch_a * 1e6,
+            "moving_cvxpy_resolve_us": cvx * 1e6,
+            "moving_saturated_fraction": sat,
+            "moving_magnitude_mT": mag * 1e3,
+            "moving_max_dev_cvxpy_A": dev,
+            "ratio_cvxpy_over_moving_single": cvx / single_a,
+        }
+    return out
 
 
 def main() -> dict:
@@ -215,6 +279,26 @@ def main() -> dict:
         f"(limit 8 A) on {int(np.sum(np.any(np.abs(I_pinv) > 8, axis=1)))} samples"
     )
     print("dense QP on saturated samples:", ", ".join(f"{k} {v[0]:.1f} µs" for k, v in qp.items()))
+    cal = calibrated_rows()
+    print()
+    print("calibrated systems: G(p) at a new point, allocation at a moving point (µs per sample)")
+    head = ["G(p) single", "G(p) batch", "moving single", "moving batch", "cvxpy re-solve"]
+    print(
+        f"{'system':<14}" + "".join(f"{h:>16}" for h in head) + f"{'sat.':>8}{'max |ΔI| [A]':>14}"
+    )
+    for name, r in cal.items():
+        vals = [
+            r["field_matrix_single_us"],
+            r["field_matrix_batch_us_per_point"],
+            r["moving_single_us"],
+            r["moving_batch_us"],
+            r["moving_cvxpy_resolve_us"],
+        ]
+        print(
+            f"{name:<14}"
+            + "".join(f"{v:>16.2f}" for v in vals)
+            + f"{r['moving_saturated_fraction']:>8.2f}{r['moving_max_dev_cvxpy_A']:>14.2e}"
+        )
     figures = {
         "benchmark": "allocation",
         "fast": FAST,
@@ -250,8 +334,15 @@ def main() -> dict:
             "ge_100x_faster_than_cvxpy": cvxpy_s * 1e6 / rt_single_us >= 100,
             "same_currents_1e-6A": dev_cvxpy <= 1e-6,
         },
+        "calibrated": cal,
+        "ratio_mpem_over_eight_coil_field_matrix": cal["octomag_mpem"]["field_matrix_single_us"]
+        / cal["eight_coil"]["field_matrix_single_us"],
         "machine": platform.processor() or platform.machine(),
     }
+    figures["targets_met"]["mpem_field_matrix_le_20us"] = (
+        cal["octomag_mpem"]["field_matrix_single_us"] <= 20.0
+    )
+    figures["targets_met"]["moving_point_le_40us"] = cal["octomag_mpem"]["moving_batch_us"] <= 40.0
     print(json.dumps(figures))
     return figures
 

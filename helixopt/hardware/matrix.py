@@ -177,6 +177,9 @@ class MeasuredMatrixSystem(CoilSystem):
         inside = np.asarray(ok) & (self._hull.find_simplex(np.nan_to_num(arr)) >= 0)
         return inside[0] if np.ndim(p) == 1 else inside
 
+    def _inside_extra(self, p: np.ndarray) -> bool:
+        return bool(self._hull.find_simplex(p[None, :])[0] >= 0)
+
     def workspace_text(self) -> str:
         """The workspace, including the hull of the measurement points."""
         lo, hi = self.points.min(axis=0) * 1e3, self.points.max(axis=0) * 1e3

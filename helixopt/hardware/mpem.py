@@ -94,6 +94,8 @@ def multipole_field(
     """
     if orders is None:
         orders = _orders(b_coeff, a_coeff)
+    if not jac and orders == ((1,), ()):
+        return _dipole_field(points, position, direction, b_coeff[:, 0]), None
     d = points[:, None, :] - position[None, :, :]
     r = np.sqrt(np.einsum("nki,nki->nk", d, d))
     inv_r = 1.0 / r
@@ -133,6 +135,21 @@ def multipole_field(
         + np.broadcast_to(z, u.shape)[..., :, None] * grad_beta[..., None, :]
     )
     return B, J
+
+
+def _dipole_field(
+    points: np.ndarray, position: np.ndarray, direction: np.ndarray, b1: np.ndarray
+) -> np.ndarray:
+    """The order-1 exterior term alone (a point dipole): ``b (3 (d·z) d / r⁵ - z / r³)``.
+
+    The same field as the general path (``P_1 = c``), with fewer array passes: most calibrations
+    are order 1, and ``G(p)`` is evaluated at every sample of a moving point.
+    """
+    d = points[:, None, :] - position[None, :, :]
+    r2 = np.einsum("nki,nki->nk", d, d)
+    inv3 = b1 * r2**-1.5
+    dz = np.einsum("nki,ki->nk", d, direction)
+    return (3.0 * dz * inv3 / r2)[..., None] * d - inv3[..., None] * direction
 
 
 def _orders(b_coeff: np.ndarray, a_coeff: np.ndarray) -> tuple[tuple[int, ...], tuple[int, ...]]:

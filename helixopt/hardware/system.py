@@ -24,6 +24,7 @@ included) and :meth:`CoilSystem.from_dict` rebuilds it with numpy/scipy only.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any, ClassVar
@@ -194,6 +195,11 @@ class CoilSystem:
                     f" in m with min <= max, got {np.asarray(self.workspace_box).tolist()}"
                 )
             s(self, "workspace_box", _frozen(box))
+        box_b = None
+        if self.workspace_box is not None:
+            bx = self.workspace_box
+            box_b = tuple((float(lo), float(hi)) for lo, hi in bx)
+        s(self, "_box_bounds", box_b)
         failed = self.failed
         if isinstance(failed, int | np.integer):
             failed = (int(failed),)
@@ -273,6 +279,25 @@ class CoilSystem:
             ok &= np.all((pts >= box[:, 0] - slack) & (pts <= box[:, 1] + slack), axis=1)
         return ok[0] if arr.ndim == 1 else ok
 
+    def _inside_fast(self, p: np.ndarray) -> bool:
+        """Whether one finite point lies in the sphere/box (no message: the slow path has it)."""
+        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return False
+        rad = self.workspace_radius
+        if rad is not None and x * x + y * y + z * z > (rad * (1 + _WORKSPACE_RTOL)) ** 2:
+            return False
+        box = self._box_bounds
+        if box is not None:
+            (x0, x1), (y0, y1), (z0, z1) = box
+            if not (x0 <= x <= x1 and y0 <= y <= y1 and z0 <= z <= z1):
+                return False
+        return self._inside_extra(p)
+
+    def _inside_extra(self, p: np.ndarray) -> bool:
+        """Further workspace conditions of an implementation (e.g. a measurement hull)."""
+        return True
+
     def workspace_text(self) -> str:
         """A one-line description of the workspace in mm."""
         parts = []
@@ -287,6 +312,8 @@ class CoilSystem:
         if p is None:
             return np.zeros((1, 3)), True
         arr = np.asarray(p, dtype=float)
+        if arr.shape == (3,) and self._inside_fast(arr):
+            return arr[None, :], True  # one point inside the workspace: the common case
         single = arr.ndim == 1
         if arr.ndim == 1:
             arr = arr[None, :]
