@@ -47,6 +47,7 @@ from helixopt.datadriven.acquisition import (
     acquisition_schedule,
     dataset_from_schedule,
 )
+from helixopt.datadriven.acquisition import protocol_angles as lab_angles
 from helixopt.datadriven.logs import (
     RunLog,
     read_path,
@@ -60,8 +61,9 @@ from helixopt.hardware.system import CoilSystem
 from helixopt.runtime.bundle import Bundle, load_bundle
 from helixopt.runtime.feedforward import KernelDirectionMap
 from helixopt.runtime.heading import motion_headings
+from helixopt.sim.bench import film_schedule, run_bundle
 from helixopt.sim.loop import LoopConfig
-from helixopt.studies.config import StudyConfig
+from helixopt.studies.config import TRIALS, StudyConfig, bench_plant
 from helixopt.studies.design_workflow import (
     certificate_dict,
     fit_inverse_map,
@@ -79,6 +81,7 @@ __all__ = [
     "evaluate_log",
     "vrft_data_from_logs",
     "atomic_table",
+    "bench_workflow",
 ]
 
 LAB_FORMAT_VERSION = 1
@@ -667,3 +670,73 @@ def _step_table(
             }
         )  # fmt: skip
     return rows
+
+
+# ------------------------------------------------------------------------------------------------
+# Steps 1–7 on the simulated bench, through files only (the demo runs this)
+# ------------------------------------------------------------------------------------------------
+def bench_workflow(
+    cfg: StudyConfig, out_dir: str | Path, *, progress: Any = None
+) -> dict[str, Any]:
+    """Run the lab workflow's seven steps through files on the study's simulated bench.
+
+    The bench (:mod:`helixopt.sim.bench`) plays the schedule, films it, runs the bundles the
+    designs wrote (loaded back with ``Runtime.load``) and writes their logs; the designs read
+    only those files. The line run is evaluated from its log (measured positions) and, beside
+    it, from the simulator's true positions.
+
+    Returns
+    -------
+    dict
+        ``stage1``/``stage2`` design summaries, ``line_from_log`` and ``line_true`` metrics,
+        and the folder.
+    """
+    say = progress or (lambda _m: None)
+    out = Path(out_dir)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    preset = "fast" if cfg.n_sets == StudyConfig.fast().n_sets else "default"
+    text = (
+        f'[card]\nkind = "lab"\nname = "{cfg.robot} on the simulated bench"\n\n'
+        f'[robot]\npreset = "{cfg.robot}"\n\n[coils]\npreset = "eight"\n\n'
+        f"[acquisition]\nsets = {cfg.n_sets}\npoints = {cfg.points}\n\n"
+        f'[design]\npreset = "{preset}"\nseed = {cfg.seed}\n\n'
+        '[data]\nschedule = "acq/schedule.csv"\ntrajectory = "acq/trajectory.csv"\n'
+    )
+    card1 = atomic_text(out / "lab.toml", text)
+    card2 = atomic_text(
+        out / "lab_stage2.toml",
+        text + 'vrft_log = "runs/vrft_log.csv"\nvrft_iv_log = "runs/vrft_iv_log.csv"\n',
+    )
+    say("lab workflow 1-2: acquisition schedule out, played and filmed on the bench")
+    protocol_acquisition(card1, out / "acq")
+    start = (0.0, 0.0, float(lab_angles(cfg.n_sets)[0]))
+    plant = bench_plant(cfg, cfg.robot, start=start, trial=TRIALS["acquire"])
+    film_schedule(plant, out / "acq/schedule.csv", out / "acq/trajectory.csv", seed=cfg.seed)
+    say("lab workflow 3: design stage 1 (SVR feedforward) from the files")
+    stage1 = design_from_card(card1, out / "d1")
+    say("lab workflow 4-5: VRFT schedule out, run by the loaded bundle, logs in")
+    files = protocol_vrft(out / "d1/bundle", out / "runs/vrft.csv")
+    for f, (log, trial) in zip(
+        files,
+        (("vrft_log.csv", TRIALS["vrft"]), ("vrft_iv_log.csv", TRIALS["vrft_iv"])),
+        strict=False,
+    ):
+        loop = replace(cfg.loop, seed=cfg.loop.seed + trial)
+        run_bundle(bench_plant(cfg, cfg.robot, trial=trial), out / "d1/bundle",
+                   out / "runs" / log, heading=f, config=loop)  # fmt: skip
+    say("lab workflow 6: design stage 2 (VRFT, D2-OIC) from the logs")
+    stage2 = design_from_card(card2, out / "d2")
+    say("lab workflow 7: line tracking with the loaded bundle, evaluated from its log")
+    half = 0.5 * cfg.line_length
+    line = atomic_table(out / "runs/line.csv", {"x_um": np.array([-half, half]) * 1e6,
+                                                 "y_um": np.zeros(2)})  # fmt: skip
+    plant = bench_plant(cfg, cfg.robot, start=(-half, 0.0, 0.0), trial=TRIALS["validate"])
+    rec = run_bundle(plant, out / "d2/bundle", out / "runs/line_log.csv", path=line,
+                     config=cfg.loop)  # fmt: skip
+    return {
+        "folder": str(out),
+        "stage1": stage1,
+        "stage2": stage2,
+        "line_from_log": evaluate_log(out / "runs/line_log.csv", path=line),
+        "line_true": rec.metrics(),
+    }

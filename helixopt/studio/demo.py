@@ -17,6 +17,8 @@ from typing import Any
 
 from helixopt.studies.config import StudyConfig
 from helixopt.studies.experiment_cards import ExperimentCard
+from helixopt.studies.lab_workflow import bench_workflow
+from helixopt.studies.results import jsonable
 from helixopt.studies.study import progress_printer, run_study
 from helixopt.studio.report import format_cell, study_report
 
@@ -57,7 +59,8 @@ def write_outputs(result: Mapping[str, Any], out_dir: str | Path, *, title: str)
 
 
 def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> dict[str, Any]:
-    """The default design study: TS design and validation, then transfer to HS.
+    """The default design study: TS design and validation, then transfer to HS; then the lab
+    workflow's seven steps through files on the same bench (``lab_workflow/``).
 
     Parameters
     ----------
@@ -74,7 +77,11 @@ def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> d
         The metrics (also in ``metrics.json``).
     """
     cfg = StudyConfig.fast() if fast else StudyConfig()
-    result = run_study(cfg, progress=progress_printer(progress))
+    say = progress_printer(progress)
+    result = run_study(cfg, progress=say)
+    # the lab workflow through files: the same bench, crossed as a lab's rig would be
+    lab = bench_workflow(cfg, Path(out_dir) / "lab_workflow", progress=say)
+    result["metrics"]["lab_workflow"] = jsonable(lab)
     path = write_outputs(result, out_dir, title=DEMO_TITLE)
     if progress:
         print(f"wrote {path}")

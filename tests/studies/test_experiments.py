@@ -162,6 +162,10 @@ def test_cli_demo_fast_writes_metrics_report_and_trajectories(
     )
     assert metrics["vision"]["frames"] > 50 and metrics["vision"]["mean_abs_distance_um"] < 3.0
     assert set(metrics["transfer"]["ratios"]) == {"1:1", "4:6", "3:7", "1:9"}
+    # the lab workflow crossed the file boundary: bundles written, loaded back, logs evaluated
+    lab = metrics["lab_workflow"]
+    assert lab["stage2"]["stage"] == "d2oic" and lab["line_from_log"]["mean_abs_distance_um"] < 3.0
+    assert (out / "lab_workflow" / "d2" / "bundle" / "manifest.json").is_file()
     report = (out / "report.md").read_text()
     assert "Step tests" in report and "fig11_tracking.png" in report
     assert (out / "fig11_tracking.png").stat().st_size > 1000
