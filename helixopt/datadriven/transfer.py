@@ -37,8 +37,9 @@ class TransferSet:
     y : numpy.ndarray or None
         Targets in the same order (None if none were given).
     weights : numpy.ndarray
-        α for new samples, 1 − α for old samples in a new sample's vicinity, and the
-        ``outside`` rule's weight for the other old samples.
+        α for new samples, 1 − α for old samples in a new sample's vicinity (``balance=
+        "literal"``; scaled by the set counts with ``"count"``), and the ``outside`` rule's
+        weight for the other old samples.
     is_new : numpy.ndarray of bool
         True for the new-robot rows.
     in_vicinity : numpy.ndarray of bool
@@ -119,6 +120,7 @@ def transfer_weights(
     new_y: Any = None,
     metric: str = "euclidean",
     outside: str = "keep",
+    balance: str = "literal",
 ) -> TransferSet:
     """Weighted data set for transferring an inverse model from an old robot to a new one.
 
@@ -151,6 +153,15 @@ def transfer_weights(
         knowledge is the best available, and down-weighting it there would only let the
         regulariser flatten the map. ``"scale"``: weight 1 − α like the vicinity;
         ``"drop"``: removed (counted in ``n_dropped``).
+    balance : {"literal", "count"}, default="literal"
+        ``"literal"``: eqs. 26-27 as printed, α per new sample and 1 − α per old sample in the
+        vicinity, so the *total* shares are α·n_new : (1 − α)·n_near and the robot with more
+        sets dominates (62 TS sets against 20 HS sets at 4:6 give the TS data 2:1).
+        ``"count"``: α is the share of the total weight in the vicinity, whatever the set
+        counts: new samples weigh ``α·S/n_new`` and old samples in the vicinity
+        ``(1 − α)·S/n_near``, with ``S = (n_new + n_near)/2`` (so with equal counts both forms
+        give the same weights, and C0 keeps its scale). At 4:6 the new data then carry 60 % of
+        the weight where they exist, as the paper describes.
 
     Returns
     -------
@@ -166,6 +177,8 @@ def transfer_weights(
         raise ConfigError(f"metric must be 'euclidean' or 'angle', got {metric!r}")
     if outside not in ("keep", "scale", "drop"):
         raise ConfigError(f"outside must be 'keep', 'scale' or 'drop', got {outside!r}")
+    if balance not in ("literal", "count"):
+        raise ConfigError(f"balance must be 'literal' or 'count', got {balance!r}")
     Xo = _as_points(old_X, "old_X", metric)
     Xn = _as_points(new_X, "new_X", metric)
     if metric == "euclidean" and Xo.shape[1] != Xn.shape[1]:
@@ -182,7 +195,11 @@ def transfer_weights(
     if not (np.isfinite(radius) and radius >= 0):
         raise ConfigError(f"radius must be a finite number >= 0, got {radius!r}")
     near = (_distances(Xo, Xn, metric) <= radius).any(axis=1)
-    w_old = np.where(near, 1.0 - alpha, 1.0 if outside == "keep" else 1.0 - alpha)
+    w_new, w_near = alpha, 1.0 - alpha
+    if balance == "count" and near.any():
+        total = 0.5 * (len(Xn) + int(near.sum()))
+        w_new, w_near = alpha * total / len(Xn), (1.0 - alpha) * total / int(near.sum())
+    w_old = np.where(near, w_near, 1.0 if outside == "keep" else w_near)
     keep_old = near | (outside != "drop")
     yo = yn = None
     if (old_y is None) != (new_y is None):
@@ -199,7 +216,7 @@ def transfer_weights(
             raise ConfigError("old_y or new_y contains NaN or inf")
     X = np.concatenate([Xo[keep_old], Xn], axis=0)
     y = None if yo is None else np.concatenate([yo[keep_old], yn], axis=0)
-    weights = np.concatenate([w_old[keep_old], np.full(len(Xn), alpha)])
+    weights = np.concatenate([w_old[keep_old], np.full(len(Xn), w_new)])
     is_new = np.concatenate([np.zeros(int(keep_old.sum()), bool), np.ones(len(Xn), bool)])
     in_vic = np.concatenate([near[keep_old], np.zeros(len(Xn), bool)])
     return TransferSet(

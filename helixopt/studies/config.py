@@ -46,6 +46,10 @@ SCALED_DISTURBANCES = (
 )
 
 
+#: The weightings of the transfer study (``StudyConfig.transfer_balance``).
+TRANSFER_BALANCES = ("count", "literal")
+
+
 @dataclass(frozen=True)
 class StudyConfig:
     """Everything a design study needs, in SI units (angles in rad).
@@ -114,6 +118,11 @@ class StudyConfig:
         Old:new weight ratios tried (paper: 1:1, 4:6, 3:7, 1:9).
     chosen_ratio : tuple of int
         The ratio used for the new robot's tracking runs (paper: 4:6).
+    transfer_balance : str
+        How the ratio weighs sets of unequal counts (see
+        :func:`helixopt.datadriven.transfer.transfer_weights`): ``"count"`` (default) makes α
+        the new data's share of the total weight where they exist; ``"literal"`` is eqs. 26–27
+        as printed (α per new set, 1 − α per old set). Both are reported.
     loop : LoopConfig
         Rates and sensing of the closed loop.
     """
@@ -156,6 +165,7 @@ class StudyConfig:
     obstacle_margin: float = 12e-6
     transfer_ratios: tuple[tuple[int, int], ...] = ((1, 1), (4, 6), (3, 7), (1, 9))
     chosen_ratio: tuple[int, int] = (4, 6)
+    transfer_balance: str = "count"
     loop: LoopConfig = field(default_factory=LoopConfig)
 
     def __post_init__(self) -> None:
@@ -163,6 +173,11 @@ class StudyConfig:
             raise ConfigError(
                 f"chosen_ratio {self.chosen_ratio} must be one of transfer_ratios "
                 f"{self.transfer_ratios}"
+            )
+        if self.transfer_balance not in TRANSFER_BALANCES:
+            raise ConfigError(
+                f"transfer_balance must be one of {TRANSFER_BALANCES}, "
+                f"got {self.transfer_balance!r}"
             )
         if not 0.0 < self.test_fraction < 0.5:
             raise ConfigError(f"test_fraction must lie in (0, 0.5), got {self.test_fraction}")

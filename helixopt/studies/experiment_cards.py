@@ -16,7 +16,7 @@ from typing import Any
 from helixopt.core.cards import Card, CardReader, describe_settings
 from helixopt.core.exceptions import ConfigError
 from helixopt.sim.loop import LoopConfig
-from helixopt.studies.config import StudyConfig
+from helixopt.studies.config import TRANSFER_BALANCES, StudyConfig
 from helixopt.studies.study import PARTS, run_study
 
 __all__ = ["ExperimentCard", "LOOP_UNITS", "STUDY_UNITS"]
@@ -71,6 +71,8 @@ def _config_from_reader(r: CardReader, base: StudyConfig) -> StudyConfig:
     if "stability" in r:
         value = r.raw("stability")
         changes["stability"] = None if value == "off" else r.number("stability", low=0.0, high=1.0)
+    if "transfer_balance" in r:
+        changes["transfer_balance"] = r.string("transfer_balance", choices=TRANSFER_BALANCES)
     if "transfer_ratios" in r:
         ratios = r.raw("transfer_ratios")
         if not isinstance(ratios, list) or not all(

@@ -23,7 +23,13 @@ from helixopt.datadriven.inverse_model import DirectionInverseMap
 from helixopt.datadriven.transfer import transfer_weights
 from helixopt.sim.loop import step_test, track_path
 from helixopt.sim.record import TrajectoryRecord
-from helixopt.studies.config import TRIALS, StudyConfig, acquire_sets, bench_plant
+from helixopt.studies.config import (
+    TRANSFER_BALANCES,
+    TRIALS,
+    StudyConfig,
+    acquire_sets,
+    bench_plant,
+)
 from helixopt.studies.design_workflow import Design, angle_rmse, valid_pairs
 
 __all__ = [
@@ -262,12 +268,26 @@ def run_transfer(dsg: Design, *, progress: Callable[[str], None] | None = None) 
     test_X, test_y = valid_pairs(test_data)
     maps: dict[str, Any] = {}
     ratio_rows: dict[str, Any] = {}
+    by_balance: dict[str, dict[str, Any]] = {b: {} for b in TRANSFER_BALANCES}
     for ratio in cfg.transfer_ratios:
-        X, y, w = transfer_weights(old_X, new_X, ratio, old_y=old_y, new_y=new_y, metric="angle")
-        model = DirectionInverseMap(kernel=kernel, **params).fit(X, y, sample_weight=w)
         key = f"{ratio[0]}:{ratio[1]}"
-        maps[key] = model
-        ratio_rows[key] = {"test_rmse_deg": score(model)}
+        for balance in TRANSFER_BALANCES:
+            ts = transfer_weights(
+                old_X, new_X, ratio, old_y=old_y, new_y=new_y, metric="angle", balance=balance
+            )
+            model = DirectionInverseMap(kernel=kernel, **params).fit(
+                ts.X, ts.y, sample_weight=ts.weights
+            )
+            new_share = float(
+                ts.weights[ts.is_new].sum() / ts.weights[ts.is_new | ts.in_vicinity].sum()
+            )
+            by_balance[balance][key] = {
+                "test_rmse_deg": score(model),
+                "new_weight_share": new_share,
+            }
+            if balance == cfg.transfer_balance:
+                maps[key] = model
+                ratio_rows[key] = {"test_rmse_deg": score(model)}
     own = DirectionInverseMap(kernel=kernel, **params).fit(new_X, new_y)
     baselines = {
         "old robot map": {"test_rmse_deg": score(dsg.inverse_map)},
@@ -298,6 +318,8 @@ def run_transfer(dsg: Design, *, progress: Callable[[str], None] | None = None) 
         "chosen_ratio": chosen,
         "best_ratio_by_test_rmse": min(ratio_rows, key=lambda k: ratio_rows[k]["test_rmse_deg"]),
         "ratios": ratio_rows,
+        "balance": cfg.transfer_balance,
+        "ratios_by_balance": by_balance,
         "baselines": baselines,
         "tracking": tracking["metrics"],
         "tracking_without_transfer": tracking_old["metrics"],

@@ -241,6 +241,26 @@ def _transfer(rep: Report, metrics: Mapping, records: Mapping, extras: Mapping) 
         f"Chosen ratio {t['chosen_ratio']} (the paper's) for HS tracking; the ratio with the "
         f"lowest held-out HS RMSE on this bench is {t['best_ratio_by_test_rmse']}."
     )
+    by_balance = t.get("ratios_by_balance", {})
+    if by_balance:
+        rep.text(
+            f"Weighting of the sets (tracking uses `{t['balance']}`): `literal` is eqs. 26-27 as "
+            "printed (α per HS set, 1 − α per TS set), `count` makes α the HS share of the total "
+            "weight where HS data exist, whatever the set counts."
+        )
+        rows = [
+            [
+                key,
+                *(
+                    by_balance[b][key][c]
+                    for b in by_balance
+                    for c in ("new_weight_share", "test_rmse_deg")
+                ),
+            ]
+            for key in next(iter(by_balance.values()))
+        ]
+        heads = [f"{b}: {c}" for b in by_balance for c in ("HS weight share", "HS RMSE (deg)")]
+        rep.table(rows, ["ratio", *heads])
     rep.table(_rows(t["tracking"], TRACK_KEYS), ["path", *TRACK_KEYS])
     rep.text("Without transfer (TS inverse map, same feedback):")
     rep.table(_rows(t["tracking_without_transfer"], TRACK_KEYS), ["path", *TRACK_KEYS])
