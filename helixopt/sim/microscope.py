@@ -42,8 +42,9 @@ _POSE_NAMES = ("x", "y", "heading", "phase", "wobble", "com_offset")
 #: Pixels added around an object's analytic extent (anti-aliasing and rounding).
 _EXTENT_SLACK_PX = 3
 #: Composing one more region costs about as much as this many pixels of a region (the calls'
-#: fixed cost): nearby regions are merged when that adds fewer pixels.
-_REGION_COST_PX = 20000
+#: fixed cost, ≈ 20 µs against ≈ 7 ns per pixel, measured on 640 × 480 frames): nearby regions
+#: are merged when that adds fewer pixels.
+_REGION_COST_PX = 3000
 #: When the regions around the drawn objects would cost more than composing this fraction of
 #: the frame, the frame is composed as a whole (cheaper than many regions).
 _WHOLE_FRAME_FRACTION = 0.5
@@ -71,10 +72,6 @@ def _blur_drawn(mask: NDArray[np.uint8], sigma: float) -> NDArray[np.uint8]:
     return out
 
 
-def _area(b: list[int]) -> int:
-    return (b[2] - b[0]) * (b[3] - b[1])
-
-
 def _merge_regions(
     boxes: list[tuple[int, int, int, int]], grow: int, width: int, height: int
 ) -> list[tuple[int, int, int, int]]:
@@ -83,30 +80,40 @@ def _merge_regions(
     Returns disjoint regions that hold every drawn pixel plus ``grow`` px of margin, or the
     whole frame when composing them would cost more than half of it. Two regions are also
     merged when their union adds fewer than ``_REGION_COST_PX`` pixels (composing a region
-    has a fixed cost).
+    has a fixed cost). Each pass compares every region with those kept so far (integer
+    arithmetic on tuples, no restart after a merge); passes repeat until none merges, so the
+    result is disjoint whatever the order.
     """
-    out: list[list[int]] = []
+    rs = []
     for u0, v0, u1, v1 in boxes:
-        b = [max(u0 - grow, 0), max(v0 - grow, 0), min(u1 + grow, width), min(v1 + grow, height)]
+        b = (max(u0 - grow, 0), max(v0 - grow, 0), min(u1 + grow, width), min(v1 + grow, height))
         if b[0] < b[2] and b[1] < b[3]:
-            out.append(b)
+            rs.append(b)
+    cost_px = _REGION_COST_PX
     merged = True
-    while merged and len(out) > 1:
+    while merged and len(rs) > 1:
         merged = False
-        for i in range(len(out)):
-            for j in range(len(out) - 1, i, -1):
-                a, c = out[i], out[j]
-                u = [min(a[0], c[0]), min(a[1], c[1]), max(a[2], c[2]), max(a[3], c[3])]
-                extra = (u[2] - u[0]) * (u[3] - u[1]) - _area(a) - _area(c)
-                overlap = a[0] <= c[2] and c[0] <= a[2] and a[1] <= c[3] and c[1] <= a[3]
-                if overlap or extra <= _REGION_COST_PX:
-                    out[i] = u
-                    del out[j]
+        out: list[tuple[int, int, int, int]] = []
+        for u0, v0, u1, v1 in rs:
+            area = (u1 - u0) * (v1 - v0)
+            i = len(out) - 1
+            while i >= 0:
+                a0, b0, a1, b1 = out[i]
+                n0, m0 = min(u0, a0), min(v0, b0)
+                n1, m1 = max(u1, a1), max(v1, b1)
+                union = (n1 - n0) * (m1 - m0)
+                overlap = a0 <= u1 and u0 <= a1 and b0 <= v1 and v0 <= b1
+                if overlap or union - area - (a1 - a0) * (b1 - b0) <= cost_px:
+                    u0, v0, u1, v1, area = n0, m0, n1, m1, union
+                    del out[i]
                     merged = True
-    cost = sum(_area(b) for b in out) + _REGION_COST_PX * len(out)
+                i -= 1
+            out.append((u0, v0, u1, v1))
+        rs = out
+    cost = sum((b[2] - b[0]) * (b[3] - b[1]) for b in rs) + _REGION_COST_PX * len(rs)
     if cost > _WHOLE_FRAME_FRACTION * width * height:
         return [(0, 0, width, height)]
-    return [(b[0], b[1], b[2], b[3]) for b in out]
+    return rs
 
 
 class MicroscopeRenderer:

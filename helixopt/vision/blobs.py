@@ -44,6 +44,8 @@ _SPLIT_MARGIN_PX = 3
 _GROW_PX = 5
 #: Pixels grown around a candidate's mask for the grey-level barycentre (the blurred edge).
 _REFINE_PAD_PX = 2
+#: The 3 × 3 structuring element of that growth (made once).
+_SQUARE3 = np.ones((3, 3), np.uint8)
 
 
 @dataclass
@@ -93,7 +95,11 @@ class Template:
 
 def blob_shape(contour: Any) -> tuple[float, float, float]:
     """Area (px²), elongation and solidity of a contour (area 0, shape 1, 1 when empty)."""
-    mo = cv2.moments(contour)
+    return _shape(contour, cv2.moments(contour))
+
+
+def _shape(contour: Any, mo: dict) -> tuple[float, float, float]:
+    """:func:`blob_shape` from the contour's moments ``mo`` (computed once by the caller)."""
     a = mo["m00"]
     if a <= 0:
         return 0.0, 1.0, 1.0
@@ -162,13 +168,16 @@ def find_candidates(
     for c in cs:
         if len(c) < 3:
             continue
-        a, e, so = blob_shape(c)
+        # the contour's area equals its moment m00 to the bit (both the shoelace sum of
+        # integer points): most blobs are noise specks, measured no further
+        a = cv2.contourArea(c)
         if a >= noise_area:
             blobs += 1
-        if a < min_area:
+        if a < min_area or a <= 0:
             continue
-        x, y, bw_, bh = cv2.boundingRect(c)
         mo = cv2.moments(c)
+        a, e, so = _shape(c, mo)
+        x, y, bw_, bh = cv2.boundingRect(c)
         cu = mo["m10"] / mo["m00"] + u0
         cv_ = mo["m01"] / mo["m00"] + v0
         bx0, by0 = x + u0, y + v0
@@ -233,7 +242,7 @@ def refine(
         m[y - y0 : y - y0 + h, x - x0 : x - x0 + w] = c.mask
     else:
         cv2.drawContours(m, [c.contour], -1, 255, -1, offset=(-x0, -y0))
-    m = cv2.dilate(m, np.ones((3, 3), np.uint8), iterations=pad)
+    m = cv2.dilate(m, _SQUARE3, iterations=pad)
     wgt = cv2.bitwise_and(dark[y0:y1, x0:x1], m)
     mo = cv2.moments(wgt)
     if mo["m00"] <= 0:

@@ -118,4 +118,4 @@ def darkness(
     """``255 − 255 · I / background`` in the window ``roi = (u0, v0, u1, v1)``, saturated at 0."""
     u0, v0, u1, v1 = roi
     ratio = cv2.divide(gray[v0:v1, u0:u1], bg[v0:v1, u0:u1], scale=255)
-    return cv2.bitwise_not(ratio)
+    return cv2.bitwise_not(ratio, dst=ratio)

@@ -369,9 +369,9 @@ class RobotTracker:
         if int(dark.max()) < floor:
             return None
         if self.threshold == "otsu":
-            th, _ = cv2.threshold(dark, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-            th = max(th, floor)
-            _, bw = cv2.threshold(dark, th, 255, cv2.THRESH_BINARY)
+            th, bw = cv2.threshold(dark, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+            if th < floor:  # Otsu's cut is below the floor: cut at the floor instead
+                _, bw = cv2.threshold(dark, floor, 255, cv2.THRESH_BINARY)
         elif self.threshold == "adaptive":
             u0, v0, u1, v1 = roi
             block = 2 * int(self._tmpl.half_px) + 1
@@ -483,18 +483,6 @@ class RobotTracker:
             else:
                 pred_px = self._to_pixel(self._fx.x, self._fy.x, shape)
 
-        if int(gray.max()) < DARK_FRAME_LEVEL:  # a dropped frame: nothing to see
-            return self._not_found(t, k, empty=True)
-
-        # illumination: re-estimated periodically, and once more when nothing is found
-        old_bg = self._bg
-        refreshed = False
-        if self._bg is None or self._bg.shape != shape or self._bg_age >= self.background_every:
-            self._bg = illumination(gray, self.geometry["radius"], self._s)
-            self._bg_age = 0
-            refreshed = True
-        self._bg_age += 1
-
         h, w = shape
         full = (0, 0, w, h)
         rois = [full]
@@ -507,6 +495,22 @@ class RobotTracker:
             side = min(u1 - u0, v1 - v0)
             if side >= MIN_WINDOW_SIDE and (u1 - u0) * (v1 - v0) < MAX_WINDOW_FRACTION * w * h:
                 rois = [(u0, v0, u1, v1), full]
+
+        # a dropped frame: nothing to see (a bright pixel in the window settles it)
+        u0, v0, u1, v1 = rois[0]
+        if int(gray[v0:v1, u0:u1].max()) < DARK_FRAME_LEVEL and (
+            len(rois) == 1 or int(gray.max()) < DARK_FRAME_LEVEL
+        ):
+            return self._not_found(t, k, empty=True)
+
+        # illumination: re-estimated periodically, and once more when nothing is found
+        old_bg = self._bg
+        refreshed = False
+        if self._bg is None or self._bg.shape != shape or self._bg_age >= self.background_every:
+            self._bg = illumination(gray, self.geometry["radius"], self._s)
+            self._bg_age = 0
+            refreshed = True
+        self._bg_age += 1
 
         foreground = False
         for _attempt in range(2):
