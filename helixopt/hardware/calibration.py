@@ -311,6 +311,11 @@ def load_system(path: str | Path, *, limits: Any = None, **keywords: Any) -> Coi
         path = DATA_DIR / cal
         merged.update(read_limits(DATA_DIR / lim))
     path = Path(path)
+    if not path.is_file() and path.name.lower() in BUNDLED and not path.suffix:
+        # a bundled name joined to a folder (e.g. a card's): the package's calibration
+        cal, lim = BUNDLED[path.name.lower()]
+        path = DATA_DIR / cal
+        merged.update(read_limits(DATA_DIR / lim))
     if not path.is_file():
         raise ConfigError(
             f"calibration file {path} not found; give an MPEM .yaml, a .csv/.npz actuation-matrix "

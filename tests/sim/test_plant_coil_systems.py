@@ -40,3 +40,15 @@ def test_plant_runs_on_a_calibrated_system(source: str) -> None:
     assert np.all(np.isfinite(track)) and np.linalg.norm(track[-1] - track[0]) > 0
     with pytest.raises(ConfigError, match=f"shape \\(k, {model.n_coils}\\)"):
         plant.simulate(np.zeros((3, model.n_coils + 1)), 1e-3)
+
+
+@pytest.mark.parametrize("source", ["octomag", "navion"])
+def test_closed_loop_runs_on_a_calibrated_system(source: str) -> None:
+    from helixopt.control.controllers import OpenLoop
+    from helixopt.sim.loop import simulate
+
+    coils = CoilSystem.from_file(source)
+    rec = simulate(Plant("TS", "bench", seed=1, coils=coils), OpenLoop(), 1.0, heading=0.3)
+    cur = np.asarray(rec.currents)
+    assert cur.shape[1] == coils.n_coils and np.all(np.isfinite(cur))
+    assert np.all(np.abs(cur) <= coils.max_current * (1 + 1e-9)) and np.abs(cur).max() > 0

@@ -32,19 +32,22 @@ def test_inspect_shows_formulation_active_limits_reach_and_offset(card: str) -> 
         assert "power" in handler.problem().constraints
         assert "power          row 0    dual" in text  # the power cap binds, with its dual
     else:
-        assert "failed coils [3]" in text and "current_" in text
+        assert "coils [3] failed" in text and "current_" in text
 
 
 def test_octomag_card_runs_and_agrees_with_cvxpy(tmp_path: Path) -> None:
     handler = open_card(ROOT / "problems" / "allocation_octomag.toml")
-    handler.duration = 0.1
+    handler.duration = 0.1  # two turns of the rotation
     handler.check_samples = 16
     metrics = handler.run(tmp_path)
     nominal = metrics["nominal"]
     assert nominal["saturated_fraction"] > 0 and nominal["scaled_fraction"] == 0
     assert nominal["max_deviation_from_cvxpy_A"] <= 1e-6
     assert nominal["max_field_error_T"] <= 1e-9
+    assert metrics["failed_3"]["saturated_fraction"] > nominal["saturated_fraction"]
+    assert metrics["failed_3"]["scaled_fraction"] == 0
     assert metrics["failed_3_7"]["scaled_fraction"] > 0
+    assert metrics["failed_3_7"]["max_deviation_from_cvxpy_A"] <= 1e-6
     header = (tmp_path / "currents.csv").read_text().splitlines()[0]
     assert header.count("_A") == 8
 
