@@ -103,22 +103,22 @@ print(
 )
 
 # %% [markdown]
-# ## A failed coil
-# With one more coil open-circuit (the first healthy coil of the card's first fault case, else
-# coil 3) the isotropic reach drops and the rotating field leaves the reachable set for part of
-# each turn; the `scale` policy keeps the direction and shrinks the magnitude instead of
-# clipping currents.
+# ## Failed coils
+# With the coils of the card's last fault case open-circuit (else coil 3) the isotropic reach
+# drops and the rotating field leaves the reachable set for part of each turn; the `scale`
+# policy keeps the direction and shrinks the magnitude instead of clipping currents.
 
 # %%
-case = [c for c in (card.fault_cases[0] if card.fault_cases else [2]) if c not in system.failed]
-failed = system.with_failed(case[:1])
+case = [c for c in (card.fault_cases[-1] if card.fault_cases else [2]) if c not in system.failed]
+failed = system.with_failed(case)
+named = f"coils {[c + 1 for c in case]}"
 angles = np.linspace(-np.pi, np.pi, 37 if FAST else 181)
 rot_nominal = [rotating_reach(system, in_plane_axis(a), field_limit=False) for a in angles]
 rot_failed = [rotating_reach(failed, in_plane_axis(a), field_limit=False) for a in angles]
 res = Allocator(failed, policy="scale").solve(B)
 fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
 a1.plot(np.rad2deg(angles), np.array(rot_nominal) * 1e3, label="nominal")
-a1.plot(np.rad2deg(angles), np.array(rot_failed) * 1e3, label=f"coil {case[0] + 1} failed")
+a1.plot(np.rad2deg(angles), np.array(rot_failed) * 1e3, label=f"{named} failed")
 a1.axhline(card.magnitude * 1e3, color="k", ls=":", label="request")
 a1.set(xlabel="rotation-axis angle [deg]", ylabel="rotating-field reach [mT]")
 a1.legend()
@@ -130,10 +130,10 @@ fig.savefig(OUT / "allocation_failed_coil.png", dpi=90, bbox_inches="tight")
 rep_f = card.problem(failed).allocate(B[int(np.argmin(res.scale))], solver=card.solver)
 iso_failed = isotropic_reach(failed, field_limit=False)
 print(
-    f"coil {case[0] + 1} failed: isotropic reach {iso_failed * 1e3:.2f} mT,"
+    f"{named} failed: isotropic reach {iso_failed * 1e3:.2f} mT,"
     f" {np.mean(res.scale < 1) * 100:.1f} % of samples scaled, min scale {res.scale.min():.4f}"
 )
-print("binding limits at the worst sample:", rep_f.info["binding"])
+print("binding limits at the worst sample:", rep_f.info.get("binding", []))
 
 # %% [markdown]
 # ## Bring your own system
