@@ -102,6 +102,7 @@ def test_bench_steps_1_to_7_meet_the_line_target(bench):
     assert (d / "d2/report.md").read_text().count("SVR inverse model") == 1
     stage2 = Runtime.load(d / "d2/bundle")
     assert type(stage2.controller).__name__ == "D2OIC"
+    assert main(["inspect", str(d / "d2/bundle")]) == 0
     # no temporary file is left looking complete
     assert not [p for p in d.rglob("*") if ".partial" in p.name]
 
