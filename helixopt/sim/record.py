@@ -11,7 +11,7 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -178,7 +178,7 @@ class TrajectoryRecord:
         """float: Simulated time, s."""
         return float(self.t[-1] - self.t[0]) if self.n > 1 else 0.0
 
-    def to_npz(self, path: str | FsPath) -> None:
+    def to_npz(self, path: str | Path) -> None:
         """Save as a compressed NPZ (plain arrays, no pickle)."""
         data = {name: getattr(self, name) for name in _ARRAY_FIELDS}
         data["body_length"] = np.array(self.body_length)
@@ -187,7 +187,7 @@ class TrajectoryRecord:
         np.savez_compressed(path, **data)
 
     @classmethod
-    def from_npz(cls, path: str | FsPath) -> TrajectoryRecord:
+    def from_npz(cls, path: str | Path) -> TrajectoryRecord:
         """Load a record written by :meth:`to_npz` (validated; ``allow_pickle=False``)."""
         with np.load(path, allow_pickle=False) as f:
             keys = set(f.files)
