@@ -42,9 +42,10 @@ _POSE_NAMES = ("x", "y", "heading", "phase", "wobble", "com_offset")
 #: Pixels added around an object's analytic extent (anti-aliasing and rounding).
 _EXTENT_SLACK_PX = 3
 #: Composing one more region costs about as much as this many pixels of a region (the calls'
-#: fixed cost, ≈ 20 µs against ≈ 7 ns per pixel, measured on 640 × 480 frames): nearby regions
+#: fixed cost, 20-60 µs, against ≈ 1.5-3 ns per pixel on large windows; measured: 12 regions
+#: of 73 000 px in all cost as much as the 307 200 px of a 640 × 480 frame): nearby regions
 #: are merged when that adds fewer pixels.
-_REGION_COST_PX = 3000
+_REGION_COST_PX = 20000
 #: When the regions around the drawn objects would cost more than composing this fraction of
 #: the frame, the frame is composed as a whole (cheaper than many regions).
 _WHOLE_FRAME_FRACTION = 0.5
