@@ -1,23 +1,23 @@
-"""Benchmark: weighted ε-SVR fit time, helixopt (cvxpy + Clarabel) vs scikit-learn's libsvm SVR.
+"""Benchmark: weighted ε-SVR fit time, helixopt vs libsvm (scikit-learn) and scikit-learn-intelex.
 
-Same data and weights for both: an inverse-map-like set (inputs (cos, sin) of a motion angle
-with 0.05 noise, target the sine of a distorted command angle with 0.05 noise, weights
-uniform in [0.2, 1]), RBF kernel, C = 1, ε = 0.1, gamma = "scale", sklearn at tol = 1e-6.
+Default run (hard data, issue 13): 2-D inputs uniform on [−2, 2]², target
+sin(2 x₁) cos(1.5 x₂) + 0.3·noise, RBF kernel with C = 10, ε = 0.05, γ = 1 (most samples are
+support vectors). Rows at n = 20000, all fitted on the same data in the same run:
 
-Rows (all through ``helixopt.WeightedSVR``, i.e. factor + problem + solve + bias):
+* ``sklearn``: ``sklearn.svm.SVR`` at its default tol (1e-3);
+* ``sklearnex``: ``sklearnex.svm.SVR`` (oneDAL) at its default tol, if installed
+  (``pip install -e ".[bench]"``);
+* ``helixopt``: the default ``WeightedSVR(C=10, epsilon=0.05, gamma=1.0)`` (``solver="auto"``:
+  the structured interior point on the exact-to-rounding pivoted-Cholesky factor);
+* ``sklearn tol=1e-6``: the accuracy reference (fit once).
 
-* ``exact/CLARABEL``: dual on a pivoted-Cholesky factor run to a residual trace ≤ 1e-12·trace K
-  (exact to rounding), cvxpy + Clarabel; attempted up to n = 5000.
-* ``r60/CLARABEL``: dual on a rank-60 pivoted-Cholesky factor, cvxpy + Clarabel.
-* ``exact/IPM`` and ``r60/IPM``: the same problems (primal form) solved by helixopt's structured
-  interior point ``LOWRANK_IPM`` (one (r+1)×(r+1) BLAS system per iteration).
+Ratios are sklearn time / other time (> 1: faster than sklearn), each the best of ``REPEATS``
+fits, measured in the same run on a machine shared with other jobs. Predictions are compared
+on 2000 test points with the tol = 1e-6 reference. Then n = 100000 for helixopt alone (libsvm
+needs minutes there). The last line is one JSON object.
 
-Timings are the best of 3 runs (1 run for the Clarabel rows at n ≥ 5000) for both sides, since
-the machine is shared. Printed: fit times, the time ratio sklearn/helixopt (> 1 means helixopt
-is faster), the max prediction difference on 2000 test points and the factor's trace error.
-The last line is one JSON object.
-
-Run: ``/work/venv/bin/python benchmarks/svr.py`` (a few minutes; ``--quick`` for n ≤ 2000).
+``--easy``: the older inverse-map-like data set (n = 500 … 20000, C = 1, ε = 0.1, several
+helixopt variants). ``--quick``: n = 5000 and 20000 instead of 20000 and 100000.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def data(n: int, seed: int = 0):
     return X, y, w, np.c_[np.cos(tt), np.sin(tt)]
 
 
-def main(sizes=SIZES) -> dict:
+def easy(sizes=SIZES) -> dict:
     rows = []
     print(
         f"{'n':>6} {'variant':>8} {'rank':>5} {'sklearn s':>10} {'helixopt s':>11} "
@@ -143,5 +143,99 @@ def main(sizes=SIZES) -> dict:
     return out
 
 
+REPEATS = 2
+HARD_N = 20000
+HARD_BIG_N = 100000
+HARD = {"C": 10.0, "epsilon": 0.05, "gamma": 1.0}
+
+
+def hard_data(n: int, seed: int = 0):
+    """The hard data set: 2-D inputs, noisy target, most samples support vectors."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-2.0, 2.0, size=(n, 2))
+    y = np.sin(2.0 * X[:, 0]) * np.cos(1.5 * X[:, 1]) + 0.3 * rng.normal(size=n)
+    Xt = np.random.default_rng(seed + 1).uniform(-2.0, 2.0, size=(2000, 2))
+    return X, y, Xt
+
+
+def _timed(k: int, make, X, y):
+    best, out = np.inf, None
+    for _ in range(k):
+        t0 = time.perf_counter()
+        out = make().fit(X, y)
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def hard(n: int = HARD_N, big_n: int = HARD_BIG_N) -> dict:
+    """The hard-data comparison (see the module docstring)."""
+    try:
+        from sklearnex.svm import SVR as SVRX  # optional peer: the bench extra
+    except ImportError:  # pragma: no cover
+        SVRX = None
+    X, y, Xt = hard_data(n)
+    t_sk, sk = _timed(REPEATS, lambda: SVR(**HARD), X, y)
+    t_ref, ref = _timed(1, lambda: SVR(**HARD, tol=1e-6), X, y)
+    p_ref = ref.predict(Xt)
+    sv_frac = ref.support_.size / n
+    t_hx, hx = _timed(REPEATS, lambda: WeightedSVR(**HARD), X, y)
+    rows = [
+        {"name": "sklearn (tol 1e-3)", "n": n, "s": t_sk, "dpred": _d(sk.predict(Xt), p_ref)},
+        {"name": "sklearn (tol 1e-6)", "n": n, "s": t_ref, "dpred": 0.0},
+    ]
+    if SVRX is not None:
+        t_x, svx = _timed(REPEATS, lambda: SVRX(**HARD), X, y)
+        rows.append(
+            {"name": "sklearnex (tol 1e-3)", "n": n, "s": t_x, "dpred": _d(svx.predict(Xt), p_ref)}
+        )
+    info = hx.fit_info_[0]
+    rows.append({"name": "helixopt default", "n": n, "s": t_hx, "dpred": _d(hx.predict(Xt), p_ref)})
+    Xb, yb, Xbt = hard_data(big_n)
+    t_big, hb = _timed(1, lambda: WeightedSVR(**HARD), Xb, yb)
+    rows.append({"name": "helixopt default", "n": big_n, "s": t_big, "dpred": None})
+    print(f"hard data: C=10, eps=0.05, gamma=1; support vectors {sv_frac:.0%} of n={n} (tol 1e-6)")
+    print(f"{'row':>22} {'n':>7} {'fit s':>8} {'sklearn/row':>12} {'max |dpred| vs 1e-6':>20}")
+    for r in rows:
+        r["ratio"] = t_sk / r["s"]
+        dp = "-" if r["dpred"] is None else f"{r['dpred']:.2e}"
+        print(f"{r['name']:>22} {r['n']:>7} {r['s']:>8.2f} {r['ratio']:>12.2f} {dp:>20}")
+    print(
+        f"helixopt n={n}: {info['path']} ({info['path_reason']}), {info['iterations']} iterations"
+    )
+    bi = hb.fit_info_[0]
+    print(f"helixopt n={big_n}: {bi['path']}, rank {hb.rank_}, {bi['iterations']} iterations")
+    ratio = t_sk / t_hx
+    acc = rows[-2]["dpred"]
+    met = {
+        "3x_faster_than_sklearn": bool(ratio >= 3.0),
+        "within_1e-3_of_sklearn_tol_1e-6": bool(acc <= 1e-3),
+        "n100000_under_60s": bool(t_big < 60.0),
+    }
+    for k, v in met.items():
+        print(f"target {k}: {'MET' if v else 'NOT MET'}")
+    out = {
+        "benchmark": "svr_hard",
+        "n": n,
+        "support_vector_fraction": sv_frac,
+        "rows": rows,
+        "ratio_sklearn_over_helixopt": ratio,
+        "rank": hx.rank_,
+        "rank_big": hb.rank_,
+        "targets": met,
+        "machine": "shared with other jobs; ratios from the same run",
+    }
+    print(json.dumps(out))
+    return out
+
+
+def _d(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.abs(np.asarray(a) - np.asarray(b)).max())
+
+
 if __name__ == "__main__":
-    main((500, 2000) if "--quick" in sys.argv else SIZES)
+    if "--easy" in sys.argv:
+        easy((500, 2000) if "--quick" in sys.argv else SIZES)
+    elif "--quick" in sys.argv:
+        hard(5000, 20000)
+    else:
+        hard()

@@ -29,8 +29,16 @@ from helixopt.solvers.kernels import (
     kernel_factor,
     resolve_gamma,
 )
+from helixopt.solvers.lowrank_ipm import LOWRANK_IPM
 
-__all__ = ["WeightedSVR"]
+__all__ = ["AUTO_EXACT_MAX_N", "AUTO_EIGH_MAX_N", "WeightedSVR"]
+
+#: ``solver="auto"``: largest number of weighted samples solved by cvxpy + Clarabel (above it,
+#: the structured interior point, which is faster from a few thousand samples on).
+AUTO_EXACT_MAX_N = 1000
+#: Largest n for which the indefinite sigmoid kernel is factored by a dense eigendecomposition
+#: (n × n); above it, a Nyström factor (memory n·r).
+AUTO_EIGH_MAX_N = 3000
 
 _APPROXIMATIONS = ("auto", *FACTOR_METHODS, "rff")
 #: Dual coefficients smaller than this fraction of max C_i are not kept as support vectors.
@@ -43,7 +51,11 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
     Parameters
     ----------
     kernel : {"rbf", "sigmoid", "linear", "poly"}, default="rbf"
-        Kernel, with scikit-learn's definitions.
+        Kernel, with scikit-learn's definitions. The sigmoid kernel matrix is indefinite on
+        most data: helixopt clips its negative eigenvalues (convex problem of the nearest PSD
+        kernel) and warns with :class:`~helixopt.solvers.kernels.IndefiniteKernelWarning`,
+        giving the clipped mass; libsvm instead solves the non-convex problem of the
+        indefinite matrix, so the two differ.
     C : float, default=1.0
         Regularisation C0 (> 0); sample ``i`` gets ``C_i = sample_weight_i · C`` (eq. 27).
     epsilon : float, default=0.1
@@ -63,12 +75,15 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
         Largest rank of the kernel factor / number of features. ``None``: exact to rounding
         (pivoted Cholesky run to a residual trace ≤ ``tol``·trace K; for the sigmoid kernel a
         dense eigendecomposition with negative eigenvalues clipped).
-    solver : str, default="CLARABEL"
-        cvxpy solver; ``"OSQP"`` also works (the problems are QPs), less accurately;
-        ``"LOWRANK_IPM"`` solves the same problem with helixopt's structured interior point
-        (:func:`helixopt.solvers.lowrank_ipm.lowrank_ipm`), the fast path for large n with a
-        low-rank factor (``rank=60`` at n = 20000: ≈5× faster than libsvm, see
-        ``benchmarks/svr.py``).
+    solver : str, default="auto"
+        ``"auto"``: the exact cvxpy problem on Clarabel for n ≤ :data:`AUTO_EXACT_MAX_N`
+        (weighted samples), else the same problem solved by helixopt's structured interior
+        point ``"LOWRANK_IPM"`` (:func:`helixopt.solvers.lowrank_ipm.lowrank_ipm`) on the
+        pivoted-Cholesky factor run to the ``tol`` trace error (exact to rounding for smooth
+        kernels; memory n·r, cost O(n r²) per iteration). If the interior point does not
+        reach its tolerances the fit falls back to Clarabel; ``fit_info_`` records the path
+        (``path``, ``path_reason``, ``fallback``). Any cvxpy solver name (``"CLARABEL"``,
+        ``"OSQP"``: less accurate) or ``"LOWRANK_IPM"`` forces that path.
     approximation : str, default="auto"
         ``"auto"`` or one of ``"cholesky"``, ``"eigh"``, ``"pivoted_cholesky"``,
         ``"nystrom"``, ``"rff"`` (primal only).
@@ -94,8 +109,10 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
     rank_ : int
         Rank of the factor or number of features.
     fit_info_ : list of dict
-        Per output: status, solver, objective, times, iterations, recompiled, bias rule,
-        n_support, trace_error, weight_error_bound, ... (plain floats/ints/str).
+        Per output: status, solver, ``path`` ("cvxpy" or "lowrank_ipm"), ``path_reason``,
+        ``fallback`` (None, or why the interior point was replaced by Clarabel), objective,
+        times, iterations, recompiled, bias rule, n_support, trace_error,
+        weight_error_bound, ... (plain floats/ints/str).
     n_features_in_ : int
         Number of features seen in fit.
     """
@@ -110,7 +127,7 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
         coef0: float = 0.0,
         formulation: str = "dual",
         rank: int | None = None,
-        solver: str = "CLARABEL",
+        solver: str = "auto",
         approximation: str = "auto",
         tol: float = 1e-12,
         random_state: int = 0,
@@ -230,10 +247,10 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
             problem: WeightedSVRDual | WeightedSVRPrimal = WeightedSVRDual(factor)
         else:
             problem = WeightedSVRPrimal(factor)
+        solver, reason = self._path(len(Xk), factor)
         betas, ws, bs, infos = [], [], [], []
         for j in range(n_out):
-            rep = problem.solve(self.solver, C=Ck, y=Yk[:, j], epsilon=eps)
-            rep.raise_for_status()
+            rep, fallback = _solve(problem, solver, C=Ck, y=Yk[:, j], epsilon=eps)
             info = rep.info
             betas.append(np.asarray(info["beta"]))
             ws.append(np.asarray(info["w"]))
@@ -249,6 +266,9 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
                     "iterations": rep.iterations,
                     "recompiled": bool(rep.recompiled),
                     "max_residual": float(rep.max_residual),
+                    "path": "lowrank_ipm" if solver == LOWRANK_IPM else "cvxpy",
+                    "path_reason": reason,
+                    "fallback": fallback,
                     **{
                         k: (tuple(float(t) for t in v) if isinstance(v, tuple) else v)
                         for k, v in info.items()
@@ -288,14 +308,28 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
             self.dual_coef_ = np.vstack([P @ wj for wj in ws])
         return self
 
+    def _path(self, n: int, factor: KernelFactor) -> tuple[str, str]:
+        """The solver to use and why (``solver="auto"`` decides by n)."""
+        if self.solver != "auto":
+            return self.solver, f"solver={self.solver!r} was asked for"
+        desc = f"{factor.method} factor of rank {factor.rank}, trace error {factor.trace_error:.2e}"
+        if n <= AUTO_EXACT_MAX_N:
+            return "CLARABEL", f"n = {n} <= {AUTO_EXACT_MAX_N}: exact cvxpy problem ({desc})"
+        return LOWRANK_IPM, (
+            f"n = {n} > {AUTO_EXACT_MAX_N}: the same problem by the structured interior "
+            f"point ({desc})"
+        )
+
     def _factor(self, kern: Kernel, X: np.ndarray) -> KernelFactor:
         approx, rank, tol, seed = self.approximation, self.rank, float(self.tol), self.random_state
         if self.formulation == "dual":
             if approx == "auto":
                 if kern.psd:
                     approx = "pivoted_cholesky"
+                elif rank is None and len(X) <= AUTO_EIGH_MAX_N:
+                    approx = "eigh"
                 else:
-                    approx = "eigh" if rank is None else "nystrom"
+                    approx = "nystrom"
             return kernel_factor(kern, X, method=approx, rank=rank, tol=tol, seed=seed)
         # primal: explicit features
         if approx == "auto":
@@ -349,3 +383,14 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
         tags.target_tags.multi_output = True
         tags.target_tags.single_output = True
         return tags
+
+
+def _solve(problem: Any, solver: str, **values: Any) -> tuple[Any, str | None]:
+    """Solve; a failed interior point falls back to Clarabel (recorded), else raise."""
+    rep = problem.solve(solver, **values)
+    fallback = None
+    if solver == LOWRANK_IPM and rep.status != "optimal":
+        fallback = f"LOWRANK_IPM ended {rep.status!r} ({rep.message}); solved by CLARABEL"
+        rep = problem.solve("CLARABEL", **values)
+    rep.raise_for_status()
+    return rep, fallback

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 from collections.abc import Mapping
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
@@ -35,6 +36,8 @@ except ImportError:  # pragma: no cover
     ThreadpoolController = None
 
 __all__ = [
+    "IndefiniteKernelWarning",
+    "INDEFINITE_MASS_TOL",
     "KERNELS",
     "FACTOR_METHODS",
     "FEATURE_MAPS",
@@ -46,6 +49,34 @@ __all__ = [
     "feature_map",
     "single_blas_thread",
 ]
+
+#: Negative eigenvalue mass, relative to trace K, above which a clipped kernel warns (below it,
+#: rounding of a positive semidefinite matrix).
+INDEFINITE_MASS_TOL = 1e-10
+
+
+class IndefiniteKernelWarning(UserWarning):
+    """The kernel matrix was indefinite and its negative eigenvalues were clipped.
+
+    helixopt then solves the convex SVR of the nearest positive semidefinite kernel matrix
+    (``K`` with its negative eigenvalues set to 0); libsvm (scikit-learn's ``SVR``) uses the
+    indefinite matrix as it is, i.e. solves a non-convex problem to a stationary point. The
+    two answers differ, by more the larger the clipped mass.
+    """
+
+
+def _warn_if_clipped(kernel: Kernel, negative_mass: float, trace: float) -> None:
+    if negative_mass > INDEFINITE_MASS_TOL * max(trace, 1e-300):
+        warnings.warn(
+            f"the {kernel.name} kernel matrix is indefinite: negative eigenvalues of total "
+            f"magnitude {negative_mass:.4g} ({negative_mass / trace:.2%} of trace K) were "
+            "clipped, so helixopt solves the convex SVR of the nearest PSD kernel; libsvm "
+            "keeps the indefinite matrix and solves a non-convex problem, so their answers "
+            "differ",
+            IndefiniteKernelWarning,
+            stacklevel=3,
+        )
+
 
 #: Kernels understood by :class:`Kernel` (the scikit-learn definitions).
 KERNELS = ("rbf", "sigmoid", "linear", "poly")
@@ -311,6 +342,10 @@ def _controller() -> Any:
     return ThreadpoolController()
 
 
+#: Columns of the pivoted-Cholesky factor allocated at first; the buffer doubles when full.
+_CHUNK = 64
+
+
 def _pivoted_cholesky(
     kernel: Kernel, X: np.ndarray, rank: int, tol: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -328,25 +363,30 @@ def _pivoted_cholesky_loop(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n = len(X)
     d = kernel.diag(X).astype(float)
-    L = np.zeros((n, min(rank, n)))
+    cap = min(rank, n)
+    # the factor's columns are the rows of Lt (contiguous), grown in chunks: memory ∝ n·k,
+    # never n², whatever ``rank`` allows
+    Lt = np.empty((min(cap, _CHUNK), n))
     piv: list[int] = []
-    for k in range(min(rank, n)):
+    for k in range(cap):
         if d.sum() <= tol:
             break
         i = int(np.argmax(d))
         if d[i] <= 0:
             break
+        if k == Lt.shape[0]:
+            Lt = np.concatenate([Lt, np.empty((min(cap, 2 * k) - k, n))])
         col = kernel(X, X[i : i + 1])[:, 0]
         if k:
-            col = col - L[:, :k] @ L[i, :k]
-        L[:, k] = col / math.sqrt(d[i])
-        d = d - L[:, k] ** 2
+            col -= Lt[:k, i] @ Lt[:k]
+        Lt[k] = col / math.sqrt(d[i])
+        d -= Lt[k] ** 2
         d[i] = 0.0
         d[piv] = 0.0
         piv.append(i)
         np.maximum(d, 0.0, out=d)
     k = len(piv)
-    return L[:, :k], np.asarray(piv, dtype=int), d
+    return Lt[:k].T, np.asarray(piv, dtype=int), d
 
 
 def _nystrom_projection(
@@ -442,6 +482,7 @@ def kernel_factor(
         neg = float(-lam[lam < 0].sum())
         keep = lam > tol * max(float(lam.max()), 0.0)
         Z = V[:, keep] * np.sqrt(lam[keep])
+        _warn_if_clipped(kernel, neg, float(np.abs(kd).sum()))
         derr = kd - np.einsum("ij,ij->i", Z, Z)
         return KernelFactor(Z, "eigh", derr, float(derr.sum()), negative_mass=neg, exact=True)
     if method == "pivoted_cholesky":
@@ -468,6 +509,7 @@ def kernel_factor(
     rng = np.random.default_rng(seed)
     idx = np.sort(rng.choice(n, size=m, replace=False))
     proj, neg = _nystrom_projection(kernel, X[idx], tol)
+    _warn_if_clipped(kernel, neg, float(np.abs(kernel.diag(X[idx])).sum()))
     fmap = FeatureMap(
         "nystrom", kernel, MappingProxyType({"landmarks": X[idx], "projection": proj})
     )

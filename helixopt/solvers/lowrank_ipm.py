@@ -113,18 +113,19 @@ def _lowrank_ipm(
         )
         merit = max(pres, dres, mu / csc)
         if best is None or merit < best["merit"]:
+            # the iterates are rebound, never changed in place: references, not copies
             best = {
                 "merit": merit,
-                "w": v[:r].copy(),
+                "w": v[:r],
                 "b": float(v[r]),
-                "xi": xi.copy(),
-                "xi_star": xs.copy(),
-                "alpha": a.copy(),
-                "alpha_star": as_.copy(),
-                "nu": nu.copy(),
-                "nu_star": nus.copy(),
-                "s1": s1.copy(),
-                "s2": s2.copy(),
+                "xi": xi,
+                "xi_star": xs,
+                "alpha": a,
+                "alpha_star": as_,
+                "nu": nu,
+                "nu_star": nus,
+                "s1": s1,
+                "s2": s2,
                 "mu": mu,
                 "primal_residual": pres,
                 "dual_residual": dres,
@@ -134,7 +135,10 @@ def _lowrank_ipm(
             break
         d1, e1, d2, e2 = a / s1, nu / xi, as_ / s2, nus / xs
         th1, th2 = d1 * e1 / (d1 + e1), d2 * e2 / (d2 + e2)
-        M = Zt.T @ ((th1 + th2)[:, None] * Zt)
+        # Schur complement Z̃ᵀΘZ̃: one symmetric rank-n update (BLAS-3 syrk, half a GEMM)
+        W = np.sqrt(th1 + th2)[:, None] * Zt
+        M = sla.blas.dsyrk(1.0, W, trans=1, lower=False)
+        M = np.triu(M) + np.triu(M, 1).T
         M[np.diag_indices(r + 1)] += E
         try:
             lu = sla.lu_factor(M, check_finite=True)

@@ -244,3 +244,74 @@ def test_transfer_pulls_the_fit_towards_new_data(rng) -> None:
         inv = DirectionInverseMap(C=5.0, epsilon=0.01).fit(ts.X, ts.y, sample_weight=ts.weights)
         errs.append(np.abs(wrap_angle(inv.predict(new_m) - new_c)).mean())
     assert errs[-1] < errs[0]  # 1:9 follows the new robot more closely than 1:1
+
+
+# ---------------------------------------------------------------------------------------------
+# solver="auto", the memory of the factor, the indefinite-kernel warning
+# ---------------------------------------------------------------------------------------------
+def _hard(rng, n):
+    X = rng.uniform(-2, 2, size=(n, 2))
+    y = np.sin(2 * X[:, 0]) * np.cos(1.5 * X[:, 1]) + 0.3 * rng.normal(size=n)
+    return X, y
+
+
+def test_auto_path_small_is_cvxpy_large_is_the_interior_point(rng) -> None:
+    X, y = _hard(rng, 1200)
+    Xt = rng.uniform(-2, 2, size=(300, 2))
+    small = WeightedSVR(C=10.0, epsilon=0.05, gamma=1.0).fit(X[:300], y[:300])
+    assert small.fit_info_[0]["path"] == "cvxpy" and small.fit_info_[0]["solver"] == "CLARABEL"
+    auto = WeightedSVR(C=10.0, epsilon=0.05, gamma=1.0).fit(X, y)
+    info = auto.fit_info_[0]
+    assert info["path"] == "lowrank_ipm" and "n = 1200 > 1000" in info["path_reason"]
+    assert info["fallback"] is None and info["status"] == "optimal"
+    exact = WeightedSVR(C=10.0, epsilon=0.05, gamma=1.0, solver="CLARABEL").fit(X, y)
+    assert exact.fit_info_[0]["path"] == "cvxpy"
+    # the same problem: predictions agree with the exact cvxpy solve and with libsvm
+    np.testing.assert_allclose(auto.predict(Xt), exact.predict(Xt), atol=1e-4)
+    sk = SVR(C=10.0, epsilon=0.05, gamma=1.0, tol=1e-6).fit(X, y)
+    np.testing.assert_allclose(auto.predict(Xt), sk.predict(Xt), atol=1e-3)
+
+
+def test_auto_falls_back_when_the_interior_point_fails(rng, monkeypatch) -> None:
+    import helixopt.convex.svr as csvr
+
+    real = csvr.lowrank_ipm
+    monkeypatch.setattr(csvr, "lowrank_ipm", lambda *a, **k: real(*a, **{**k, "max_iter": 1}))
+    X, y = _hard(rng, 1100)
+    m = WeightedSVR(C=10.0, epsilon=0.05, gamma=1.0).fit(X, y)
+    info = m.fit_info_[0]
+    assert info["solver"] == "CLARABEL" and "LOWRANK_IPM ended" in info["fallback"]
+
+
+def test_pivoted_cholesky_memory_grows_with_rank_not_n_squared(rng) -> None:
+    import tracemalloc
+
+    from helixopt.solvers.kernels import Kernel, kernel_factor
+
+    n = 6000
+    X = rng.uniform(-2, 2, size=(n, 2))
+    tracemalloc.start()
+    f = kernel_factor(Kernel("rbf", 1.0), X)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert f.rank < 400 and f.trace_error <= 1e-12 * n
+    assert peak < 12 * n * f.rank * 8  # a few n·r arrays; n² floats would be 288 MB
+    assert peak < 0.25 * n * n * 8
+
+
+def test_indefinite_kernel_warning_fires_only_when_clipping(rng) -> None:
+    import warnings
+
+    from helixopt.solvers.kernels import IndefiniteKernelWarning
+
+    X = rng.normal(size=(150, 2))
+    y = np.sin(X[:, 0])
+    with pytest.warns(IndefiniteKernelWarning, match="non-convex") as rec:
+        WeightedSVR(kernel="sigmoid", gamma=0.5, coef0=1.0).fit(X, y)
+    assert "negative eigenvalues of total magnitude" in str(rec[0].message)
+    with pytest.warns(IndefiniteKernelWarning):
+        WeightedSVR(kernel="sigmoid", gamma=0.5, coef0=1.0, rank=40).fit(X, y)  # Nyström
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IndefiniteKernelWarning)
+        WeightedSVR(kernel="rbf", approximation="eigh").fit(X, y)  # PSD: no warning
+        WeightedSVR(kernel="poly", degree=2, coef0=1.0).fit(X, y)
