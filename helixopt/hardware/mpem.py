@@ -280,6 +280,16 @@ class MPEMSystem(CoilSystem):
 
     def _model(self, pts: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
         *arrs, orders = self._coil_src
+        if len(pts) == 1 and not jac and orders == ((1,), ()):
+            # one point of an order-1 calibration: G(p) is evaluated every sample of a moving
+            # point, so the dipole sum is written out for a single point
+            pos, dirs, b = arrs[0], arrs[1], arrs[2][:, 0]
+            d = pts[0] - pos
+            r2 = np.einsum("ki,ki->k", d, d)
+            inv3 = b / (r2 * np.sqrt(r2))
+            dz = np.einsum("ki,ki->k", d, dirs)
+            F1 = (3.0 * dz * inv3 / r2)[:, None] * d - inv3[:, None] * dirs
+            return (F1.T @ self._onehot)[None], None
         F, J = multipole_field(pts, *arrs, jac, orders)
         B = np.einsum("nki,kc->nic", F, self._onehot)
         if J is None:

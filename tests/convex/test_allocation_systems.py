@@ -112,8 +112,12 @@ def test_scale_policy_beyond_reach_matches_independent_lp(name: str) -> None:
     for k, b in enumerate(B):
         s_ref = _independent_scale(system, b, P)
         assert res.scale[k] == pytest.approx(s_ref * (1 - SCALE_BACKOFF), rel=1e-7)
-        ref = _independent_qp(system, res.scale[k] * b, P)
+        # at the scaled target the power cap is active to 2e-7; the least power there is the
+        # same with or without the cap, so the peer solves it without the (degenerate) cone
+        ref = _independent_qp(system.replace(max_power=None), res.scale[k] * b, P)
         np.testing.assert_allclose(res.currents[k], ref, atol=1e-6)
+        if system.max_power is not None:
+            assert system.power(res.currents[k]) <= system.max_power * (1 + 1e-9)
         np.testing.assert_allclose(system.field(res.currents[k], P), res.scale[k] * b, atol=1e-9)
         rep = prob.allocate(b)
         assert rep.info["scale"] == pytest.approx(res.scale[k], rel=1e-6)
