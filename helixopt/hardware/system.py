@@ -24,6 +24,7 @@ included) and :meth:`CoilSystem.from_dict` rebuilds it with numpy/scipy only.
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
@@ -47,9 +48,29 @@ _WORKSPACE_RTOL = 1e-9
 
 #: kind -> implementation, filled as the implementations are defined (``to_dict``/``from_dict``).
 _KINDS: dict[str, type[CoilSystem]] = {}
+#: kind -> the module that defines it, imported the first time that kind is rebuilt. The rig
+#: runtime rebuilds one system from its bundle and must not pay for the others' imports
+#: (``scipy.spatial`` for measured tables, PyYAML for MPEM files).
+_KIND_MODULES = {
+    "eight_coil": "helixopt.hardware.coils",
+    "matrix": "helixopt.hardware.matrix",
+    "mpem": "helixopt.hardware.mpem",
+    "polynomial": "helixopt.hardware.polynomial",
+}
 #: Hooks installed by :mod:`helixopt.hardware.calibration` and :mod:`helixopt.hardware.fitting`
-#: (which import this module), so that ``CoilSystem.from_file``/``fit`` need no upward import.
+#: (which import this module), so that ``CoilSystem.from_file``/``fit`` need no upward import;
+#: their modules are imported on first use, as for the kinds.
 _HOOKS: dict[str, Callable[..., Any]] = {}
+_HOOK_MODULES = {
+    "from_file": "helixopt.hardware.calibration",
+    "fit": "helixopt.hardware.fitting",
+}
+
+
+def _hook(name: str) -> Callable[..., Any]:
+    if name not in _HOOKS:
+        importlib.import_module(_HOOK_MODULES[name])
+    return _HOOKS[name]
 
 
 def per_coil(value: Any, name: str, n: int, *, allow_zero: bool = False) -> np.ndarray:
@@ -526,11 +547,13 @@ class CoilSystem:
         """
         if not isinstance(data, Mapping) or "kind" not in data:
             raise ConfigError("a coil-system description must be a mapping with a 'kind' key")
-        cls = _KINDS.get(str(data["kind"]))
+        kind = str(data["kind"])
+        if kind not in _KINDS and kind in _KIND_MODULES:
+            importlib.import_module(_KIND_MODULES[kind])
+        cls = _KINDS.get(kind)
         if cls is None:
-            raise ConfigError(
-                f"unknown coil-system kind {data['kind']!r}; known: {', '.join(sorted(_KINDS))}"
-            )
+            known = ", ".join(sorted(_KINDS.keys() | _KIND_MODULES.keys()))
+            raise ConfigError(f"unknown coil-system kind {data['kind']!r}; known: {known}")
         lim = data.get("limits") or {}
         keys = {
             "max_current_A": "max_current",
@@ -557,7 +580,7 @@ class CoilSystem:
 
         See :func:`helixopt.hardware.calibration.load_system` for the formats and keywords.
         """
-        return _HOOKS["from_file"](path, **limits)
+        return _hook("from_file")(path, **limits)
 
     @staticmethod
     def fit(measurements: Any, *, model: str = "mpem", **options: Any) -> Any:
@@ -565,4 +588,4 @@ class CoilSystem:
 
         See :func:`helixopt.hardware.fitting.fit_system` for the options and the result.
         """
-        return _HOOKS["fit"](measurements, model=model, **options)
+        return _hook("fit")(measurements, model=model, **options)

@@ -44,9 +44,6 @@ import numpy as np
 
 from helixopt.control.controllers import D2OIC, HeadingController, SVRFeedforward
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware import coils as _coils  # noqa: F401 - registers the coil-system kinds
-from helixopt.hardware import matrix as _matrix  # noqa: F401
-from helixopt.hardware import mpem as _mpem  # noqa: F401
 from helixopt.hardware.system import CoilSystem
 from helixopt.runtime.config import RuntimeConfig
 from helixopt.runtime.feedforward import KernelDirectionMap
