@@ -80,7 +80,10 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
         (weighted samples), else the same problem solved by helixopt's structured interior
         point ``"LOWRANK_IPM"`` (:func:`helixopt.solvers.lowrank_ipm.lowrank_ipm`) on the
         pivoted-Cholesky factor run to the ``tol`` trace error (exact to rounding for smooth
-        kernels; memory n·r, cost O(n r²) per iteration). If the interior point does not
+        kernels; memory n·r, cost O(n r²) per iteration). ``fit_info_["weight_error_bound"]``
+        is the certified bound on ‖w − w̃‖ from the trace error; it is loose (6.8 on the
+        hard data of ``benchmarks/svr.py``, where predictions are within 9e-5 of libsvm at
+        tol = 1e-6), so the rank is set by the trace tolerance. If the interior point does not
         reach its tolerances the fit falls back to Clarabel; ``fit_info_`` records the path
         (``path``, ``path_reason``, ``fallback``). Any cvxpy solver name (``"CLARABEL"``,
         ``"OSQP"``: less accurate) or ``"LOWRANK_IPM"`` forces that path.
