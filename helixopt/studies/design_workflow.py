@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -34,6 +35,7 @@ from helixopt.datadriven.inverse_model import DirectionInverseMap
 from helixopt.datadriven.vrft import ExtendedPID, VRFTBounds, vrft
 from helixopt.sim.loop import simulate
 from helixopt.sim.record import TrajectoryRecord
+from helixopt.solvers.kernels import IndefiniteKernelWarning
 from helixopt.studies.config import TRIALS, StudyConfig, acquire_sets, bench_plant
 from helixopt.studies.results import jsonable
 
@@ -189,6 +191,44 @@ def fit_inverse_map(
     train = np.flatnonzero(~test_mask)
     test = np.flatnonzero(test_mask)
     folds = KFold(n_splits=min(cfg.cv_folds, train.size), shuffle=True, random_state=cfg.seed)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", IndefiniteKernelWarning)
+        best, model = _grid_search(motion, command, w, train, folds, cfg, kernel)
+    clipped = [c for c in caught if issubclass(c.category, IndefiniteKernelWarning)]
+    for c in caught:  # every other warning is passed on as it came
+        if not issubclass(c.category, IndefiniteKernelWarning):
+            warnings.warn_explicit(c.message, c.category, c.filename, c.lineno)
+    if clipped:
+        # one warning for the whole grid instead of one per fit (each says the same thing)
+        warnings.warn(
+            f"{kernel} inverse map: the kernel matrix was indefinite in {len(clipped)} of the "
+            "grid search's fits and was clipped to the nearest PSD matrix (see "
+            "IndefiniteKernelWarning); the scores are those of the clipped, convex problem",
+            IndefiniteKernelWarning,
+            stacklevel=2,
+        )
+    test_rmse = angle_rmse(model.predict(motion[test]), command[test]) if test.size else math.nan
+    return model, {
+        "kernel": kernel,
+        "params": best[1],
+        "cv_rmse_deg": math.degrees(best[0]),
+        "test_rmse_deg": math.degrees(test_rmse),
+        "n_train": int(train.size),
+        "n_test": int(test.size),
+        "indefinite_fits": len(clipped),
+    }
+
+
+def _grid_search(
+    motion: np.ndarray,
+    command: np.ndarray,
+    w: np.ndarray,
+    train: np.ndarray,
+    folds: KFold,
+    cfg: StudyConfig,
+    kernel: str,
+) -> tuple[tuple[float, dict[str, float]], DirectionInverseMap]:
+    """The best grid point by mean k-fold RMSE, and the map refitted on all of ``train``."""
     best: tuple[float, dict[str, float]] | None = None
     for C in cfg.svr_C:
         for gamma in cfg.svr_gamma:
@@ -206,15 +246,7 @@ def fit_inverse_map(
     assert best is not None
     model = DirectionInverseMap(kernel=kernel, **best[1])
     model.fit(motion[train], command[train], sample_weight=w[train])
-    test_rmse = angle_rmse(model.predict(motion[test]), command[test]) if test.size else math.nan
-    return model, {
-        "kernel": kernel,
-        "params": best[1],
-        "cv_rmse_deg": math.degrees(best[0]),
-        "test_rmse_deg": math.degrees(test_rmse),
-        "n_train": int(train.size),
-        "n_test": int(test.size),
-    }
+    return best, model
 
 
 def _random_schedule(cfg: StudyConfig, seed: int) -> Callable[[float], float]:
