@@ -19,7 +19,8 @@ name says otherwise, ``format_version`` in every manifest):
 7. :func:`evaluate_log` — ``helixopt evaluate LOG --path FILE``: the paper's metrics.
 
 A lab card (``kind = "lab"``) has the tables ``[robot]`` (``preset`` or ``name`` and
-``length``), ``[coils]`` (``preset = "eight"`` or a calibration ``file``), ``[acquisition]``,
+``length``), ``[coils]`` (``preset = "eight"``, a calibration ``file`` or a bundled name such as
+``file = "octomag"``), ``[acquisition]``,
 ``[design]`` (``preset = "default"`` or ``"fast"`` and overrides), ``[runtime]`` and ``[data]``.
 Every file is written under a temporary name and renamed when complete.
 """
@@ -55,6 +56,7 @@ from helixopt.datadriven.logs import (
     read_schedule,
     read_trajectory,
 )
+from helixopt.hardware.calibration import BUNDLED
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.hardware.robot import HS, TS, Robot
 from helixopt.hardware.system import CoilSystem
@@ -220,6 +222,8 @@ def _coils(r: CardReader) -> CoilSystem:
     file = r.raw("file", None)
     r.finish()
     if file is not None:
+        if str(file).lower() in BUNDLED:  # a calibration shipped with helixopt ("octomag")
+            return CoilSystem.from_file(str(file))
         base = r.base or Path.cwd()
         return CoilSystem.from_file(base / str(file))
     del preset

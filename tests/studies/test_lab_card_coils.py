@@ -1,0 +1,44 @@
+"""A lab card runs its protocol on a bundled calibration: the schedule has one column per coil."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+
+from helixopt.hardware.system import CoilSystem
+from helixopt.studio.cli import main
+
+CARD = """[card]
+kind = "lab"
+name = "TS on a Navion"
+
+[robot]
+preset = "TS"
+
+[coils]
+file = "navion"
+
+[acquisition]
+sets = 4
+points = 200
+
+[design]
+preset = "fast"
+"""
+
+
+def test_protocol_on_the_bundled_navion(tmp_path):
+    card = tmp_path / "lab.toml"
+    card.write_text(CARD)
+    assert main(["-q", "protocol", "acquisition", str(card), "--out", str(tmp_path / "acq")]) == 0
+    with open(tmp_path / "acq" / "schedule.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    coils = [k for k in rows[0] if k.startswith("i") and k.endswith("_A")]
+    assert coils == ["i0_A", "i1_A", "i2_A"]
+    navion = CoilSystem.from_file("navion")
+    currents = np.array([[float(r[c]) for c in coils] for r in rows[::50]])
+    field = np.array([float(r["field_T"]) for r in rows[::50]])
+    # the played currents make the commanded field magnitude on the Navion's own model
+    b = navion.field(currents)  # (m, 3) T at the workspace centre
+    np.testing.assert_allclose(np.linalg.norm(b, axis=1), field, rtol=1e-6)
