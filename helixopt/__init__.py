@@ -3,19 +3,21 @@
 The public API is re-exported here and imported lazily, so ``import helixopt`` stays fast and
 does not pull in OpenCV or matplotlib until they are used.
 
-Modules
+Folders
 -------
-coils          eight-coil geometry, field and gradient matrices, rotating fields (eqs. 1-4)
-convex         the explicit cvxpy problems: coil allocation, weighted ε-SVR, VRFT
-realtime       the real-time coil allocation path, equal to the cvxpy problem's currents
-robot, plant   helical robots (TS, HS) and the simulated physical system
-estimators     a scikit-learn compatible weighted SVR and the TS→HS transfer weights
-tuning         VRFT front end: data -> controller + stability certificate
-vision         microscope frames and the OpenCV tracker
-guidance       paths, yaw/distance errors, guiding direction, obstacle-avoiding planner
-controllers    open loop, PID, SVR-only, D²-OIC
-loop           multi-rate closed-loop simulation
-experiments    the paper's protocols and metrics
+The data flow, bottom to top; each folder imports only from those above it.
+
+core        exceptions, units, argument checks, cards, data files
+hardware    coil systems of N coils (eight-coil model, MPEM, measured matrices), robots
+solvers     kernels, the low-rank interior point, the real-time allocators (numpy/scipy/daqp)
+convex      the explicit cvxpy problems: allocation, reach, weighted ε-SVR, VRFT, path smoothing
+datadriven  datasets, logs, the SVR inverse model, TS→HS transfer, VRFT from data
+control     paths, guidance (eqs. 10-17), planner, heading controllers, step metrics
+runtime     the controller bundle and the Runtime that drives a rig
+vision      the OpenCV tracker, video and track files
+sim         the simulated bench: plant, microscope, the closed loop through the runtime
+studies     the paper's studies, sweeps and card handlers
+studio      report, plots, demo and the command line
 """
 
 from __future__ import annotations
