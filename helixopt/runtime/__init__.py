@@ -3,7 +3,8 @@
 A bundle (:mod:`helixopt.runtime.bundle`) is the designed controller as files; the
 :class:`~helixopt.runtime.runtime.Runtime` turns camera positions into coil currents at the
 control rate, on a lab's rig or on the simulated bench. ``runtime`` may import ``core``,
-``hardware``, ``solvers`` and ``control``, and of third-party packages only numpy, scipy and daqp
+``hardware``, ``solvers``, ``control`` and the file formats of ``datadriven.logs``, and of
+third-party packages only numpy, scipy and daqp
 (a test checks that loading a bundle imports no cvxpy, scikit-learn, OpenCV or matplotlib).
 """
 

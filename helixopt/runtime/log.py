@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from helixopt.core.exceptions import ConfigError
+from helixopt.datadriven.logs import RUN_LOG_REQUIRED
 
 __all__ = [
     "LOG_FORMAT",
@@ -46,19 +47,9 @@ __all__ = [
 LOG_FORMAT = "helixopt run log"
 LOG_FORMAT_VERSION = 1
 
-#: The run log's columns before the per-coil currents, in file order.
-LOG_COLUMNS = (
-    "t_s",
-    "frame",
-    "x_m",
-    "y_m",
-    "heading_rad",
-    "desired_heading_rad",
-    "command_angle_rad",
-    "u_nl_rad",
-    "u_lin_rad",
-    "distance_m",
-)
+#: The run log's columns before the per-coil currents, in file order: the columns that
+#: :func:`helixopt.datadriven.logs.read_run_log` requires (one definition for both sides).
+LOG_COLUMNS = RUN_LOG_REQUIRED
 
 
 def current_columns(n_coils: int) -> list[str]:
