@@ -17,11 +17,9 @@ import numpy as np
 
 from helixopt.core.checks import finite, positive, positive_int, wrap_angle
 from helixopt.core.exceptions import ConfigError
+from helixopt.solvers.kernels import KERNELS, Kernel
 
 __all__ = ["KERNELS", "KernelDirectionMap"]
-
-#: The kernels a bundle may name.
-KERNELS = ("rbf", "sigmoid", "linear", "poly")
 
 
 class KernelDirectionMap:
@@ -74,7 +72,7 @@ class KernelDirectionMap:
             if not np.all(np.isfinite(arr)):
                 raise ConfigError(f"{name} contains NaN or Inf")
         self.support_vectors, self.dual_coef, self.intercept = sv, dc, b
-        self._sv_sq = np.einsum("ij,ij->i", sv, sv)
+        self._kernel = Kernel(kernel, gamma=self.gamma, degree=self.degree, coef0=self.coef0)
 
     @classmethod
     def from_model(cls, inverse_map: Any) -> KernelDirectionMap:
@@ -104,23 +102,11 @@ class KernelDirectionMap:
             model.intercept_,
         )
 
-    def _gram(self, X: np.ndarray) -> np.ndarray:
-        sv = self.support_vectors
-        if self.kernel == "rbf":
-            sq = np.einsum("ij,ij->i", X, X)[:, None] + self._sv_sq[None, :] - 2.0 * (X @ sv.T)
-            return np.exp(-self.gamma * np.maximum(sq, 0.0))
-        G = X @ sv.T
-        if self.kernel == "linear":
-            return G
-        if self.kernel == "poly":
-            return (self.gamma * G + self.coef0) ** self.degree
-        return np.tanh(self.gamma * G + self.coef0)
-
     def predict_vector(self, angles: Any) -> np.ndarray:
         """The raw ``(cos, sin)`` prediction for motion directions (rad), shape (n, 2)."""
         a = np.asarray(angles, dtype=float).reshape(-1)
         X = np.column_stack([np.cos(a), np.sin(a)])
-        return self._gram(X) @ self.dual_coef.T + self.intercept[None, :]
+        return self._kernel(X, self.support_vectors) @ self.dual_coef.T + self.intercept[None, :]
 
     def predict(self, angles: Any) -> np.ndarray | float:
         """Command angles (rad, in (−π, π]) for desired motion directions (rad)."""
