@@ -75,6 +75,8 @@ _RUNTIME_KEYS = {
     "allocation_policy": "allocation_policy",
     "heading_window": "heading_window_s",
     "heading_estimator": "heading_estimator",
+    "heading_position_noise": "heading_position_noise_m",
+    "heading_accel_psd": "heading_accel_psd_m2_per_s3",
     "guidance_gain": "guidance_gain_per_s",
     "guidance_form": "guidance_form",
     "speed": "speed_m_per_s",

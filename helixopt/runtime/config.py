@@ -43,7 +43,11 @@ class RuntimeConfig:
     heading_window : float
         Window of measured positions for the motion direction, s.
     heading_estimator : str
-        ``"ls"`` or ``"two_point"`` (:mod:`helixopt.runtime.heading`).
+        ``"ls"``, ``"two_point"`` or ``"kalman"`` (:mod:`helixopt.runtime.heading`).
+    heading_position_noise : float or None
+        Position noise of the ``"kalman"`` estimator, m (identified from logged positions).
+    heading_accel_psd : float or None
+        Acceleration PSD of the ``"kalman"`` estimator, m²/s³ (identified likewise).
     guidance_gain : float
         ``k`` of the guiding direction (1/s for the arctan form).
     guidance_form : str
@@ -63,6 +67,8 @@ class RuntimeConfig:
     allocation_policy: str = "raise"
     heading_window: float = 0.2
     heading_estimator: str = "ls"
+    heading_position_noise: float | None = None
+    heading_accel_psd: float | None = None
     guidance_gain: float = 1.0
     guidance_form: str = "arctan"
     speed: float = 38.5e-6
@@ -93,6 +99,14 @@ class RuntimeConfig:
             raise ConfigError(
                 f"heading_estimator must be one of {ESTIMATORS}, got {self.heading_estimator!r}"
             )
+        for name in ("heading_position_noise", "heading_accel_psd"):
+            if getattr(self, name) is not None:
+                positive(getattr(self, name), name)
+            elif self.heading_estimator == "kalman":
+                raise ConfigError(
+                    f"heading_estimator 'kalman' needs {name}; identify it from logged "
+                    "positions (helixopt.runtime.heading.identify_position_noise)"
+                )
         if self.guidance_form not in ("arctan", "unit"):
             raise ConfigError(
                 f"guidance_form must be 'arctan' or 'unit', got {self.guidance_form!r}"

@@ -5,6 +5,14 @@ the least-squares velocity through the measured positions of the last ``window``
 (``estimator="ls"``), or the paper's two-point difference ``P_{j−2} → P_j`` of eq. 11
 (``"two_point"``: oldest to newest sample in the window). :class:`MotionEstimator` does it one
 frame at a time on the rig; :func:`motion_headings` does it for a whole record at once.
+
+``"kalman"`` is a constant-velocity Kalman filter on the tracked positions (one per axis, white
+acceleration of power spectral density ``q``, white position noise of standard deviation
+``sigma``), its heading ``atan2(v_y, v_x)`` of the filtered velocity (:class:`KalmanHeading`).
+:func:`identify_position_noise` finds ``sigma`` and ``q`` from logged positions alone: the
+velocity differences over a span of ``m`` frames of step ``h`` of a constant-velocity track
+with white acceleration and white position noise have variance ``6σ²/(mh)² + (2/3)q·mh``, so
+short spans give the noise and long ones the acceleration (uneven frame times are handled).
 """
 
 from __future__ import annotations
@@ -15,13 +23,29 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from helixopt.core.checks import positive
+from helixopt.core.checks import positive, positive_int
 from helixopt.core.exceptions import ConfigError
 
-__all__ = ["ESTIMATORS", "MotionEstimator", "ls_heading", "motion_headings"]
+__all__ = [
+    "ESTIMATORS",
+    "KalmanHeading",
+    "MotionEstimator",
+    "cv_model",
+    "identify_position_noise",
+    "ls_heading",
+    "motion_headings",
+]
 
-#: The heading estimators: least-squares velocity, or first-to-last sample of the window.
-ESTIMATORS = ("ls", "two_point")
+#: The heading estimators: least-squares velocity, first-to-last sample of the window, or the
+#: constant-velocity Kalman filter.
+ESTIMATORS = ("ls", "two_point", "kalman")
+
+#: Initial velocity variance of the Kalman filter, (m/s)²: (1 mm/s)², far above any helical
+#: robot's speed, so the first frames set the velocity.
+_V0_VAR = 1e-6
+
+#: Fewest second differences :func:`identify_position_noise` accepts (fewer give no estimate).
+_MIN_DIFFS = 20
 
 #: Slack on the window's edge, s: a frame stamped exactly ``window`` seconds ago is still used
 #: (control ticks are sums of floats, so the edge is only known to ~1e-12 s).
@@ -71,8 +95,13 @@ class MotionEstimator:
     ----------
     window : float
         Window length, s.
-    estimator : {"ls", "two_point"}, optional
-        Least-squares velocity (default) or first-to-last sample.
+    estimator : {"ls", "two_point", "kalman"}, optional
+        Least-squares velocity (default), first-to-last sample, or :class:`KalmanHeading`
+        (``window`` is then unused).
+    position_noise : float, optional
+        ``sigma`` of the Kalman filter, m (required for ``"kalman"``).
+    accel_psd : float, optional
+        ``q`` of the Kalman filter, m²/s³ (required for ``"kalman"``).
 
     Attributes
     ----------
@@ -80,13 +109,30 @@ class MotionEstimator:
         The last estimate, rad (``nan`` until two positions moved apart); held between frames.
     """
 
-    def __init__(self, window: float, estimator: str = "ls") -> None:
+    def __init__(
+        self,
+        window: float,
+        estimator: str = "ls",
+        *,
+        position_noise: float | None = None,
+        accel_psd: float | None = None,
+    ) -> None:
         self.window = positive(window, "window")
         self.estimator = _check_estimator(estimator)
+        self._kalman: KalmanHeading | None = None
+        if estimator == "kalman":
+            if position_noise is None or accel_psd is None:
+                raise ConfigError(
+                    "the 'kalman' heading estimator needs position_noise (m) and accel_psd "
+                    "(m²/s³); identify them from logged positions with identify_position_noise"
+                )
+            self._kalman = KalmanHeading(position_noise, accel_psd)
         self.reset()
 
     def reset(self) -> None:
         """Forget every position."""
+        if self._kalman is not None:
+            self._kalman.reset()
         self._t: deque[float] = deque()
         self._x: deque[float] = deque()
         self._y: deque[float] = deque()
@@ -94,6 +140,9 @@ class MotionEstimator:
 
     def update(self, t: float, x: float, y: float) -> float:
         """Add the position ``(x, y)`` (m) measured at ``t`` (s) and return the heading (rad)."""
+        if self._kalman is not None:
+            self.heading = self._kalman.update(t, x, y)
+            return self.heading
         self._t.append(t)
         self._x.append(x)
         self._y.append(y)
@@ -110,6 +159,180 @@ class MotionEstimator:
             if math.isfinite(h):
                 self.heading = h
         return self.heading
+
+
+def cv_model(dt: float, accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
+    """Transition and process-noise matrices of one axis of the constant-velocity model.
+
+    Parameters
+    ----------
+    dt : float
+        Time step, s.
+    accel_psd : float
+        Power spectral density ``q`` of the white acceleration, m²/s³.
+
+    Returns
+    -------
+    F : numpy.ndarray (2, 2)
+        ``[[1, dt], [0, 1]]`` on the state (position m, velocity m/s).
+    Q : numpy.ndarray (2, 2)
+        ``q·[[dt³/3, dt²/2], [dt²/2, dt]]``, (m², m²/s, m²/s²).
+    """
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = accel_psd * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+    return F, Q
+
+
+class KalmanHeading:
+    """The motion direction from a constant-velocity Kalman filter on the camera positions.
+
+    Each axis is an independent filter on (position, velocity) with white acceleration of PSD
+    ``accel_psd`` and white position noise of standard deviation ``position_noise``; frames may
+    come at any times (the step is the time since the last frame). The first frame sets the
+    position (variance ``position_noise²``) at rest with a velocity variance of (1 mm/s)².
+
+    Parameters
+    ----------
+    position_noise : float
+        Standard deviation of a measured position per axis, m.
+    accel_psd : float
+        Power spectral density of the white acceleration per axis, m²/s³.
+
+    Attributes
+    ----------
+    heading : float
+        ``atan2(v_y, v_x)`` of the filtered velocity, rad (``nan`` before the second frame).
+    gain : numpy.ndarray (2,)
+        The last update's Kalman gain on (position, velocity): (1, 1/s).
+    """
+
+    def __init__(self, position_noise: float, accel_psd: float) -> None:
+        self.position_noise = positive(position_noise, "position_noise")
+        self.accel_psd = positive(accel_psd, "accel_psd")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every position."""
+        self._t: float | None = None
+        self._s = np.zeros((2, 2))  # column per axis: (position m, velocity m/s)
+        self._P = np.zeros((2, 2))  # shared covariance: both axes have the same model
+        self.heading = math.nan
+        self.gain = np.zeros(2)
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        """(v_x, v_y), m/s: the filtered velocity."""
+        return float(self._s[1, 0]), float(self._s[1, 1])
+
+    def update(self, t: float, x: float, y: float) -> float:
+        """Add the position ``(x, y)`` (m) measured at ``t`` (s) and return the heading (rad)."""
+        r = self.position_noise**2
+        z = np.array([x, y])
+        if self._t is None:
+            self._t = t
+            self._s = np.array([[x, y], [0.0, 0.0]])
+            self._P = np.diag([r, _V0_VAR])
+            return self.heading
+        dt = t - self._t
+        if not dt > 0.0:
+            raise ConfigError(f"frame times must increase: got t = {t} s after {self._t} s")
+        self._t = t
+        F, Q = cv_model(dt, self.accel_psd)
+        s = F @ self._s
+        P = F @ self._P @ F.T + Q
+        k = P[:, 0] / (P[0, 0] + r)  # gain, the same for both axes
+        self.gain = k
+        self._s = s + np.outer(k, z - s[0])
+        self._P = P - np.outer(k, P[0, :])
+        vx, vy = self.velocity
+        if vx != 0.0 or vy != 0.0:
+            self.heading = math.atan2(vy, vx)
+        return self.heading
+
+
+def identify_position_noise(
+    t: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    *,
+    segment: np.ndarray | None = None,
+    max_span: int = 8,
+) -> tuple[float, float]:
+    """Position noise and acceleration PSD of a constant-velocity track, from positions alone.
+
+    For frames ``a = k − m``, ``b = k``, ``c = k + m`` (span ``m`` frames, times ``H₁ = t_b − t_a``,
+    ``H₂ = t_c − t_b``) the velocity difference ``d = (p_c − p_b)/H₂ − (p_b − p_a)/H₁`` of a
+    track with white acceleration (PSD ``q``) and white position noise (``σ``) has
+    ``E[d²] = σ²(1/H₁² + (1/H₁ + 1/H₂)² + 1/H₂²) + q(H₁ + H₂)/3``: the noise dominates short
+    spans, the acceleration long ones. ``σ²`` and ``q`` are the weighted least-squares fit of
+    this moment, averaged per span ``m = 1 … max_span``, to the measured ``d²`` (both axes
+    pooled; each span's equation weighted by its inverse mean). Frames may come at uneven times
+    (30 fps on a 100 Hz clock).
+
+    Parameters
+    ----------
+    t, x, y : numpy.ndarray (n,)
+        Frame times (s, increasing within a segment) and measured positions (m); frames with a
+        non-finite position are dropped.
+    segment : numpy.ndarray (n,) of int, optional
+        Segment label of each sample (e.g. the acquisition set): differences never cross one.
+    max_span : int, optional
+        Longest span, frames (default 8).
+
+    Returns
+    -------
+    position_noise : float
+        ``σ``, m.
+    accel_psd : float
+        ``q``, m²/s³.
+
+    Raises
+    ------
+    ConfigError
+        Fewer than 20 velocity differences of span 1, times that do not increase, or moments
+        that give no positive ``σ²`` or ``q`` (the track is not constant velocity plus white
+        noise).
+    """
+    t, x, y = (np.asarray(a, dtype=float) for a in (t, x, y))
+    if not (t.shape == x.shape == y.shape) or t.ndim != 1:
+        raise ConfigError(f"t, x, y must be equally long 1-D arrays, got {t.shape}, {x.shape}")
+    seg = np.zeros(t.shape, dtype=int) if segment is None else np.asarray(segment)
+    if seg.shape != t.shape:
+        raise ConfigError(f"segment must have the shape of t {t.shape}, got {seg.shape}")
+    spans = range(1, positive_int(max_span, "max_span") + 1)
+    sums = np.zeros((len(spans), 4))  # per span: Σ noise design, Σ process design, Σ d², count
+    for label in np.unique(seg):
+        m = (seg == label) & np.isfinite(x) & np.isfinite(y)
+        ts, ps = t[m], np.stack([x[m], y[m]])
+        if ts.size >= 3 and not np.all(np.diff(ts) > 0.0):
+            raise ConfigError(f"identify_position_noise: times of segment {label} must increase")
+        for j, span in enumerate(spans):
+            if ts.size < 2 * span + 1:
+                continue
+            h1 = ts[span:-span] - ts[: -2 * span]
+            h2 = ts[2 * span :] - ts[span:-span]
+            pb = ps[:, span:-span]
+            d = (ps[:, 2 * span :] - pb) / h2 - (pb - ps[:, : -2 * span]) / h1
+            d = d - d.mean(axis=1, keepdims=True)
+            a0 = 1.0 / h1**2 + (1.0 / h1 + 1.0 / h2) ** 2 + 1.0 / h2**2
+            sums[j] += (2.0 * a0.sum(), 2.0 * ((h1 + h2) / 3.0).sum(), (d * d).sum(), d.size)
+    if sums[0, 3] < _MIN_DIFFS:
+        raise ConfigError(
+            f"identify_position_noise needs at least {_MIN_DIFFS} velocity differences of "
+            f"finite positions, got {int(sums[0, 3])}; log a longer track"
+        )
+    used = sums[:, 3] > 0
+    means = sums[used, :3] / sums[used, 3:4]
+    w = 1.0 / means[:, 2]
+    scale = 1.0 / np.mean(means[:, :2] * w[:, None], axis=0)
+    sol = np.linalg.lstsq(means[:, :2] * w[:, None] * scale, np.ones(w.size), rcond=None)[0]
+    var, q = (float(v) for v in sol * scale)
+    if not (var > 0.0 and q > 0.0):
+        raise ConfigError(
+            f"the positions' velocity differences give σ² = {var:.3g} m², q = {q:.3g} m²/s³: "
+            "they do not fit constant velocity plus white noise (no positive noise level or PSD)"
+        )
+    return math.sqrt(var), q
 
 
 def motion_headings(

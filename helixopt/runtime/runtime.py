@@ -153,7 +153,12 @@ class Runtime:
         self.exact_field = bool(exact_field)
         self.info = dict(info or {})
         self._offsets = np.arange(cfg.samples_per_period) / cfg.field_rate
-        self._estimator = MotionEstimator(cfg.heading_window, cfg.heading_estimator)
+        self._estimator = MotionEstimator(
+            cfg.heading_window,
+            cfg.heading_estimator,
+            position_noise=cfg.heading_position_noise,
+            accel_psd=cfg.heading_accel_psd,
+        )
         self._follower: PathFollower | None = None
         self._path: ReferencePath | None = None
         self._schedule: Callable[[float], float] | None = None

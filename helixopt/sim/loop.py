@@ -36,7 +36,7 @@ from helixopt.control.paths import ReferencePath
 from helixopt.core.checks import positive, wrap_angle
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem
-from helixopt.runtime.heading import motion_headings
+from helixopt.runtime.heading import ESTIMATORS, motion_headings
 from helixopt.runtime.runtime import Runtime, RuntimeConfig, StepOutput
 from helixopt.sim.record import _ARRAY_FIELDS, MEAS_STATUS, TrajectoryRecord
 
@@ -86,7 +86,10 @@ class LoopConfig:
         Window of measured positions for the motion direction, s.
     heading_estimator : str
         ``"ls"`` (least-squares velocity over the window) or ``"two_point"`` (first and last
-        frame in the window; eq. 11 with a 3-frame window).
+        frame in the window; eq. 11 with a 3-frame window) or ``"kalman"`` (constant-velocity
+        Kalman filter, :class:`helixopt.runtime.heading.KalmanHeading`).
+    heading_position_noise, heading_accel_psd : float or None
+        The ``"kalman"`` filter's position noise (m) and acceleration PSD (m²/s³).
     guidance_gain : float
         ``k`` of the guiding direction (1/s for the arctan form).
     guidance_form : str
@@ -131,6 +134,8 @@ class LoopConfig:
     position_noise: float = 0.5e-6
     heading_window: float = 0.2
     heading_estimator: str = "ls"
+    heading_position_noise: float | None = None
+    heading_accel_psd: float | None = None
     guidance_gain: float = 1.0
     guidance_form: str = "arctan"
     speed: float | None = None
@@ -168,9 +173,9 @@ class LoopConfig:
                 "allocation_policy must be 'raise', 'scale' or 'least_squares', "
                 f"got {self.allocation_policy!r}"
             )
-        if self.heading_estimator not in ("ls", "two_point"):
+        if self.heading_estimator not in ESTIMATORS:
             raise ConfigError(
-                f"heading_estimator must be 'ls' or 'two_point', got {self.heading_estimator!r}"
+                f"heading_estimator must be one of {ESTIMATORS}, got {self.heading_estimator!r}"
             )
         if self.guidance_form not in ("arctan", "unit"):
             raise ConfigError(
@@ -208,6 +213,8 @@ class LoopConfig:
             allocation_policy=self.allocation_policy,
             heading_window=self.heading_window,
             heading_estimator=self.heading_estimator,
+            heading_position_noise=self.heading_position_noise,
+            heading_accel_psd=self.heading_accel_psd,
             guidance_gain=self.guidance_gain,
             guidance_form=self.guidance_form,
             speed=speed,

@@ -33,6 +33,7 @@ from helixopt.core.checks import wrap_angle
 from helixopt.core.exceptions import ConfigError
 from helixopt.datadriven.inverse_model import DirectionInverseMap
 from helixopt.datadriven.vrft import ExtendedPID, VRFTBounds, vrft
+from helixopt.runtime.heading import identify_position_noise
 from helixopt.sim.loop import simulate
 from helixopt.sim.record import TrajectoryRecord
 from helixopt.solvers.kernels import IndefiniteKernelWarning
@@ -108,13 +109,18 @@ class Design:
     def summary(self) -> dict[str, Any]:
         """JSON-safe summary: kernel scores, θ, certificate."""
         cert = self.vrft.certificate
-        return {
+        out = {
             "robot": self.robot,
             "sets": int(len(self.dataset.command_angle)),
             "kernels": self.kernel_scores,
             "vrft_theta": [float(v) for v in np.ravel(self.vrft.theta)],
             "vrft_certificate": jsonable(certificate_dict(cert)),
         }
+        loop = self.config.loop
+        if loop.heading_estimator == "kalman":  # the filter's identified noise levels
+            out["heading_position_noise_m"] = loop.heading_position_noise
+            out["heading_accel_psd_m2_per_s3"] = loop.heading_accel_psd
+        return out
 
 
 def certificate_dict(cert: Any) -> dict[str, Any]:
@@ -311,6 +317,36 @@ def collect_vrft_data(
     }
 
 
+def identify_heading_filter(
+    cfg: StudyConfig, inverse_map: Any, *, robot: str | None = None
+) -> StudyConfig:
+    """The study with its Kalman heading filter's noise levels identified from plant data.
+
+    Runs the VRFT experiment's first trial under the SVR feedforward alone (a static map: the
+    positions do not depend on the heading estimator) and fits the position noise and the
+    acceleration PSD to the camera's frames
+    (:func:`helixopt.runtime.heading.identify_position_noise`). Nothing is read from the plant
+    or the camera model.
+
+    Returns
+    -------
+    StudyConfig
+        ``cfg`` with ``loop.heading_position_noise`` (m) and ``loop.heading_accel_psd``
+        (m²/s³) set.
+    """
+    controller = SVRFeedforward(inverse_map, dt=1.0 / cfg.loop.control_rate)
+    plant = bench_plant(cfg, robot or cfg.robot, trial=TRIALS["vrft"])
+    loop = dataclasses.replace(
+        cfg.loop, seed=cfg.loop.seed + TRIALS["vrft"], heading_estimator="ls"
+    )
+    schedule = _random_schedule(cfg, cfg.seed + 1)
+    rec = simulate(plant, controller, cfg.vrft_duration, heading=schedule, config=loop)
+    frames = rec.meas_status > 0
+    sigma, q = identify_position_noise(rec.t[frames], rec.meas_x[frames], rec.meas_y[frames])
+    new_loop = dataclasses.replace(cfg.loop, heading_position_noise=sigma, heading_accel_psd=q)
+    return dataclasses.replace(cfg, loop=new_loop)
+
+
 def _frame_heading(rec: TrajectoryRecord, u: np.ndarray) -> tuple[np.ndarray, int]:
     """The measured heading at the camera's frames, on the command's branch, interpolated.
 
@@ -423,6 +459,11 @@ def design(
         models[kernel], scores[kernel] = fit_inverse_map(motion, command, cfg, kernel=kernel)
     chosen = min(scores, key=lambda k: scores[k]["cv_rmse_deg"])
     scores["selected"] = chosen
+    if cfg.loop.heading_estimator == "kalman" and (
+        cfg.loop.heading_position_noise is None or cfg.loop.heading_accel_psd is None
+    ):
+        say("identifying the camera's noise for the Kalman heading filter")
+        cfg = identify_heading_filter(cfg, models[chosen], robot=robot)
     say("closed-loop experiment under the SVR feedforward")
     vdata = collect_vrft_data(cfg, models[chosen], robot=robot)
     say("VRFT of the extended PID with the stability constraint")

@@ -15,6 +15,7 @@ from typing import Any
 
 from helixopt.core.cards import Card, CardReader, describe_settings
 from helixopt.core.exceptions import ConfigError
+from helixopt.runtime.heading import ESTIMATORS
 from helixopt.sim.loop import LoopConfig
 from helixopt.studies.config import TRANSFER_BALANCES, StudyConfig
 from helixopt.studies.study import PARTS, run_study
@@ -113,6 +114,8 @@ def _loop_from_reader(r: CardReader, base: LoopConfig) -> LoopConfig:
         )
     if "guidance_gain" in r:
         changes["guidance_gain"] = r.number("guidance_gain", low=0.0)
+    if "heading_estimator" in r:  # "kalman": its noise levels are identified by the design
+        changes["heading_estimator"] = r.string("heading_estimator", choices=ESTIMATORS)
     r.finish()
     return dataclasses.replace(base, **changes)
 

@@ -6,6 +6,7 @@ the issue against numbers measured from plant data only.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -95,7 +96,10 @@ def test_obstacle_avoidance_keeps_clear(fast_design: Design) -> None:
     assert not m["collision"] and m["trajectory_clearance_um"] > 0.5 * m["margin_um"]
 
 
-def test_design_never_reads_hidden_plant_attributes(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("estimator", ["ls", "kalman"])
+def test_design_never_reads_hidden_plant_attributes(
+    monkeypatch: pytest.MonkeyPatch, estimator: str
+) -> None:
     """Controllers learn only from data: forbid every underscore attribute of the plant."""
     from helixopt.sim import plant as plant_module
 
@@ -112,8 +116,14 @@ def test_design_never_reads_hidden_plant_attributes(monkeypatch: pytest.MonkeyPa
     monkeypatch.setattr(plant_module.Plant, "__getattribute__", guarded)
     with pytest.raises(AssertionError, match="hidden plant attribute _seed"):
         plant_module.Plant("TS")._seed  # noqa: B018 - the guard itself works
-    dsg = design(StudyConfig.fast(seed=1, n_sets=16, points=1600, vrft_duration=25.0))
+    cfg = StudyConfig.fast(seed=1, n_sets=16, points=1600, vrft_duration=25.0)
+    cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, heading_estimator=estimator))
+    dsg = design(cfg)
     assert dsg.vrft.certificate.small_gain
+    if estimator == "kalman":  # identified from the frames: the camera's 0.5 µm per axis
+        sigma = dsg.summary()["heading_position_noise_m"]
+        assert sigma == pytest.approx(cfg.loop.position_noise, rel=0.1)
+        assert dsg.config.loop.heading_accel_psd > 0.0
 
 
 def test_experiment_cards_load_and_reject_bad_input(tmp_path: Path) -> None:
