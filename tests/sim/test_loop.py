@@ -21,7 +21,7 @@ from helixopt.control.paths import ReferencePath
 from helixopt.core.checks import wrap_angle
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
-from helixopt.hardware.robot import Robot
+from helixopt.hardware.robot import TS, Robot
 from helixopt.runtime.heading import motion_headings
 from helixopt.runtime.runtime import in_plane_field
 from helixopt.sim.loop import (
@@ -106,8 +106,10 @@ def test_config_validation() -> None:
         LoopConfig(camera_fps=200.0)
     with pytest.raises(ConfigError, match="unknown LoopConfig keys"):
         LoopConfig.from_dict({"control_rate": 100.0, "gain": 1.0})
-    with pytest.raises(ConfigError):
-        LoopConfig(heading_estimator="kalman")
+    with pytest.raises(ConfigError, match="heading_estimator must be one of"):
+        LoopConfig(heading_estimator="median")
+    with pytest.raises(ConfigError, match="needs heading_position_noise"):
+        LoopConfig(heading_estimator="kalman").runtime_config(TS)  # not yet identified
     with pytest.raises(TypeError):
         LoopConfig(bogus=1)  # type: ignore[call-arg]
     cfg = LoopConfig.from_dict({"camera_center": [1e-6, 2e-6]})
