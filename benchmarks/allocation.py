@@ -21,8 +21,8 @@ Prints a table; the last line is one JSON object with the figures and ratios.
 
 Run::
 
-    /work/venv/bin/python benchmarks/allocation.py            # full (10 000 samples)
-    HELIXOPT_FAST=1 /work/venv/bin/python benchmarks/allocation.py   # smaller, for smoke tests
+    python benchmarks/allocation.py            # full (10 000 samples)
+    HELIXOPT_FAST=1 python benchmarks/allocation.py   # smaller, for smoke tests
 """
 
 from __future__ import annotations

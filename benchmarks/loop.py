@@ -20,8 +20,8 @@ Prints a table; the last line is one JSON object with the figures and ratios.
 
 Run::
 
-    /work/venv/bin/python benchmarks/loop.py
-    HELIXOPT_FAST=1 /work/venv/bin/python benchmarks/loop.py     # shorter runs
+    python benchmarks/loop.py
+    HELIXOPT_FAST=1 python benchmarks/loop.py     # shorter runs
 """
 
 from __future__ import annotations

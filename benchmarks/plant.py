@@ -17,8 +17,8 @@ Prints a table; the last line is one JSON object with the figures and ratios.
 
 Run::
 
-    /work/venv/bin/python benchmarks/plant.py
-    HELIXOPT_FAST=1 /work/venv/bin/python benchmarks/plant.py   # smaller, for smoke tests
+    python benchmarks/plant.py
+    HELIXOPT_FAST=1 python benchmarks/plant.py   # smaller, for smoke tests
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ Prints a table; the last line is one JSON object with the figures and ratios.
 
 Run::
 
-    /work/venv/bin/python benchmarks/runtime.py
+    python benchmarks/runtime.py
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ Timed, each as the median of ``--repeats`` runs (wall clock, whole call from dat
 * the uncompressed cvxpy form (Φ an (N, 4) Parameter) solved once, to show what the QR
   compression saves.
 
-Run: ``/work/venv/bin/python benchmarks/vrft.py`` (``--repeats 5`` by default). The last line
+Run: ``python benchmarks/vrft.py`` (``--repeats 5`` by default). The last line
 is one JSON object with all figures.
 """
 
