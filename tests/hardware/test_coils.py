@@ -46,7 +46,7 @@ def _lp_reach(G: np.ndarray, imax: np.ndarray, u: np.ndarray) -> float:
 def test_centre_matrix_close_to_reference(coils: EightCoilSystem) -> None:
     G = coils.field_matrix()
     assert G.shape == (3, 8)
-    # the reference matrix is given to two decimals in mT/A; the fitted model reproduces them to 1e-4 mT/A
+    # the reference matrix has two decimals in mT/A; the fitted model gives them to 1e-4 mT/A
     np.testing.assert_allclose(G * 1e3, REFERENCE_FIELD_MATRIX * 1e3, atol=1e-4)
     assert np.linalg.cond(G) == pytest.approx(1.33, abs=0.01)
 
