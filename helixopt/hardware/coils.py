@@ -55,7 +55,7 @@ from numpy.typing import ArrayLike
 
 from helixopt.core.checks import finite, positive
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.system import GRADIENT_ENTRIES, CoilSystem, per_coil
+from helixopt.hardware.system import GRADIENT_ENTRIES, CoilSystem, model_keywords, per_coil
 
 __all__ = [
     "EightCoilSystem",
@@ -213,10 +213,7 @@ class EightCoilSystem(CoilSystem):
             "pole_recess_m": "pole_recess",
             "core_length_m": "core_length",
         }
-        missing = set(keys) - set(model)
-        if missing:
-            raise ConfigError(f"eight_coil model: missing key(s) {', '.join(sorted(missing))}")
-        return {keys[k]: model[k] for k in keys}
+        return model_keywords(model, keys, "eight_coil")
 
     def perturbed(
         self,

@@ -23,7 +23,7 @@ from scipy.spatial import ConvexHull, Delaunay, QhullError
 
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.system import GRADIENT_INDEX, CoilSystem
+from helixopt.hardware.system import GRADIENT_INDEX, CoilSystem, model_keywords
 
 __all__ = ["MeasuredMatrixSystem", "CubicRBF"]
 
@@ -250,10 +250,17 @@ class MeasuredMatrixSystem(CoilSystem):
             "offset_fields_T": "offset_fields",
             "column_shift_m": "column_shift",
         }
-        missing = {"points_m", "field_matrices_T_per_A"} - set(model)
-        if missing:
-            raise ConfigError(f"matrix model: missing key(s) {', '.join(sorted(missing))}")
-        return {keys[k]: model.get(k) for k in keys}
+        return model_keywords(
+            model,
+            keys,
+            "matrix",
+            optional=(
+                "name",
+                "gradient_matrices_T_per_m_per_A",
+                "offset_fields_T",
+                "column_shift_m",
+            ),
+        )
 
     def perturbed(
         self,

@@ -33,7 +33,7 @@ import numpy as np
 
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.system import CoilSystem
+from helixopt.hardware.system import CoilSystem, model_keywords
 
 __all__ = ["MPEMSystem", "multipole_field"]
 
@@ -327,10 +327,7 @@ class MPEMSystem(CoilSystem):
             "b_coeff": "b_coeff",
             "a_coeff": "a_coeff",
         }
-        missing = set(keys) - set(model)
-        if missing:
-            raise ConfigError(f"mpem model: missing key(s) {', '.join(sorted(missing))}")
-        return {keys[k]: model[k] for k in keys}
+        return model_keywords(model, keys, "mpem")
 
     def perturbed(
         self,

@@ -18,7 +18,7 @@ import numpy as np
 
 from helixopt.core.checks import positive, positive_int
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.system import CoilSystem
+from helixopt.hardware.system import CoilSystem, model_keywords
 
 __all__ = ["PolynomialFieldSystem", "monomials", "features"]
 
@@ -157,10 +157,7 @@ class PolynomialFieldSystem(CoilSystem):
             "coeff_T_per_A": "coeff",
             "offset_coeff_T": "offset_coeff",
         }
-        missing = set(keys) - set(model)
-        if missing:
-            raise ConfigError(f"polynomial model: missing key(s) {', '.join(sorted(missing))}")
-        return {keys[k]: model[k] for k in keys}
+        return model_keywords(model, keys, "polynomial")
 
     def perturbed(
         self, seed: int, *, gain_sigma: float = 0.05, **_ignored: float

@@ -73,6 +73,42 @@ def _hook(name: str) -> Callable[..., Any]:
     return _HOOKS[name]
 
 
+def model_keywords(
+    model: Mapping[str, Any],
+    keys: Mapping[str, str],
+    kind: str,
+    *,
+    optional: Sequence[str] = (),
+) -> dict[str, Any]:
+    """Constructor keywords from a ``to_dict()["model"]`` mapping.
+
+    Parameters
+    ----------
+    model : Mapping
+        The serialised model.
+    keys : Mapping of str to str
+        File key (with its unit) → constructor keyword.
+    kind : str
+        The coil-system kind, for the message.
+    optional : sequence of str, optional
+        File keys that may be absent (their keyword is then ``None``).
+
+    Returns
+    -------
+    dict
+        The keywords.
+
+    Raises
+    ------
+    ConfigError
+        If a required key is missing.
+    """
+    missing = set(keys) - set(optional) - set(model)
+    if missing:
+        raise ConfigError(f"{kind} model: missing key(s) {', '.join(sorted(missing))}")
+    return {keys[k]: model.get(k) for k in keys}
+
+
 def per_coil(value: Any, name: str, n: int, *, allow_zero: bool = False) -> np.ndarray:
     """A read-only array of ``n`` positive (or non-negative) finite values from a scalar or list.
 
