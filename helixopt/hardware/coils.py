@@ -55,7 +55,15 @@ from numpy.typing import ArrayLike
 
 from helixopt.core.checks import finite, positive
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.system import GRADIENT_ENTRIES, CoilSystem, model_keywords, per_coil
+from helixopt.hardware.system import (
+    GRADIENT_ENTRIES,
+    PERTURB_AXIS_SIGMA,
+    PERTURB_GAIN_SIGMA,
+    PERTURB_POSITION_SIGMA,
+    CoilSystem,
+    model_keywords,
+    per_coil,
+)
 
 __all__ = [
     "EightCoilSystem",
@@ -219,9 +227,9 @@ class EightCoilSystem(CoilSystem):
         self,
         seed: int,
         *,
-        gain_sigma: float = 0.05,
-        axis_sigma: float = float(np.deg2rad(3.0)),
-        position_sigma: float = 0.5e-3,
+        gain_sigma: float = PERTURB_GAIN_SIGMA,
+        axis_sigma: float = PERTURB_AXIS_SIGMA,
+        position_sigma: float = PERTURB_POSITION_SIGMA,
     ) -> EightCoilSystem:
         """A "true" system that differs from this model by random calibration errors.
 

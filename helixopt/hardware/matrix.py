@@ -23,7 +23,14 @@ from scipy.spatial import ConvexHull, Delaunay, QhullError
 
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.system import GRADIENT_INDEX, CoilSystem, model_keywords
+from helixopt.hardware.system import (
+    GRADIENT_INDEX,
+    PERTURB_AXIS_SIGMA,
+    PERTURB_GAIN_SIGMA,
+    PERTURB_POSITION_SIGMA,
+    CoilSystem,
+    model_keywords,
+)
 
 __all__ = ["MeasuredMatrixSystem", "CubicRBF"]
 
@@ -266,9 +273,9 @@ class MeasuredMatrixSystem(CoilSystem):
         self,
         seed: int,
         *,
-        gain_sigma: float = 0.05,
-        axis_sigma: float = float(np.deg2rad(3.0)),
-        position_sigma: float = 0.5e-3,
+        gain_sigma: float = PERTURB_GAIN_SIGMA,
+        axis_sigma: float = PERTURB_AXIS_SIGMA,
+        position_sigma: float = PERTURB_POSITION_SIGMA,
     ) -> MeasuredMatrixSystem:
         """A "true" system: each coil's columns scaled by a gain, turned by a small rotation and
         evaluated at a displaced point (the coil moved by ``-shift``).

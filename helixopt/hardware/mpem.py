@@ -33,7 +33,13 @@ import numpy as np
 
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.system import CoilSystem, model_keywords
+from helixopt.hardware.system import (
+    PERTURB_AXIS_SIGMA,
+    PERTURB_GAIN_SIGMA,
+    PERTURB_POSITION_SIGMA,
+    CoilSystem,
+    model_keywords,
+)
 
 __all__ = ["MPEMSystem", "multipole_field"]
 
@@ -333,9 +339,9 @@ class MPEMSystem(CoilSystem):
         self,
         seed: int,
         *,
-        gain_sigma: float = 0.05,
-        axis_sigma: float = float(np.deg2rad(3.0)),
-        position_sigma: float = 0.5e-3,
+        gain_sigma: float = PERTURB_GAIN_SIGMA,
+        axis_sigma: float = PERTURB_AXIS_SIGMA,
+        position_sigma: float = PERTURB_POSITION_SIGMA,
     ) -> MPEMSystem:
         """A "true" system that differs from this calibration by random errors.
 

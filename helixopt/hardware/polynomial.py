@@ -18,7 +18,7 @@ import numpy as np
 
 from helixopt.core.checks import positive, positive_int
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.system import CoilSystem, model_keywords
+from helixopt.hardware.system import PERTURB_GAIN_SIGMA, CoilSystem, model_keywords
 
 __all__ = ["PolynomialFieldSystem", "monomials", "features"]
 
@@ -160,7 +160,7 @@ class PolynomialFieldSystem(CoilSystem):
         return model_keywords(model, keys, "polynomial")
 
     def perturbed(
-        self, seed: int, *, gain_sigma: float = 0.05, **_ignored: float
+        self, seed: int, *, gain_sigma: float = PERTURB_GAIN_SIGMA, **_ignored: float
     ) -> PolynomialFieldSystem:
         """A "true" system: each coil's polynomial scaled by a gain ``1 + gain_sigma ξ``.
 

@@ -43,6 +43,12 @@ GRADIENT_ENTRIES = ("dBx/dx", "dBx/dy", "dBx/dz", "dBy/dy", "dBy/dz")
 #: ``(i, j)`` of ``∂B_i/∂x_j`` for each entry of :data:`GRADIENT_ENTRIES`.
 GRADIENT_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2))
 
+#: Default calibration errors of :meth:`CoilSystem.perturbed` (a "true" system drawn from a
+#: model): relative gain error per coil, axis tilt per axis (rad), position error per axis (m).
+PERTURB_GAIN_SIGMA = 0.05
+PERTURB_AXIS_SIGMA = math.pi / 180.0 * 3.0
+PERTURB_POSITION_SIGMA = 0.5e-3
+
 #: Relative slack on the workspace bounds (a point on the boundary is inside).
 _WORKSPACE_RTOL = 1e-9
 

@@ -16,6 +16,7 @@ from typing import Any
 
 from helixopt.core.checks import finite, fraction, positive, positive_int
 from helixopt.core.exceptions import ConfigError
+from helixopt.hardware.system import PERTURB_AXIS_SIGMA, PERTURB_GAIN_SIGMA, PERTURB_POSITION_SIGMA
 
 __all__ = ["Disturbances", "DISTURBANCE_PRESETS"]
 
@@ -99,9 +100,9 @@ class Disturbances:
     """
 
     name: str = "bench"
-    coil_gain_sigma: float = 0.05
-    coil_axis_sigma: float = 3.0 * _DEG
-    coil_position_sigma: float = 0.5e-3
+    coil_gain_sigma: float = PERTURB_GAIN_SIGMA
+    coil_axis_sigma: float = PERTURB_AXIS_SIGMA
+    coil_position_sigma: float = PERTURB_POSITION_SIGMA
     field_noise: float = 0.1e-3
     wall_rolling: RobotTable = (("TS", 0.05), ("HS", 0.018))
     wall_rolling_default: float = 0.03
