@@ -17,25 +17,26 @@ from numba import njit
 #: Field rotation rates below this (rad/s) never count as a step-out.
 _MIN_RATE = 0.1
 
-# state vector layout (shared by both kernels where it makes sense)
-_T, _X, _Y, _ALPHA, _PHASE = 0, 1, 2, 3, 4
-_NF = 5  # 5, 6, 7 filtered normalised B_{k-1} x B_k
-_WF, _MF = 8, 9
-_BP = 10  # 10, 11, 12 previous field sample
-_HASPREV = 13
-_DX, _DY, _DR = 14, 15, 16
-_VXF, _VYF = 17, 18
-_STUCKT, _STUCKI = 19, 20
-_SO, _IND = 21, 22
-_SENSE = 23  # rotation sense of the field axis relative to the body axis
-_E = 24  # 24, 25, 26 last valid field axis
+# state vector layout (shared by both kernels where it makes sense); the first _NREPORT slots
+# are what ``Plant.state`` reports, in its order
+_T, _X, _Y, _HEAD, _VXF, _VYF, _PHASE, _SO, _IND, _STUCKI = range(10)
+_NREPORT = 10
+_ALPHA = 10
+_NF = 11  # 11, 12, 13 filtered normalised B_{k-1} x B_k
+_WF, _MF = 14, 15
+_BP = 16  # 16, 17, 18 previous field sample
+_HASPREV = 19
+_DX, _DY, _DR = 20, 21, 22
+_STUCKT = 23
+_SENSE = 24  # rotation sense of the field axis relative to the body axis
+_E = 25  # 25, 26, 27 last valid field axis
 _BETA = 28
-_HEAD = 29
-_AXF = 30  # resolved: filtered axial rotation rate
-_Q = 31  # resolved: 31..39 rotation matrix (row-major)
-_STEP = 40
-_NC = 41  # averaged: global step counter for the noise blocks
-_NC0 = 42  # noise block index of the first row of the current call
+_AXF = 29  # resolved: filtered axial rotation rate
+_Q = 30  # resolved: 30..38 rotation matrix (row-major)
+_STEP = 39
+_NC = 40  # averaged: global step counter for the noise blocks
+_NC0 = 41  # noise block index of row 0 of the arrays nrm, uni, imp_nrm
+_NOISE0 = 42  # averaged: row of the field noise array that goes with this call's first sample
 _NSTATE = 43
 
 # parameter vector layout
@@ -533,8 +534,10 @@ def averaged_step(
     Parameters
     ----------
     B : ndarray (k, 3)
-        Noiseless field samples, T; the noise ``scale · noise`` (T) is added in place, with the
-        same two roundings as ``B += scale * noise`` in NumPy (``noise`` may have 0 rows: none).
+        Noiseless field samples, T; the noise ``scale · noise[n0 : n0 + k]`` (T) with ``n0 =
+        S[_NOISE0]`` is added in place, with the same two roundings as ``B += scale * noise`` in
+        NumPy (``noise`` may have 0 rows: none). The caller passes whole pre-drawn arrays of
+        random numbers with offsets in ``S`` (``_NOISE0``, ``_NC0``), not per-call slices.
     nsub, S, P, imp, nrm, uni, imp_nrm, out, flags
         As for ``_averaged_kernel``.
 
@@ -547,11 +550,12 @@ def averaged_step(
     """
     k = B.shape[0]
     add = noise.shape[0] > 0
+    n0 = int(S[_NOISE0])
     for i in range(k):
         for j in range(3):
             b = B[i, j]
             if add:
-                b = b + scale * noise[i, j]
+                b = b + scale * noise[n0 + i, j]
             if not math.isfinite(b):
                 return NOT_FINITE
             B[i, j] = b

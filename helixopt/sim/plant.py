@@ -62,7 +62,6 @@ controllers or learning code.
 from __future__ import annotations
 
 import math
-import operator
 import zlib
 from typing import Any
 
@@ -82,7 +81,9 @@ from helixopt.sim.kernels import (
     _IND,
     _NC,
     _NC0,
+    _NOISE0,
     _NPARAM,
+    _NREPORT,
     _NSTATE,
     _P_A,
     _P_ANISO,
@@ -121,15 +122,12 @@ from helixopt.sim.kernels import (
     _P_WSO_PER_T,
     _P_X0,
     _P_Y0,
-    _PHASE,
     _Q,
     _SENSE,
     _SO,
     _STEP,
     _STUCKI,
     _T,
-    _VXF,
-    _VYF,
     _X,
     _Y,
     NOISE_EVERY,
@@ -188,37 +186,45 @@ def _as_disturbances(d: Disturbances | str) -> Disturbances:
 
 
 class _Pool:
-    """Rows of random numbers addressed by a global index (drawn in large batches)."""
+    """Rows of random numbers addressed by a global index, drawn in batches of ≥ 4096 rows.
 
-    def __init__(
-        self, rng: np.random.Generator, shape: tuple[int, ...], *, uniform: bool = False
-    ) -> None:
-        self._rng, self._shape, self._uniform = rng, shape, uniform
-        self._base = 0
-        self._buf = np.empty((0, *shape))
+    Several streams share one index (``(generator, row shape, uniform)`` each). :meth:`cover`
+    returns the whole buffers, whose row ``i`` is global row :attr:`base` ``+ i``, so a call
+    passes them to the kernels with an offset instead of slicing them.
+    """
 
-    def get(self, start: int, count: int) -> np.ndarray:
-        if start < self._base:
+    def __init__(self, *streams: tuple[np.random.Generator, tuple[int, ...], bool]) -> None:
+        self._streams = streams
+        self.base = 0
+        self._end = 0
+        self._bufs = tuple(np.empty((0, *shape)) for _, shape, _ in streams)
+
+    def cover(self, start: int, count: int) -> tuple[np.ndarray, ...]:
+        """The buffers, holding at least global rows ``start … start + count − 1``."""
+        if start >= self.base and start + count <= self._end:
+            return self._bufs
+        if start < self.base:
             raise RuntimeError("random rows were already discarded")  # pragma: no cover
-        if start > self._base:
-            self._buf = self._buf[start - self._base :]
-            self._base = start
-        need = count - self._buf.shape[0]
-        if need > 0:
-            size = (max(need, 4096), *self._shape)
-            new = self._rng.uniform(size=size) if self._uniform else self._rng.standard_normal(size)
-            self._buf = np.concatenate([self._buf, new])
-        return self._buf[:count]
+        keep = start - self.base
+        need = count - max(0, self._end - start)
+        bufs = []
+        for (rng, shape, uniform), buf in zip(self._streams, self._bufs, strict=True):
+            buf = buf[keep:]
+            if need > 0:
+                size = (max(need, 4096), *shape)
+                new = rng.uniform(size=size) if uniform else rng.standard_normal(size)
+                buf = np.concatenate([buf, new])
+            bufs.append(buf)
+        self._bufs = tuple(bufs)
+        self.base = start
+        self._end = start + self._bufs[0].shape[0]
+        return self._bufs
 
 
-_NO_UNI = np.zeros((1 << 16, 2))
 _NO_NOISE = np.zeros((0, 3))
 _F64 = np.dtype(np.float64)
 _new_state = object.__new__
 _set_dict = object.__setattr__
-#: Picks t, x, y, heading, vx, vy, phase, stepped-out, in-dish, stuck index from the state.
-_state_items = operator.itemgetter(_T, _X, _Y, _HEAD, _VXF, _VYF, _PHASE, _SO, _IND, _STUCKI)
-_NO_IMP = np.zeros((1 << 16, 0, 2))
 _EVENT_BITS = ((1, "stepped_out", "resynchronised"), (4, "stuck", "released"))
 
 
@@ -340,7 +346,7 @@ class Plant:
     @property
     def state(self) -> PlantState:
         """The current :class:`PlantState`."""
-        t, x, y, head, vx, vy, phase, so, ind, stuck_i = _state_items(self._S.tolist())
+        t, x, y, head, vx, vy, phase, so, ind, stuck_i = self._report.tolist()
         st = _new_state(PlantState)
         # a frozen dataclass built without its __init__ (a fraction of the cost, same fields)
         _set_dict(
@@ -468,15 +474,18 @@ class Plant:
         e3 = np.cross(e1, e2)
         S[_Q : _Q + 9] = np.column_stack([e1, e2, e3]).ravel()
         self._S = S
+        self._report = S[:_NREPORT]  # a view: t, x, y, heading, vx, vy, phase, status (state)
         self._P_start = (x, y)
         self._params[_P_X0], self._params[_P_Y0] = x, y
         m = self._dist.impurity_count
         # random streams indexed by global sample / noise-block number, so the draws do not
         # depend on how the currents are split into calls
-        self._noise = _Pool(self._stream("noise"), (3,))
-        self._nrm = _Pool(self._stream("kinematics"), (7,))
-        self._uni = _Pool(self._stream("contacts"), (2,), uniform=True)
-        self._imp_nrm = _Pool(self._stream("impurity-walk"), (m, 2))
+        self._noise = _Pool((self._stream("noise"), (3,), False))
+        self._rows = _Pool(
+            (self._stream("kinematics"), (7,), False),
+            (self._stream("contacts"), (2,), True),
+            (self._stream("impurity-walk"), (m, 2), False),
+        )
         self._samples = 0
         d = self._dist
         imp_rng = self._stream("impurities")
@@ -493,7 +502,7 @@ class Plant:
             imp[close, 0] += np.sign(imp[close, 0] - x + 1e-12) * 4 * self._robot.radius
         self._imp = imp
         self._G_pos: tuple[float, float] | None = None
-        self._G = np.zeros((3, self._coils.n_coils))
+        self._GT = np.zeros((self._coils.n_coils, 3))  # the true field matrix, transposed
         self._B_off = np.zeros(3)
         self._events: list[PlantEvent] = []
         self._flags = self._current_flags()
@@ -530,16 +539,23 @@ class Plant:
         S = self._S
         return int(S[_SO] > 0.5) | (int(S[_IND] > 0.5) << 1) | (int(S[_STUCKI] >= 0) << 2)
 
-    def _true_field_matrix(self) -> NDArray[np.float64]:
-        x, y = float(self._S[_X]), float(self._S[_Y])
-        if self._G_pos is None or math.hypot(x - self._G_pos[0], y - self._G_pos[1]) > (
-            FIELD_REFRESH_DISTANCE
-        ):
-            self._G = self._true_coils.field_matrix((x, y, 0.0))
+    def _noiseless_field(self, block: np.ndarray) -> NDArray[np.float64]:
+        """The true coils' field at the robot for each row of currents, (k, 3) in T.
+
+        The true field matrix is re-evaluated when the robot moved more than
+        :data:`FIELD_REFRESH_DISTANCE` since the last evaluation.
+        """
+        S, pos = self._S, self._G_pos
+        x, y = S.item(_X), S.item(_Y)
+        if pos is None or math.hypot(x - pos[0], y - pos[1]) > FIELD_REFRESH_DISTANCE:
+            self._GT = self._true_coils.field_matrix((x, y, 0.0)).T
             if self._true_coils.has_offset:  # background field, present at zero current
                 self._B_off = self._true_coils.offset_field((x, y, 0.0))
             self._G_pos = (x, y)
-        return self._G
+        B = block.dot(self._GT)  # the same BLAS product as block @ G.T, without the ufunc
+        if self._has_offset:
+            B += self._B_off
+        return B
 
     def _check_currents(self, currents: ArrayLike, dt_field: float) -> tuple[np.ndarray, float]:
         """Shape, type and sample period; finiteness is checked by the kernels' callers.
@@ -590,7 +606,6 @@ class Plant:
         """Sub-steps per field sample and the block length for the sample period ``dt_field``."""
         n = max(1, math.ceil(dt_field / self._dt - 1e-9))
         self._nsub = n if self._mode == "averaged" else self._substeps * n
-        self._steps_per_sample = n if self._mode == "averaged" else 1
         self._chunk = max(1, int(_CHUNK_TIME / dt_field))
         self._params[_P_HS] = dt_field
         self._dtf = dt_field
@@ -633,44 +648,50 @@ class Plant:
 
         The output rows and flags it returns are reused by the next call of the same size.
         """
+        if not self._averaged:
+            return self._resolved_block(block)
         S = self._S
         k = block.shape[0]
-        B = block @ self._true_field_matrix().T
-        if self._has_offset:  # background field, present at zero current
-            B += self._B_off
+        B = self._noiseless_field(block)
         fn = self._field_noise
-        noise = self._noise.get(self._samples, k) if fn > 0.0 else _NO_NOISE
-        nsteps = k * self._steps_per_sample
-        if self._averaged:
-            nc = int(S[_NC])
-            first = nc // NOISE_EVERY
-            S[_NC0] = first
-            rows = (nc + nsteps - 1) // NOISE_EVERY - first + 1
+        if fn > 0.0:  # the kernel adds the noise rows from S[_NOISE0] on
+            noise = self._noise.cover(self._samples, k)[0]
+            S[_NOISE0] = self._samples - self._noise.base
         else:
-            first, rows = self._samples, nsteps
-        nrm = self._nrm.get(first, rows)
-        if self._imp.shape[0]:
-            uni, imp_nrm = self._uni.get(first, rows), self._imp_nrm.get(first, rows)
-        else:
-            uni, imp_nrm = _NO_UNI, _NO_IMP
+            noise = _NO_NOISE
+        nsteps = k * self._nsub
+        nc = int(S[_NC])
+        first = nc // NOISE_EVERY
+        nrm, uni, imp_nrm = self._rows.cover(first, (nc + nsteps - 1) // NOISE_EVERY - first + 1)
+        S[_NC0] = self._rows.base
         out, flags = self._bufs.get(nsteps) or self._buffers(nsteps)
-        if self._averaged:
-            change = averaged_step(B, noise, fn, self._nsub, S, self._params, self._imp, nrm,
-                                   uni, imp_nrm, out, flags)  # fmt: skip
-            if change == NOT_FINITE:
-                self._refuse_currents(block)
-        else:
-            if fn > 0.0:
-                B += fn * noise
-            if not np.isfinite(B).all():
-                self._refuse_currents(block)
-            _resolved_kernel(B, self._nsub, S, self._params, self._imp, nrm, uni, imp_nrm,
-                             out, flags, self._cperp_resolved)  # fmt: skip
-            S[_STEP] += nsteps
-            change = 0
+        change = averaged_step(B, noise, fn, self._nsub, S, self._params, self._imp, nrm, uni,
+                               imp_nrm, out, flags)  # fmt: skip
+        if change == NOT_FINITE:
+            self._refuse_currents(block)
         self._samples += k
         if change >= 0:
             self._log_events(out, flags)
+        return out, flags
+
+    def _resolved_block(self, block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_block` of the rotation-resolved mode (one output row per field sample)."""
+        S, k, n = self._S, block.shape[0], self._samples
+        B = self._noiseless_field(block)
+        if self._field_noise > 0.0:
+            noise = self._noise.cover(n, k)[0]
+            B += self._field_noise * noise[n - self._noise.base : n - self._noise.base + k]
+        if not np.isfinite(B).all():
+            self._refuse_currents(block)
+        rows = self._rows.cover(n, k)
+        r0 = n - self._rows.base
+        nrm, uni, imp_nrm = (a[r0 : r0 + k] for a in rows)
+        out, flags = self._bufs.get(k) or self._buffers(k)
+        _resolved_kernel(B, self._nsub, S, self._params, self._imp, nrm, uni, imp_nrm, out,
+                         flags, self._cperp_resolved)  # fmt: skip
+        S[_STEP] += k
+        self._samples += k
+        self._log_events(out, flags)
         return out, flags
 
     def _log_events(self, out: np.ndarray, flags: np.ndarray) -> None:
