@@ -36,8 +36,9 @@ _Q = 30  # resolved: 30..38 rotation matrix (row-major)
 _STEP = 39
 _NC = 40  # averaged: global step counter for the noise blocks
 _NC0 = 41  # noise block index of row 0 of the arrays nrm, uni, imp_nrm
-_NOISE0 = 42  # averaged: row of the field noise array that goes with this call's first sample
-_NSTATE = 43
+_NSAMP = 42  # global field-sample counter (the index of the field noise rows)
+_NOISE0 = 43  # averaged: sample index of row 0 of the field noise array
+_NSTATE = 44
 
 # parameter vector layout
 (
@@ -266,6 +267,7 @@ def _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags):  # prag
     step = 0
     for k in range(B.shape[0]):
         _field_update(S, P, B[k, 0], B[k, 1], B[k, 2])
+        S[_NSAMP] += 1.0
         for _ in range(nsub):
             omega = S[_WF]
             if omega < 0.0:
@@ -523,6 +525,9 @@ def _status_bits(S):  # pragma: no cover - numba
 
 #: Returned by :func:`averaged_step` when the field samples are not all finite (nothing ran).
 NOT_FINITE = -2
+#: Returned by :func:`averaged_step` when the random-number arrays do not hold the rows that
+#: the call needs (nothing ran; draw more and call again).
+NEED_ROWS = -3
 
 
 @njit(cache=True)
@@ -534,23 +539,30 @@ def averaged_step(
     Parameters
     ----------
     B : ndarray (k, 3)
-        Noiseless field samples, T; the noise ``scale · noise[n0 : n0 + k]`` (T) with ``n0 =
-        S[_NOISE0]`` is added in place, with the same two roundings as ``B += scale * noise`` in
-        NumPy (``noise`` may have 0 rows: none). The caller passes whole pre-drawn arrays of
-        random numbers with offsets in ``S`` (``_NOISE0``, ``_NC0``), not per-call slices.
+        Noiseless field samples, T; the noise ``scale · noise[n0 : n0 + k]`` (T), with ``n0 =
+        S[_NSAMP] − S[_NOISE0]``, is added in place with the same two roundings as ``B += scale
+        * noise`` in NumPy (none if ``scale`` is 0; ``noise`` may then have 0 rows).
     nsub, S, P, imp, nrm, uni, imp_nrm, out, flags
-        As for ``_averaged_kernel``.
+        As for ``_averaged_kernel``: ``nrm``, ``uni`` and ``imp_nrm`` are indexed by noise
+        block from ``S[_NC0]`` on. The caller passes whole arrays of pre-drawn random numbers
+        with these offsets in ``S``, not per-call slices.
 
     Returns
     -------
     int
-        :data:`NOT_FINITE` (S untouched) if a field sample is NaN or infinite; else the index of
-        the first step whose status flags differ from those before the call, or -1. The step
-        counter ``S[_STEP]`` has advanced by the number of steps.
+        :data:`NEED_ROWS` if ``noise`` or the block arrays end before the rows this call needs,
+        :data:`NOT_FINITE` if a field sample is NaN or infinite (in both cases S is untouched);
+        else the index of the first step whose status flags differ from those before the call,
+        or -1. The step counter ``S[_STEP]`` has advanced by the number of steps.
     """
     k = B.shape[0]
-    add = noise.shape[0] > 0
-    n0 = int(S[_NOISE0])
+    add = scale > 0.0
+    n0 = int(S[_NSAMP]) - int(S[_NOISE0])
+    last = (int(S[_NC]) + k * nsub - 1) // NOISE_EVERY - int(S[_NC0])
+    if (add and n0 + k > noise.shape[0]) or last >= min(
+        nrm.shape[0], uni.shape[0], imp_nrm.shape[0]
+    ):
+        return NEED_ROWS
     for i in range(k):
         for j in range(3):
             b = B[i, j]

@@ -84,6 +84,7 @@ from helixopt.sim.kernels import (
     _NOISE0,
     _NPARAM,
     _NREPORT,
+    _NSAMP,
     _NSTATE,
     _P_A,
     _P_ANISO,
@@ -130,6 +131,7 @@ from helixopt.sim.kernels import (
     _T,
     _X,
     _Y,
+    NEED_ROWS,
     NOISE_EVERY,
     NOT_FINITE,
     _resolved_kernel,
@@ -486,7 +488,9 @@ class Plant:
             (self._stream("contacts"), (2,), True),
             (self._stream("impurity-walk"), (m, 2), False),
         )
-        self._samples = 0
+        # what the averaged kernel reads (whole buffers, offsets in S); refilled by _draw_rows
+        self._noise_rows = _NO_NOISE
+        self._nrm, self._uni, self._imp_nrm = self._rows.cover(0, 0)
         d = self._dist
         imp_rng = self._stream("impurities")
         m = d.impurity_count
@@ -653,30 +657,34 @@ class Plant:
         S = self._S
         k = block.shape[0]
         B = self._noiseless_field(block)
-        fn = self._field_noise
-        if fn > 0.0:  # the kernel adds the noise rows from S[_NOISE0] on
-            noise = self._noise.cover(self._samples, k)[0]
-            S[_NOISE0] = self._samples - self._noise.base
-        else:
-            noise = _NO_NOISE
         nsteps = k * self._nsub
-        nc = int(S[_NC])
-        first = nc // NOISE_EVERY
-        nrm, uni, imp_nrm = self._rows.cover(first, (nc + nsteps - 1) // NOISE_EVERY - first + 1)
-        S[_NC0] = self._rows.base
         out, flags = self._bufs.get(nsteps) or self._buffers(nsteps)
-        change = averaged_step(B, noise, fn, self._nsub, S, self._params, self._imp, nrm, uni,
-                               imp_nrm, out, flags)  # fmt: skip
+        while (change := averaged_step(B, self._noise_rows, self._field_noise, self._nsub, S,
+                                       self._params, self._imp, self._nrm, self._uni,
+                                       self._imp_nrm, out, flags)) == NEED_ROWS:  # fmt: skip
+            self._draw_rows(k, nsteps)  # the pre-drawn random numbers ran out: draw more
         if change == NOT_FINITE:
             self._refuse_currents(block)
-        self._samples += k
         if change >= 0:
             self._log_events(out, flags)
         return out, flags
 
+    def _draw_rows(self, k: int, nsteps: int) -> None:
+        """Make the averaged kernel's random-number arrays hold the next ``k`` samples' rows."""
+        S = self._S
+        if self._field_noise > 0.0:
+            self._noise_rows = self._noise.cover(int(S[_NSAMP]), k)[0]
+            S[_NOISE0] = self._noise.base
+        nc = int(S[_NC])
+        first = nc // NOISE_EVERY
+        rows = (nc + nsteps - 1) // NOISE_EVERY - first + 1
+        self._nrm, self._uni, self._imp_nrm = self._rows.cover(first, rows)
+        S[_NC0] = self._rows.base
+
     def _resolved_block(self, block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_block` of the rotation-resolved mode (one output row per field sample)."""
-        S, k, n = self._S, block.shape[0], self._samples
+        S, k = self._S, block.shape[0]
+        n = int(S[_NSAMP])
         B = self._noiseless_field(block)
         if self._field_noise > 0.0:
             noise = self._noise.cover(n, k)[0]
@@ -690,7 +698,7 @@ class Plant:
         _resolved_kernel(B, self._nsub, S, self._params, self._imp, nrm, uni, imp_nrm, out,
                          flags, self._cperp_resolved)  # fmt: skip
         S[_STEP] += k
-        self._samples += k
+        S[_NSAMP] += k
         self._log_events(out, flags)
         return out, flags
 
