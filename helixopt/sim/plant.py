@@ -628,9 +628,6 @@ class Plant:
         if dt_field != self._dtf:
             self._set_period(dt_field)
         chunk = self._chunk
-        if sample_every is None and cur.shape[0] <= chunk:  # one control period: the fast path
-            self._block(cur)
-            return None
         if cur.shape[0] > chunk and not np.isfinite(cur).all():
             self._refuse_currents(cur)  # several blocks: refuse before integrating any
         pieces: list[np.ndarray] = []
@@ -744,7 +741,10 @@ class Plant:
             Wrong shape, NaN/Inf currents, non-positive ``dt_field``.
         """
         cur, dtf = self._check_currents(currents, dt_field)
-        self._run(cur, dtf, None)
+        if dtf == self._dtf and cur.shape[0] <= self._chunk:  # one control period: fast path
+            self._block(cur)
+        else:
+            self._run(cur, dtf, None)
         return self.state
 
     def simulate(

@@ -13,7 +13,7 @@ import pytest
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import in_plane_axis, rotating_field
 from helixopt.sim import kernels as K
-from helixopt.sim.plant import Plant
+from helixopt.sim.plant import Plant, _Pool
 from helixopt.solvers.allocator import allocate
 
 
@@ -95,3 +95,68 @@ def test_state_is_a_plain_frozen_record() -> None:
     assert -np.pi < s.heading <= np.pi
     with pytest.raises(AttributeError):
         s.x = 1.0  # type: ignore[misc]
+
+
+def test_averaged_step_asks_for_rows_it_lacks_and_touches_nothing() -> None:
+    p = Plant("TS", "bench", seed=2)
+    P = p._params.copy()
+    P[K._P_HS] = 1e-3
+    k, rng = 20, np.random.default_rng(0)
+    B, noise = rng.normal(0.0, 5e-3, (k, 3)), rng.standard_normal((k, 3))
+    out, flags = np.empty((k, 7)), np.empty(k, np.int8)
+    need = k // K.NOISE_EVERY  # noise blocks of the 20 steps
+    for n_noise, n_rows in ((k - 1, need), (k, need - 1)):  # one sample / one block short
+        S, B0 = p._S.copy(), B.copy()
+        nrm, uni = np.zeros((n_rows, 7)), np.zeros((n_rows, 2))
+        args = (S, P, p._imp, nrm, uni, np.zeros((n_rows, 0, 2)), out, flags)
+        assert K.averaged_step(B0, noise[:n_noise], 1e-4, 1, *args) == K.NEED_ROWS
+        np.testing.assert_array_equal(S, p._S)
+        np.testing.assert_array_equal(B0, B)
+    S = p._S.copy()
+    args = (S, P, p._imp, np.zeros((need, 7)), np.zeros((need, 2)), np.zeros((need, 0, 2)))
+    assert K.averaged_step(B.copy(), noise, 1e-4, 1, *args, out, flags) != K.NEED_ROWS
+    assert S[K._NSAMP] == k and S[K._STEP] == k
+
+
+def test_random_rows_do_not_depend_on_how_they_are_requested() -> None:
+    def pool() -> object:
+        return _Pool(
+            (np.random.default_rng(1), (3,), False), (np.random.default_rng(2), (2,), True)
+        )
+
+    whole = pool().cover(0, 9000)
+    piecewise, start = pool(), 0
+    for count in [1, 10, 7, 4096, 3, 4100, 700] + [10] * 8:
+        bufs = piecewise.cover(start, count)
+        for got, ref in zip(bufs, whole, strict=True):
+            row = start - piecewise.base
+            np.testing.assert_array_equal(got[row : row + count], ref[start : start + count])
+        start += count
+
+
+@pytest.mark.parametrize("dist", ["bench", "harsh"])
+def test_many_small_calls_across_random_refills_equal_one_run(dist: str) -> None:
+    """45 s without currents (no field-matrix refresh matters): 10 ms calls, 7-sample calls and
+    one ``simulate`` cross several refills of the pre-drawn random numbers at different calls."""
+    cur = np.zeros((45000, 8))
+    a, b, c = (Plant("TS", dist, seed=3) for _ in range(3))
+    ta = a.simulate(cur, sample_every=10)
+    xs = [b.apply_currents(cur[i : i + 10]).x for i in range(0, cur.shape[0], 10)]
+    for i in range(0, cur.shape[0], 7):
+        c.apply_currents(cur[i : i + 7])
+    np.testing.assert_array_equal(np.array(xs), ta.x)
+    assert a.state == b.state == c.state
+    assert a.events == b.events == c.events
+    np.testing.assert_array_equal(a.impurities, c.impurities)
+
+
+def test_nan_in_the_very_first_call_is_refused_and_leaves_no_trace() -> None:
+    p, q = Plant("TS", "bench", seed=1), Plant("TS", "bench", seed=1)
+    cur = _currents(p, 0.05)
+    bad = cur[:10].copy()
+    bad[0, 3] = np.nan
+    before = p.state
+    with pytest.raises(ConfigError, match="first at sample 0"):
+        p.apply_currents(bad)
+    assert p.state == before
+    assert p.apply_currents(cur[:10]) == q.apply_currents(cur[:10])
