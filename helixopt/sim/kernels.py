@@ -36,7 +36,7 @@ _Q = 30  # resolved: 30..38 rotation matrix (row-major)
 _STEP = 39
 _NC = 40  # averaged: global step counter for the noise blocks
 _NC0 = 41  # noise block index of row 0 of the arrays nrm, uni, imp_nrm
-_NSAMP = 42  # global field-sample counter (the index of the field noise rows)
+_NSAMP = 42  # global field-sample counter (advanced by _averaged_kernel; resolved: by Plant)
 _NOISE0 = 43  # averaged: sample index of row 0 of the field noise array
 _NSTATE = 44
 
@@ -558,10 +558,10 @@ def averaged_step(
     k = B.shape[0]
     add = scale > 0.0
     n0 = int(S[_NSAMP]) - int(S[_NOISE0])
-    last = (int(S[_NC]) + k * nsub - 1) // NOISE_EVERY - int(S[_NC0])
-    if (add and n0 + k > noise.shape[0]) or last >= min(
-        nrm.shape[0], uni.shape[0], imp_nrm.shape[0]
-    ):
+    nc, row0 = int(S[_NC]), int(S[_NC0])
+    first, last = nc // NOISE_EVERY - row0, (nc + k * nsub - 1) // NOISE_EVERY - row0
+    rows = min(nrm.shape[0], uni.shape[0], imp_nrm.shape[0])
+    if (add and (n0 < 0 or n0 + k > noise.shape[0])) or first < 0 or last >= rows:
         return NEED_ROWS
     for i in range(k):
         for j in range(3):
