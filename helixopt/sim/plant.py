@@ -485,7 +485,7 @@ class Plant:
         self._noise = _Pool((self._stream("noise"), (3,), False))
         self._rows = _Pool(
             (self._stream("kinematics"), (7,), False),
-            (self._stream("contacts"), (2,), True),
+            (self._stream("contacts"), (2 if m else 0,), True),  # unused without impurities
             (self._stream("impurity-walk"), (m, 2), False),
         )
         # what the averaged kernel reads (whole buffers, offsets in S); refilled by _draw_rows
