@@ -213,11 +213,19 @@ def main() -> None:
     for (name, v), key in zip(rows, keys, strict=True):
         cpu = f"{CPU[key]:>15.1f}" if key in CPU else f"{'':>15}"
         print(f"{name:<48} {v:>16.1f} {cpu}")
+    # the same split in CPU time (on a shared machine the wall time includes waiting for a core)
+    res["us_per_10ms_call_cpu"] = 1e4 / CPU["averaged_10ms_blocks"]
+    res["us_kernel_per_10ms_call_cpu"] = 1e4 / CPU["kernel_numba"]
+    res["us_overhead_per_10ms_call_cpu"] = (
+        res["us_per_10ms_call_cpu"] - res["us_kernel_per_10ms_call_cpu"]
+    )
     print(
         f"10 ms call: {res['us_per_10ms_call']:.1f} µs, of which the kernel's steps "
         f"{res['us_kernel_per_10ms_call']:.1f} µs and per-call overhead "
-        f"{res['us_overhead_per_10ms_call']:.1f} µs (target: 10 ms blocks ≥ 1000x real time: "
-        f"wall {'met' if res['meets_target_10ms_blocks'] else 'NOT met'}, CPU time "
+        f"{res['us_overhead_per_10ms_call']:.1f} µs (CPU time: {res['us_per_10ms_call_cpu']:.1f}"
+        f" = {res['us_kernel_per_10ms_call_cpu']:.1f} + {res['us_overhead_per_10ms_call_cpu']:.1f}"
+        f" µs; target: 10 ms blocks ≥ 1000x real time: wall "
+        f"{'met' if res['meets_target_10ms_blocks'] else 'NOT met'}, CPU time "
         f"{'met' if CPU['averaged_10ms_blocks'] >= 1000.0 else 'NOT met'})"
     )
     print(
