@@ -564,33 +564,19 @@ class Plant:
     def _check_currents(self, currents: ArrayLike, dt_field: float) -> tuple[np.ndarray, float]:
         """Shape, type and sample period; finiteness is checked by the kernels' callers.
 
-        A C-ordered float64 ``(k, n_coils)`` array and the float ``dt_field`` of the previous call
-        (what the loop sends every control period) take a fast path of a few attribute checks.
+        :meth:`apply_currents` has a shortcut for what the loop sends every control period.
         """
-        if (
-            type(currents) is np.ndarray
-            and currents.dtype is _F64
-            and currents.ndim == 2
-            and currents.shape[1] == self._n_coils
-            and currents.shape[0] >= 1
-        ):
-            cur = currents
-        else:
-            n = self._n_coils
-            arr = np.asarray(currents)
-            if arr.dtype.kind not in "fiu":
-                raise ConfigError(
-                    f"currents must be numbers in A of shape (k, {n}), got dtype {arr.dtype}"
-                )
-            cur = arr.astype(float, copy=False)
-            if cur.ndim == 1 and cur.shape == (n,):
-                cur = cur[None, :]
-            if cur.ndim != 2 or cur.shape[1] != n or cur.shape[0] < 1:
-                raise ConfigError(
-                    f"currents must have shape (k, {n}) in A with k ≥ 1, got {cur.shape}"
-                )
-        if type(dt_field) is float and dt_field == self._dtf:
-            return cur, dt_field
+        n = self._n_coils
+        arr = np.asarray(currents)
+        if arr.dtype.kind not in "fiu":
+            raise ConfigError(
+                f"currents must be numbers in A of shape (k, {n}), got dtype {arr.dtype}"
+            )
+        cur = arr.astype(float, copy=False)
+        if cur.ndim == 1 and cur.shape == (n,):
+            cur = cur[None, :]
+        if cur.ndim != 2 or cur.shape[1] != n or cur.shape[0] < 1:
+            raise ConfigError(f"currents must have shape (k, {n}) in A with k ≥ 1, got {cur.shape}")
         return cur, positive(dt_field, "dt_field")
 
     @staticmethod
@@ -740,10 +726,19 @@ class Plant:
         ConfigError
             Wrong shape, NaN/Inf currents, non-positive ``dt_field``.
         """
-        cur, dtf = self._check_currents(currents, dt_field)
-        if dtf == self._dtf and cur.shape[0] <= self._chunk:  # one control period: fast path
-            self._block(cur)
+        if (
+            type(currents) is np.ndarray
+            and currents.dtype is _F64
+            and currents.ndim == 2
+            and currents.shape[1] == self._n_coils
+            and type(dt_field) is float
+            and dt_field == self._dtf
+            and 1 <= currents.shape[0] <= self._chunk
+        ):  # the loop's call: one block of float64 currents at the previous period, which
+            # _check_currents would pass unchanged (the kernel checks finiteness)
+            self._block(currents)
         else:
+            cur, dtf = self._check_currents(currents, dt_field)
             self._run(cur, dtf, None)
         return self.state
 
