@@ -21,8 +21,8 @@
 # calibration, or any card whose `[system]` names your own file), prints the problem, solves its
 # hardest sample, reads the active limits and their duals, maps the reach over field
 # directions, shows what a failed coil does, and compares the bundled calibrated systems. Set
-# `HELIXOPT_FAST=1` for a small workload; figures and a summary go to `$HELIXOPT_OUT` (default
-# `build/notebooks`).
+# `HELIXOPT_FAST=1` for a small workload; figures and a summary go to `$HELIXOPT_OUTPUT_DIR`
+# (default `build/notebooks`).
 
 # %%
 import json
@@ -41,7 +41,7 @@ from helixopt.studies.allocation_card import system_figures
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 ROOT = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()
-OUT = Path(os.environ.get("HELIXOPT_OUT", ROOT / "build" / "notebooks"))
+OUT = Path(os.environ.get("HELIXOPT_OUTPUT_DIR", ROOT / "build" / "notebooks"))
 OUT.mkdir(parents=True, exist_ok=True)
 
 CARD = os.environ.get("HELIXOPT_ALLOCATION_CARD", "allocation_30mT.toml")

@@ -14,7 +14,7 @@
 #    TS:HS = 1:1, 4:6, 3:7, 1:9 (Fig. 14 a–d), scoring each on held-out HS data.
 #
 # `HELIXOPT_FAST=1` shrinks the workload (fewer points per set, fewer repetitions, a smaller
-# grid). Figures and a JSON summary go to `$HELIXOPT_OUT` (default `notebooks/_output`).
+# grid). Figures and a JSON summary go to `$HELIXOPT_OUTPUT_DIR` (default `notebooks/_output`).
 
 # %%
 import json
@@ -32,7 +32,7 @@ from helixopt.datadriven.transfer import TRANSFER_RATIOS, transfer_weights
 from helixopt.sim.acquisition import acquire
 
 FAST = os.environ.get("HELIXOPT_FAST", "0") == "1"
-OUT = Path(os.environ.get("HELIXOPT_OUT", "notebooks/_output"))
+OUT = Path(os.environ.get("HELIXOPT_OUTPUT_DIR", "notebooks/_output"))
 OUT.mkdir(parents=True, exist_ok=True)
 POINTS_PER_SET = 20 if FAST else 320  # 62 × 320 ≈ 20000 points, as in the paper
 REPEATS = 2 if FAST else 4  # independent acquisitions (seeds) pooled for training

@@ -3,32 +3,15 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-NOTEBOOK = ROOT / "notebooks" / "allocation_limits.py"
-
 
 @pytest.mark.notebook
 @pytest.mark.parametrize("card", ["allocation_30mT.toml", "allocation_octomag.toml"])
-def test_allocation_notebook_runs(tmp_path: Path, card: str) -> None:
-    env = dict(
-        os.environ,
-        HELIXOPT_FAST="1",
-        MPLBACKEND="Agg",
-        HELIXOPT_OUT=str(tmp_path),
-        HELIXOPT_ALLOCATION_CARD=card,
-    )
-    code = f"import runpy; runpy.run_path({str(NOTEBOOK)!r}, run_name='__main__')"
-    proc = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def test_allocation_notebook_runs(tmp_path: Path, card: str, run_notebook) -> None:
+    run_notebook("allocation_limits.py", tmp_path, HELIXOPT_ALLOCATION_CARD=card)
     summary = json.loads((tmp_path / "allocation_limits_summary.json").read_text())
     assert summary["dpp"] is True
     # the hardest sample of the card binds current limits, reported with positive duals

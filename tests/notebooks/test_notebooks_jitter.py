@@ -4,29 +4,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 @pytest.mark.notebook
-def test_heading_jitter_notebook(tmp_path: Path) -> None:
-    env = dict(os.environ, HELIXOPT_FAST="1", MPLBACKEND="Agg", HELIXOPT_OUTPUT_DIR=str(tmp_path))
-    notebook = ROOT / "notebooks" / "heading_jitter.py"
-    proc = subprocess.run(
-        [sys.executable, "-c", f"import runpy; runpy.run_path({str(notebook)!r})"],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def test_heading_jitter_notebook(tmp_path: Path, run_notebook) -> None:
+    run_notebook("heading_jitter.py", tmp_path)
     s = json.loads((tmp_path / "heading_jitter" / "summary.json").read_text())
     b = s["budget_deg"]
     # the SVR feedforward never reads the camera: its motion is the same with and without noise

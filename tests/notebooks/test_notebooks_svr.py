@@ -3,29 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 @pytest.mark.notebook
-def test_svr_inverse_model_notebook_runs(tmp_path) -> None:
-    env = dict(os.environ, HELIXOPT_FAST="1", MPLBACKEND="Agg", HELIXOPT_OUT=str(tmp_path))
-    code = "import runpy; runpy.run_path('notebooks/svr_inverse_model.py', run_name='__main__')"
-    proc = subprocess.run(
-        [sys.executable, "-c", code],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def test_svr_inverse_model_notebook_runs(tmp_path, run_notebook) -> None:
+    run_notebook("svr_inverse_model.py", tmp_path)
     summary = json.loads((tmp_path / "svr_inverse_model.json").read_text())
     assert summary["fast"] is True and summary["data"].startswith("helixopt.sim.acquisition")
     rmse = {k: v["test_rmse_deg"] for k, v in summary["kernels"].items()}

@@ -3,29 +3,14 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-NOTEBOOK = ROOT / "notebooks" / "vrft_constrained.py"
-
 
 @pytest.mark.notebook
-def test_vrft_constrained_notebook_runs(tmp_path: Path) -> None:
-    env = dict(os.environ, HELIXOPT_FAST="1", MPLBACKEND="Agg", HELIXOPT_OUTPUT_DIR=str(tmp_path))
-    proc = subprocess.run(
-        [sys.executable, "-c", f"import runpy; runpy.run_path({str(NOTEBOOK)!r})"],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def test_vrft_constrained_notebook_runs(tmp_path: Path, run_notebook) -> None:
+    proc = run_notebook("vrft_constrained.py", tmp_path)
     out = tmp_path / "vrft_constrained"
     for name in ("step_responses.png", "bode.png"):
         assert (out / name).stat().st_size > 10_000
