@@ -22,9 +22,10 @@
 #    for the SVR alone, the PID and D²-OIC, with the camera's noise and without it (a
 #    diagnostic the simulator allows, a rig does not), and of the measurement error itself.
 # 2. **Design variants over six benches**, each designed from that bench's own data: the
-#    default, a reference model carrying the loop's delay, the Kalman heading filter (noise
-#    levels identified from the data), both together, and the best hand-tuned PI found by a
-#    grid search (a peer that uses no VRFT at all).
+#    default, a reference model carrying the loop's delay, a VRFT prefilter weighted towards the
+#    low frequencies (where the camera's noise is small), the Kalman heading filter (noise
+#    levels identified from the data), the filter with the delayed reference model, and the
+#    best hand-tuned PI found by a grid search (a peer that uses no VRFT at all).
 #
 # Set `HELIXOPT_FAST=1` for one bench and a short steady run.
 
@@ -115,18 +116,25 @@ for name in ("SVR", "PID", "D2-OIC"):
 
 
 # %%
-def tune_with_delay(cfg: StudyConfig, data: dict, inverse_map, delay: int):
-    """VRFT as the study does it, with M(z) = z^-delay (1 − a)/(z − a), a = exp(−dt/T)."""
+def tune_variant(cfg: StudyConfig, data: dict, inverse_map, delay: int, lowpass_hz=None):
+    """VRFT as the study does it, with M(z) = z^-delay (1 − a)/(z − a), a = exp(−dt/T), and
+    optionally the prefilter (1 − M) M F² weighted towards the low frequencies, where the
+    camera's heading noise is small (F a first-order low-pass at ``lowpass_hz``)."""
     dt = 1.0 / cfg.loop.control_rate
     a = math.exp(-dt / cfg.reference_time_constant)
     M = control.tf([1.0 - a], np.r_[[1.0, -a], np.zeros(delay)], dt)
+    prefilter = "standard"
+    if lowpass_hz is not None:
+        b = math.exp(-2 * math.pi * lowpass_hz * dt)
+        lp = control.tf([1.0 - b], [1.0, -b], dt)
+        prefilter = (1 - M) * M * lp * lp
     bounds = VRFTBounds(
         zero_radius=cfg.vrft_zero_radius,
         magnitude=[(2 * math.pi * f, cfg.vrft_max_gain) for f in (2.0, 5.0, 10.0, 20.0, 50.0)],
     )
     y0 = float(data["y"][0])
     return vrft(
-        data["u"], data["y"], M, ExtendedPID(order=cfg.vrft_order), dt=dt,
+        data["u"], data["y"], M, ExtendedPID(order=cfg.vrft_order), dt=dt, prefilter=prefilter,
         u_nl=dw._unwrapped_map(inverse_map), equilibrium=(y0, y0), iv=data["y_iv"],
         stability=cfg.stability, bounds=bounds,
     )  # fmt: skip
@@ -138,16 +146,17 @@ def variants(seed: int) -> dict[str, dict[str, float]]:
     dsg = dw.design(cfg)
     out = {k: v for k, v in run_step_tests(dsg)["metrics"].items() if k != "open loop"}
     dt = 1.0 / cfg.loop.control_rate
-    for label, estimator, delay in (
-        ("D2-OIC, M with a 60 ms delay", "ls", 6),
-        ("D2-OIC, Kalman heading", "kalman", 0),
-        ("D2-OIC, Kalman + delayed M", "kalman", 6),
+    for label, estimator, delay, lowpass_hz in (
+        ("D2-OIC, M with a 60 ms delay", "ls", 6, None),
+        ("D2-OIC, low-frequency prefilter", "ls", 0, 0.5),
+        ("D2-OIC, Kalman heading", "kalman", 0, None),
+        ("D2-OIC, Kalman + delayed M", "kalman", 6, None),
     ):
         c = cfg.replace(loop=dataclasses.replace(cfg.loop, heading_estimator=estimator))
         if estimator == "kalman":
             c = dw.identify_heading_filter(c, dsg.inverse_map)
         data = dw.collect_vrft_data(c, dsg.inverse_map)
-        res = tune_with_delay(c, data, dsg.inverse_map, delay)
+        res = tune_variant(c, data, dsg.inverse_map, delay, lowpass_hz)
         d2 = dataclasses.replace(dsg, config=c, vrft=res)
         ctrl = d2.controllers()["D2-OIC"]
         out[label] = run_step_tests(d2, controllers={"x": ctrl})["metrics"]["x"]
