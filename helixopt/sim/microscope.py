@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from helixopt.core.checks import finite, fraction, positive
 from helixopt.core.exceptions import ConfigError
-from helixopt.vision.helix import check_point, helix_body_points, helix_geometry
+from helixopt.vision.helix import check_point, helix_axial_points, helix_geometry
 
 __all__ = ["MicroscopeRenderer", "SyntheticVideo", "synthetic_video"]
 
@@ -197,6 +197,8 @@ class MicroscopeRenderer:
         self._rng = np.random.default_rng(self.seed)
         self._background = self._make_background()
         self._mask = np.zeros((self.height, self.width), np.uint8)
+        self._dirty: list[tuple[int, int, int, int]] = []  # mask windows drawn in the last frame
+        self._scratch = np.empty((self.height, self.width), np.uint8)  # a region's blurred mask
         self._geometry_key: tuple | None = None
         self._geometry: dict = {}
         self._center: tuple[float, float] = (0.0, 0.0)
@@ -314,7 +316,9 @@ class MicroscopeRenderer:
         if key != self._geometry_key:  # checked once per geometry, not once per frame
             self._geometry = helix_geometry(length, radius, pitch, turns, wire_radius)
             self._geometry_key = key
-        g = self._geometry
+            self._axial = helix_axial_points(self._geometry)
+            self._pts_f = np.empty((len(self._axial[0]), 2))
+            self._pts = np.empty((len(self._axial[0]), 2), np.int32)
         x, y, heading, phase, wobble, com_offset = (
             v if type(v) is float and v - v == 0.0 else finite(v, n)  # finite floats pass
             for v, n in zip((x, y, heading, phase, wobble, com_offset), _POSE_NAMES, strict=True)
@@ -322,53 +326,30 @@ class MicroscopeRenderer:
         if type(center) is not tuple or center != self._center:
             self._center = check_point(center, "center")
         center = self._center
-        s_px = self.um_per_px * 1e-6
         mask = self._mask
-        mask.fill(0)
+        for u0, v0, u1, v1 in self._dirty:  # the mask is zero except where the last frame drew
+            mask[v0:v1, u0:u1] = 0
         boxes: list[tuple[int, int, int, int]] = []  # drawn extents, px (u0, v0, u1, v1)
-
-        ch, sh = math.cos(heading), math.sin(heading)
         if impurities is not None:
             imp = self._impurity_array("impurities", impurities)
-            self._draw_discs(mask, imp[:, 0], imp[:, 1], imp[:, 2], imp[:, 3], center, boxes)
+            if len(imp):
+                self._draw_discs(mask, imp[:, 0], imp[:, 1], imp[:, 2], imp[:, 3], center, boxes)
         if robot and attached is not None:
             att = self._impurity_array("attached", attached)
+            ch, sh = math.cos(heading), math.sin(heading)
             ax = x + att[:, 0] * ch - att[:, 1] * sh
             ay = y + att[:, 0] * sh + att[:, 1] * ch
             self._draw_discs(mask, ax, ay, att[:, 2], att[:, 3], center, boxes)
         if robot:
-            # the robot is drawn last: where it overlaps an impurity, its own absorption shows
-            # body frame -> world: rotate by the wobble cone about the lateral/depth axes, then
-            # by the heading about z; keep x, y (orthographic projection along z).
-            s, lat, dep = helix_body_points(g, phase)
-            s = s - com_offset
-            if wobble != 0.0:
-                cw, sw = math.cos(wobble), math.sin(wobble)
-                cp_, sp_ = math.cos(phase), math.sin(phase)
-                # axis a' = (cw, sw cp, sw sp); e1' = (-sw cp, cw, 0)/|.|-ish Gram-Schmidt
-                a = np.array([cw, sw * cp_, sw * sp_])
-                e1 = np.array([0.0, 1.0, 0.0]) - a[1] * a
-                e1 /= np.linalg.norm(e1)
-                e2 = np.cross(a, e1)
-                bx = s * a[0] + lat * e1[0] + dep * e2[0]
-                by = s * a[1] + lat * e1[1] + dep * e2[1]
-            else:
-                bx, by = s, lat
-            wx = x + bx * ch - by * sh
-            wy = y + bx * sh + by * ch
-            u, v = self.world_to_pixel(wx, wy, center)
-            pts = np.rint(np.stack([u, v], axis=1) * 16.0).astype(np.int32)
-            thick = max(1, int(round(2.0 * g["wire_radius"] / s_px)))
-            level = int(round(255 * self.contrast))
-            cv2.polylines(mask, [pts], False, level, thick, cv2.LINE_AA, 4)
-            e = thick // 2 + _EXTENT_SLACK_PX
-            lo, hi = pts.min(axis=0) >> 4, pts.max(axis=0) >> 4
-            boxes.append((int(lo[0]) - e, int(lo[1]) - e, int(hi[0]) + e + 1, int(hi[1]) + e + 1))
+            # drawn last: where it overlaps an impurity, its own absorption shows
+            self._draw_robot(mask, (x, y, heading, phase, wobble, com_offset), center, boxes)
 
         if self.fresh_noise:
+            self._dirty = [(0, 0, self.width, self.height)]
             return self._compose_whole(mask)
         grow = int(math.ceil(4.0 * self.blur)) + 3 if self.blur > 0 else 0
         regions = _merge_regions(boxes, grow, self.width, self.height)
+        self._dirty = regions
         if self._noisy is None:
             frame = self._background.copy()
             crop = None
@@ -376,13 +357,79 @@ class MicroscopeRenderer:
             frame = self._noisy[int(self._rng.integers(NOISY_BACKGROUNDS))].copy()
             crop = self._crop()
         for box in regions:
-            u0, v0, u1, v1 = box
-            m = mask[v0:v1, u0:u1]
-            if self.blur > 0:
-                m = cv2.GaussianBlur(np.ascontiguousarray(m), (0, 0), self.blur)
-            sub = cv2.multiply(self._background[v0:v1, u0:u1], cv2.bitwise_not(m), scale=_INV255)
-            frame[v0:v1, u0:u1] = sub if crop is None else self._add_noise(sub, crop, box)
+            self._compose_region(frame, mask, box, crop)
         return frame
+
+    def _draw_robot(
+        self,
+        mask: NDArray[np.uint8],
+        pose: tuple[float, float, float, float, float, float],
+        center: tuple[float, float],
+        boxes: list[tuple[int, int, int, int]],
+    ) -> None:
+        """Draw the helix at ``pose`` (x, y, heading, phase, wobble, com_offset) into ``mask``."""
+        x, y, heading, phase, wobble, com_offset = pose
+        g = self._geometry
+        # body frame -> world: rotate by the wobble cone about the lateral/depth axes, then
+        # by the heading about z; keep x, y (orthographic projection along z).
+        s, ang = self._axial
+        ang = ang + phase
+        s = s - com_offset
+        lat = g["radius"] * np.cos(ang)
+        if wobble != 0.0:
+            dep = g["radius"] * np.sin(ang)
+            cw, sw = math.cos(wobble), math.sin(wobble)
+            cp_, sp_ = math.cos(phase), math.sin(phase)
+            # axis a' = (cw, sw cp, sw sp); e1' = (-sw cp, cw, 0)/|.|-ish Gram-Schmidt
+            a = np.array([cw, sw * cp_, sw * sp_])
+            e1 = np.array([0.0, 1.0, 0.0]) - a[1] * a
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(a, e1)
+            bx = s * a[0] + lat * e1[0] + dep * e2[0]
+            by = s * a[1] + lat * e1[1] + dep * e2[1]
+        else:
+            bx, by = s, lat
+        ch, sh = math.cos(heading), math.sin(heading)
+        u, v = self.world_to_pixel(x + bx * ch - by * sh, y + bx * sh + by * ch, center)
+        buf, pts = self._pts_f, self._pts
+        np.multiply(u, 16.0, out=buf[:, 0])
+        np.multiply(v, 16.0, out=buf[:, 1])
+        np.copyto(pts, np.rint(buf, out=buf), casting="unsafe")
+        thick = max(1, int(round(2.0 * g["wire_radius"] / (self.um_per_px * 1e-6))))
+        cv2.polylines(mask, [pts], False, int(round(255 * self.contrast)), thick, cv2.LINE_AA, 4)
+        e = thick // 2 + _EXTENT_SLACK_PX
+        bu, bv, bw, bh = cv2.boundingRect(pts)  # of the points: their min and max (px · 16)
+        lo_u, lo_v, hi_u, hi_v = bu >> 4, bv >> 4, (bu + bw - 1) >> 4, (bv + bh - 1) >> 4
+        boxes.append((lo_u - e, lo_v - e, hi_u + e + 1, hi_v + e + 1))
+
+    def _compose_region(
+        self,
+        frame: NDArray[np.uint8],
+        mask: NDArray[np.uint8],
+        box: tuple[int, int, int, int],
+        crop: tuple[int, int, int] | None,
+    ) -> None:
+        """Write the window ``box`` of ``frame``: light through the blurred mask, plus noise.
+
+        OpenCV works on views of preallocated buffers (``dst=``): no copies, no allocations.
+        """
+        u0, v0, u1, v1 = box
+        m = self._scratch[: v1 - v0, : u1 - u0]
+        if self.blur > 0:
+            cv2.GaussianBlur(mask[v0:v1, u0:u1], (0, 0), self.blur, dst=m)
+            cv2.bitwise_not(m, dst=m)
+        else:
+            cv2.bitwise_not(mask[v0:v1, u0:u1], dst=m)
+        out = frame[v0:v1, u0:u1]
+        if crop is None:
+            cv2.multiply(self._background[v0:v1, u0:u1], m, dst=out, scale=_INV255)
+            return
+        cv2.multiply(self._background[v0:v1, u0:u1], m, dst=m, scale=_INV255)
+        assert self._noise_pos is not None and self._noise_neg is not None
+        k, dy, dx = crop
+        sl = (k, slice(dy + v0, dy + v1), slice(dx + u0, dx + u1))
+        cv2.add(m, self._noise_pos[sl], dst=m)
+        cv2.subtract(m, self._noise_neg[sl], dst=out)
 
     def _crop(self) -> tuple[int, int, int]:
         """A random noise field: bank index and crop offsets (rows, columns)."""

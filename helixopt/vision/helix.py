@@ -15,7 +15,13 @@ from numpy.typing import NDArray
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
 
-__all__ = ["DEFAULT_GEOMETRY", "check_point", "helix_body_points", "helix_geometry"]
+__all__ = [
+    "DEFAULT_GEOMETRY",
+    "check_point",
+    "helix_axial_points",
+    "helix_body_points",
+    "helix_geometry",
+]
 
 #: The paper's TS robot (§V-A): L = 75 µm, R = 15.75 µm, pitch 30 µm, 2.5 turns, wire 4 µm.
 DEFAULT_GEOMETRY = {
@@ -76,12 +82,25 @@ def helix_geometry(length: Any, radius: Any, pitch: Any, turns: Any, wire_radius
     return g
 
 
+def helix_axial_points(
+    geometry: dict, n_per_turn: int = 48
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Axial positions ``s`` (m) of the centre line's points and their angle ``2πs/λ`` (rad).
+
+    The part of :func:`helix_body_points` that does not depend on the phase (a renderer computes
+    it once per geometry); ``angle + phase`` is that function's angle to the bit.
+    """
+    L, lam = geometry["length"], geometry["pitch"]
+    n = max(16, int(math.ceil(geometry["turns"] * n_per_turn)) + 1)
+    s = np.linspace(-0.5 * L, 0.5 * L, n)
+    return s, 2.0 * math.pi * s / lam
+
+
 def helix_body_points(
     geometry: dict, phase: float, n_per_turn: int = 48
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Centre line of the helix wire in the body frame (m): axial s, lateral l, depth z."""
-    L, R, lam = geometry["length"], geometry["radius"], geometry["pitch"]
-    n = max(16, int(math.ceil(geometry["turns"] * n_per_turn)) + 1)
-    s = np.linspace(-0.5 * L, 0.5 * L, n)
-    ang = 2.0 * math.pi * s / lam + phase
+    R = geometry["radius"]
+    s, ang = helix_axial_points(geometry, n_per_turn)
+    ang = ang + phase
     return s, R * np.cos(ang), R * np.sin(ang)
