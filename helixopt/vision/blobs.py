@@ -80,6 +80,8 @@ class Template:
         Half the size of a box that holds the robot at any phase, px.
     half_extent_px : float
         Half the silhouette's length along the axis, px.
+    half_width_px : float
+        Half the silhouette's width across the axis, px.
     noise_area : float
         Smallest blob counted as foreground, px².
     """
@@ -90,6 +92,7 @@ class Template:
     wire_px: int
     half_px: float
     half_extent_px: float
+    half_width_px: float
     noise_area: float
 
 
@@ -120,7 +123,7 @@ def silhouette_template(geometry: dict, m_per_px: float) -> Template:
     half = (0.5 * g["length"] + g["radius"] + 2 * g["wire_radius"]) / s
     size = int(2 * half + 8)
     thick = max(1, int(round(2 * g["wire_radius"] / s)))
-    areas, elongs, sols, exts = [], [], [], []
+    areas, elongs, sols, exts, wids = [], [], [], [], []
     for ph in np.linspace(0, 2 * np.pi, _TEMPLATE_PHASES, endpoint=False):
         sa, la, _ = helix_body_points(g, float(ph))
         pts = np.rint(np.stack([sa / s + size / 2, la / s + size / 2], 1) * 16).astype(np.int32)
@@ -129,8 +132,9 @@ def silhouette_template(geometry: dict, m_per_px: float) -> Template:
         cs, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         c = max(cs, key=cv2.contourArea)
         a, e, so = blob_shape(c)
-        pc = c.reshape(-1, 2)[:, 0].astype(float)
-        exts.append(0.5 * (pc.max() - pc.min() + 1))
+        pc = c.reshape(-1, 2).astype(float)
+        exts.append(0.5 * (pc[:, 0].max() - pc[:, 0].min() + 1))
+        wids.append(0.5 * (pc[:, 1].max() - pc[:, 1].min() + 1))
         areas.append(a)
         elongs.append(e)
         sols.append(so)
@@ -142,6 +146,7 @@ def silhouette_template(geometry: dict, m_per_px: float) -> Template:
         wire_px=thick,
         half_px=half,
         half_extent_px=float(np.mean(exts)),
+        half_width_px=float(np.mean(wids)),
         noise_area=max(_NOISE_AREA_PX, _NOISE_AREA_FRACTION * area),
     )
 

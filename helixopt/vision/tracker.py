@@ -128,8 +128,12 @@ MAX_DARK_FRACTION = 0.5
 #: The window around the prediction is searched first only when smaller than this fraction of
 #: the frame (else the whole frame is as cheap) ...
 MAX_WINDOW_FRACTION = 0.8
-#: ... and at least this many px on a side; its half-size is the robot's plus the gate plus
-#: ``WINDOW_MARGIN_PX``.
+#: ... and at least this many px on a side. It holds the silhouette at the predicted heading
+#: (its half-length and half-width, rotated) plus ``WINDOW_MARGIN_PX`` plus how far the robot
+#: may have strayed from the prediction: a quarter body length plus the distance covered at
+#: the filtered speed in ``GATE_FRAMES`` frames and the time since the last detection, at most
+#: the gate. So its area follows the robot's, not the frame's; when the robot is not found in
+#: it, or the window cuts the best blob, the whole frame is searched.
 MIN_WINDOW_SIDE = 8
 WINDOW_MARGIN_PX = 4
 #: Adaptive threshold: the offset below the local mean is this fraction of ``min_contrast``.
@@ -362,6 +366,18 @@ class RobotTracker:
             0.5 * (h - 1) - (y - self.center[1]) / self._s,
         )
 
+    def _window_half(self, t: float) -> tuple[float, float]:
+        """Half-sizes (px, columns and rows) of the window searched first at time ``t``."""
+        assert self._t_found is not None
+        speed = min(math.hypot(self._fx.v, self._fy.v), self.max_speed)
+        frames = GATE_FRAMES + (t - self._t_found) * self.fps
+        reach = GATE_BODY_FRACTION * self.geometry["length"] + frames * speed / self.fps
+        reach = min(reach, self.gate) / self._s + WINDOW_MARGIN_PX
+        a = self._tmpl.half_extent_px + abs(self.com_offset) / self._s
+        b = self._tmpl.half_width_px
+        c, s = abs(math.cos(self._fh.x)), abs(math.sin(self._fh.x))
+        return a * c + b * s + reach, a * s + b * c + reach
+
     def _binary(
         self, gray: NDArray[np.uint8], dark: NDArray[np.uint8], roi: tuple[int, int, int, int]
     ) -> NDArray[np.uint8] | None:
@@ -487,11 +503,11 @@ class RobotTracker:
         full = (0, 0, w, h)
         rois = [full]
         if pred_px is not None:
-            r = self._tmpl.half_px + self.gate / self._s + WINDOW_MARGIN_PX
-            u0 = max(0, int(pred_px[0] - r))
-            v0 = max(0, int(pred_px[1] - r))
-            u1 = min(w, int(pred_px[0] + r) + 1)
-            v1 = min(h, int(pred_px[1] + r) + 1)
+            ru, rv = self._window_half(t)
+            u0 = max(0, int(pred_px[0] - ru))
+            v0 = max(0, int(pred_px[1] - rv))
+            u1 = min(w, int(pred_px[0] + ru) + 1)
+            v1 = min(h, int(pred_px[1] + rv) + 1)
             side = min(u1 - u0, v1 - v0)
             if side >= MIN_WINDOW_SIDE and (u1 - u0) * (v1 - v0) < MAX_WINDOW_FRACTION * w * h:
                 rois = [(u0, v0, u1, v1), full]
