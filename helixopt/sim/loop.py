@@ -266,6 +266,8 @@ class _Camera:
             self.renderer = MicroscopeRenderer(
                 cfg.camera_width, cfg.camera_height, cfg.um_per_px, seed=cfg.seed
             )
+            # one frame buffer, re-written every frame: the tracker keeps no frame
+            self._frame = np.empty((cfg.camera_height, cfg.camera_width), np.uint8)
             self.tracker = RobotTracker(
                 cfg.um_per_px,
                 fps=cfg.camera_fps,
@@ -295,6 +297,7 @@ class _Camera:
             float(state.phase),
             impurities=getattr(self.plant, "impurities", None),
             center=(float(self.center[0]), float(self.center[1])),
+            out=self._frame,
             **self._geom,
         )
         m = self.tracker.update(frame, t=t)

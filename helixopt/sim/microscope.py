@@ -208,9 +208,13 @@ class MicroscopeRenderer:
         if self.noise > 0 and not self.fresh_noise:
             pad, h, w = NOISE_PAD_PX, self.height, self.width
             bank = self._rng.normal(0.0, self.noise, (NOISE_BANKS, h + pad, w + pad))
-            bank = np.rint(bank)
-            self._noise_pos = np.clip(bank, 0, 255).astype(np.uint8)
-            self._noise_neg = np.clip(-bank, 0, 255).astype(np.uint8)
+            np.rint(bank, out=bank)
+            # the positive and negative parts, saturated at 255 (in place: no copies of the bank)
+            part = np.maximum(bank, 0.0)
+            self._noise_pos = np.minimum(part, 255.0, out=part).astype(np.uint8)
+            part = np.negative(bank, out=bank)
+            np.maximum(part, 0.0, out=part)
+            self._noise_neg = np.minimum(part, 255.0, out=part).astype(np.uint8)
             self._noisy = np.empty((NOISY_BACKGROUNDS, h, w), np.uint8)
             for i in range(NOISY_BACKGROUNDS):
                 self._noisy[i] = self._add_noise(self._background, self._crop(), (0, 0, w, h))
@@ -224,13 +228,14 @@ class MicroscopeRenderer:
 
     def _make_background(self) -> NDArray[np.uint8]:
         h, w = self.height, self.width
-        v, u = np.mgrid[0:h, 0:w].astype(np.float64)
         # off-centre hot spot (35 %, 40 % of the frame) with quadratic fall-off to the far corner
         cu, cv_ = 0.35 * (w - 1), 0.40 * (h - 1)
-        r2 = (u - cu) ** 2 + (v - cv_) ** 2
+        du2 = (np.arange(w, dtype=np.float64) - cu) ** 2
+        dv2 = (np.arange(h, dtype=np.float64) - cv_) ** 2
+        r2 = du2[None, :] + dv2[:, None]
         r2 /= r2.max()
         bg = self.brightness * (1.0 - self.illumination * r2)
-        return np.clip(np.rint(bg), 0, 255).astype(np.uint8)
+        return np.clip(np.rint(bg, out=bg), 0, 255).astype(np.uint8)
 
     def world_to_pixel(
         self, x: ArrayLike, y: ArrayLike, center: tuple[float, float] = (0.0, 0.0)
@@ -272,6 +277,7 @@ class MicroscopeRenderer:
         wobble: float = 0.0,
         com_offset: float = 0.0,
         robot: bool = True,
+        out: NDArray[np.uint8] | None = None,
     ) -> NDArray[np.uint8]:
         """Render one frame.
 
@@ -306,11 +312,14 @@ class MicroscopeRenderer:
             the true one (paper Fig. 12 discussion).
         robot : bool
             If False, draw the impurities only (a frame where the robot is missing).
+        out : ndarray of uint8, shape (height, width), optional
+            Write the frame into this array (a caller that keeps no frames saves allocating
+            one per frame); by default a new array.
 
         Returns
         -------
         ndarray of uint8, shape (height, width)
-            The grayscale frame.
+            The grayscale frame (``out`` when given).
         """
         key = (length, radius, pitch, turns, wire_radius)
         if key != self._geometry_key:  # checked once per geometry, not once per frame
@@ -346,15 +355,16 @@ class MicroscopeRenderer:
 
         if self.fresh_noise:
             self._dirty = [(0, 0, self.width, self.height)]
-            return self._compose_whole(mask)
+            frame = self._compose_whole(mask)
+            return frame if out is None else self._frame_buffer(out, frame)
         grow = int(math.ceil(4.0 * self.blur)) + 3 if self.blur > 0 else 0
         regions = _merge_regions(boxes, grow, self.width, self.height)
         self._dirty = regions
         if self._noisy is None:
-            frame = self._background.copy()
+            frame = self._frame_buffer(out, self._background)
             crop = None
         else:
-            frame = self._noisy[int(self._rng.integers(NOISY_BACKGROUNDS))].copy()
+            frame = self._frame_buffer(out, self._noisy[int(self._rng.integers(NOISY_BACKGROUNDS))])
             crop = self._crop()
         for box in regions:
             self._compose_region(frame, mask, box, crop)
@@ -430,6 +440,25 @@ class MicroscopeRenderer:
         sl = (k, slice(dy + v0, dy + v1), slice(dx + u0, dx + u1))
         cv2.add(m, self._noise_pos[sl], dst=m)
         cv2.subtract(m, self._noise_neg[sl], dst=out)
+
+    def _frame_buffer(
+        self, out: NDArray[np.uint8] | None, src: NDArray[np.uint8]
+    ) -> NDArray[np.uint8]:
+        """A copy of ``src``: into ``out`` (checked) when given, else a new array."""
+        if out is None:
+            return src.copy()
+        if (
+            not isinstance(out, np.ndarray)
+            or out.dtype != np.uint8
+            or out.shape != src.shape
+            or not out.flags.writeable
+        ):
+            raise ConfigError(
+                f"out must be a writeable uint8 array of shape {src.shape}, got "
+                f"{getattr(out, 'dtype', type(out).__name__)} {getattr(out, 'shape', '')}"
+            )
+        np.copyto(out, src)
+        return out
 
     def _crop(self) -> tuple[int, int, int]:
         """A random noise field: bank index and crop offsets (rows, columns)."""

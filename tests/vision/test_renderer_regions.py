@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helixopt.core.exceptions import ConfigError
 from helixopt.sim.microscope import MicroscopeRenderer, synthetic_video
 from helixopt.vision.tracker import RobotTracker
 
@@ -76,3 +77,20 @@ def test_tracker_accuracy_equals_that_on_fresh_noise_frames() -> None:
     # same accuracy within sampling error (the rotation-phase false displacement dominates)
     assert np.sqrt(np.mean(banked**2)) == pytest.approx(np.sqrt(np.mean(fresh_**2)), rel=0.05)
     assert np.percentile(banked, 95) == pytest.approx(np.percentile(fresh_, 95), rel=0.05)
+
+
+@pytest.mark.parametrize("fresh", [False, True])
+def test_render_into_a_buffer_equals_a_new_frame(fresh: bool) -> None:
+    a = MicroscopeRenderer(seed=3, fresh_noise=fresh)
+    b = MicroscopeRenderer(seed=3, fresh_noise=fresh)
+    buf = np.zeros((480, 640), np.uint8)
+    imp = [[60e-6, 30e-6, 5e-6]]
+    for k in range(4):
+        frame = a.render(k * 2e-6, 0.0, 0.3, 0.9 * k, impurities=imp)
+        got = b.render(k * 2e-6, 0.0, 0.3, 0.9 * k, impurities=imp, out=buf)
+        assert got is buf
+        np.testing.assert_array_equal(got, frame)
+    with pytest.raises(ConfigError, match="out"):
+        b.render(0.0, 0.0, 0.0, 0.0, out=np.zeros((480, 640), np.float64))
+    with pytest.raises(ConfigError, match="out"):
+        b.render(0.0, 0.0, 0.0, 0.0, out=np.zeros((240, 320), np.uint8))
