@@ -130,12 +130,15 @@ MAX_DARK_FRACTION = 0.5
 MAX_WINDOW_FRACTION = 0.8
 #: ... and at least this many px on a side. It holds the silhouette at the predicted heading
 #: (its half-length and half-width, rotated) plus ``WINDOW_MARGIN_PX`` plus how far the robot
-#: may have strayed from the prediction: a quarter body length plus the distance covered at
-#: the filtered speed in ``GATE_FRAMES`` frames and the time since the last detection, at most
-#: the gate. So its area follows the robot's, not the frame's; when the robot is not found in
-#: it, or the window cuts the best blob, the whole frame is searched.
+#: may have strayed from the prediction: ``WINDOW_BODY_FRACTION`` of the body length (TS:
+#: 7.5 µm, five times the rotation-phase false displacement) plus the distance covered at the
+#: filtered speed in ``GATE_FRAMES`` frames and the time since the last detection, at most the
+#: gate. So its area follows the robot's (TS at 0.5 µm/px: about a sixth of 640 × 480), not
+#: the frame's; when the robot is not found in it, or the window cuts the best blob, the whole
+#: frame is searched (measured: half this reach already needs the whole frame at 250 µm/s).
 MIN_WINDOW_SIDE = 8
 WINDOW_MARGIN_PX = 4
+WINDOW_BODY_FRACTION = 0.1
 #: Adaptive threshold: the offset below the local mean is this fraction of ``min_contrast``.
 ADAPTIVE_OFFSET_FRACTION = 0.5
 #: Bandwidth (Hz) of the predictor when ``smoothing`` is off (the velocity for predictions).
@@ -371,7 +374,7 @@ class RobotTracker:
         assert self._t_found is not None
         speed = min(math.hypot(self._fx.v, self._fy.v), self.max_speed)
         frames = GATE_FRAMES + (t - self._t_found) * self.fps
-        reach = GATE_BODY_FRACTION * self.geometry["length"] + frames * speed / self.fps
+        reach = WINDOW_BODY_FRACTION * self.geometry["length"] + frames * speed / self.fps
         reach = min(reach, self.gate) / self._s + WINDOW_MARGIN_PX
         a = self._tmpl.half_extent_px + abs(self.com_offset) / self._s
         b = self._tmpl.half_width_px
