@@ -4,7 +4,7 @@ The D²-OIC cascade (guidance → D²-OIC heading controller → rotating field 
 plant, camera at 30 fps) tracks a long straight line with the TS robot under the ``"bench"``
 plant. Timed side by side in one run:
 
-* vision off, the loop's fast path (inlined in-plane rotating field) — target ≥ 100× real
+* vision off, the loop's fast path (inlined in-plane rotating field) — target ≥ 150× real
   time; the allocator takes its own least-norm path for batches where no limit binds; the
   loop runs through :class:`helixopt.runtime.Runtime`, the code a rig runs;
 * vision off, the bare cascade (the same guidance, estimator, controller, allocator and plant
@@ -12,9 +12,16 @@ plant. Timed side by side in one run:
 * vision off, the reference path (``hardware.coils.rotating_field`` every period) — the peer
   the fast path must equal;
 * vision on, 320 × 240 px at 1 µm/px (the loop's default camera) and 640 × 480 px at
-  0.5 µm/px (the renderer's default; same field of view) — target ≥ 20× real time;
+  0.5 µm/px (the renderer's default; same field of view) — target ≥ 25× real time at
+  640 × 480; each run includes setting up its camera (the renderer's noise banks, ≈ 30-50 ms);
 * the components per simulated second: plant (100 ``apply_currents`` calls of 10 samples),
-  allocation (100 batches of 10), render + track (30 frames).
+  allocation (100 batches of 10), render + track (30 frames of the TS robot, wire radius
+  4 µm, on a plain background; the loop's robot has a 5 µm wire, whose drawing costs more).
+
+The camera's cost follows the robot's pixel area, not the frame's: the renderer composes only
+the region around the drawn robot (blur, illumination, noise from pre-drawn banks), and the
+tracker searches a window around its prediction that holds the silhouette at the predicted
+heading plus a tenth of a body length and three frames at the filtered speed.
 
 Prints a table; the last line is one JSON object with the figures and ratios.
 
@@ -44,6 +51,9 @@ from helixopt.solvers.allocator import Allocator
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 DURATION = 3.0 if FAST else 20.0
 UM = 1e-6
+#: Targets, × real time: vision off (fast paths) and vision on at 640 × 480 px.
+TARGET_VISION_OFF = 150.0
+TARGET_VISION_ON = 25.0
 
 
 class _Inverse:
@@ -186,6 +196,14 @@ def main() -> None:
     for k, v in vis.items():
         print(f"  render + track {k:<9} (30 frames)      {v:8.2f}")
     off = figures["vision off, fast paths"]
+    on = figures["vision on, 640x480 @ 0.5 um/px"]
+    print()
+    for what, value, target in (
+        ("vision off", off, TARGET_VISION_OFF),
+        ("vision on, 640x480", on, TARGET_VISION_ON),
+    ):
+        met = "met" if value >= target else "NOT met"
+        print(f"target {what}: >= {target:g}x real time: {value:.1f}x {met}")
     ref = figures["vision off, reference paths"]
     bare = figures["vision off, bare cascade (peer: no runtime)"]
     out = {
@@ -196,12 +214,12 @@ def main() -> None:
         "ratio_fast_vs_reference_paths": round(off / ref, 3),
         "realtime_factor_bare_cascade": round(bare, 2),
         "ratio_runtime_loop_vs_bare_cascade": round(off / bare, 3),
-        "realtime_factor_vision_on_640x480": round(figures["vision on, 640x480 @ 0.5 um/px"], 2),
+        "realtime_factor_vision_on_640x480": round(on, 2),
         "realtime_factor_vision_on_320x240": round(
             figures["vision on, 320x240 @ 1.0 um/px (default)"], 2
         ),
-        "target_vision_off": 100.0,
-        "target_vision_on": 20.0,
+        "target_vision_off": TARGET_VISION_OFF,
+        "target_vision_on": TARGET_VISION_ON,
         "ms_per_sim_s_plant": round(plant_ms, 3),
         "ms_per_sim_s_allocator": round(alloc_ms, 3),
         "ms_per_sim_s_least_norm": round(lsq_ms, 3),
