@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from helixopt.core.checks import finite, fraction, positive
 from helixopt.core.exceptions import ConfigError
+from helixopt.vision.blur import gaussian_blur_u8
 from helixopt.vision.helix import check_point, helix_axial_points, helix_geometry
 
 __all__ = ["MicroscopeRenderer", "SyntheticVideo", "synthetic_video"]
@@ -67,9 +68,9 @@ def _blur_drawn(mask: NDArray[np.uint8], sigma: float) -> NDArray[np.uint8]:
     x1 = min(box[0] + box[2] + r, mask.shape[1])
     y1 = min(box[1] + box[3] + r, mask.shape[0])
     if (x1 - x0) * (y1 - y0) > 0.5 * mask.size:
-        return cv2.GaussianBlur(mask, (0, 0), sigma)
+        return gaussian_blur_u8(mask, sigma)
     out = np.zeros_like(mask)
-    out[y0:y1, x0:x1] = cv2.GaussianBlur(np.ascontiguousarray(mask[y0:y1, x0:x1]), (0, 0), sigma)
+    gaussian_blur_u8(mask[y0:y1, x0:x1], sigma, dst=out[y0:y1, x0:x1])
     return out
 
 
@@ -426,7 +427,7 @@ class MicroscopeRenderer:
         u0, v0, u1, v1 = box
         m = self._scratch[: v1 - v0, : u1 - u0]
         if self.blur > 0:
-            cv2.GaussianBlur(mask[v0:v1, u0:u1], (0, 0), self.blur, dst=m)
+            gaussian_blur_u8(mask[v0:v1, u0:u1], self.blur, dst=m)
             cv2.bitwise_not(m, dst=m)
         else:
             cv2.bitwise_not(mask[v0:v1, u0:u1], dst=m)
