@@ -118,6 +118,26 @@ def _merge_regions(
     return rs
 
 
+def _shelves(sizes: list[tuple[int, int]], width: int) -> tuple[list[tuple[int, int]], int, int]:
+    """Pack boxes of ``sizes`` (w, h) on shelves at most ``width`` wide (or the widest box).
+
+    Returns the offset ``(x, y)`` of each box and the height and width of the pack. Boxes go
+    tallest first, left to right; a shelf is as tall as its first box.
+    """
+    limit = max(width, max(w for w, _ in sizes))
+    place = [(0, 0)] * len(sizes)
+    x = y = shelf = pw = 0
+    for i in sorted(range(len(sizes)), key=lambda i: -sizes[i][1]):
+        w, h = sizes[i]
+        if x + w > limit:
+            x, y, shelf = 0, y + shelf, 0
+        place[i] = (x, y)
+        x += w
+        shelf = max(shelf, h)
+        pw = max(pw, x)
+    return place, y + shelf, pw
+
+
 class MicroscopeRenderer:
     """Bright-field microscope frames of a helical microrobot among impurities.
 
@@ -200,6 +220,7 @@ class MicroscopeRenderer:
         self._mask = np.zeros((self.height, self.width), np.uint8)
         self._dirty: list[tuple[int, int, int, int]] = []  # mask windows drawn in the last frame
         self._scratch = np.empty((self.height, self.width), np.uint8)  # a region's blurred mask
+        self._pack = np.zeros((4, 0, 0), np.uint8)  # packed regions: mask, light, noise + and −
         self._geometry_key: tuple | None = None
         self._geometry: dict = {}
         self._center: tuple[float, float] = (0.0, 0.0)
@@ -367,6 +388,11 @@ class MicroscopeRenderer:
         else:
             frame = self._frame_buffer(out, self._noisy[int(self._rng.integers(NOISY_BACKGROUNDS))])
             crop = self._crop()
+        w, h = self.width, self.height
+        inner = [b for b in regions if b[0] > 0 and b[1] > 0 and b[2] < w and b[3] < h]
+        if len(inner) > 1:  # regions at the frame's border: its reflection rule applies there
+            self._compose_packed(frame, mask, inner, crop)
+            regions = [b for b in regions if b not in inner]
         for box in regions:
             self._compose_region(frame, mask, box, crop)
         return frame
@@ -420,27 +446,77 @@ class MicroscopeRenderer:
         box: tuple[int, int, int, int],
         crop: tuple[int, int, int] | None,
     ) -> None:
-        """Write the window ``box`` of ``frame``: light through the blurred mask, plus noise.
+        """Write the window ``box`` of ``frame``: light through the blurred mask, plus noise."""
+        u0, v0, u1, v1 = box
+        noise = None
+        if crop is not None:
+            assert self._noise_pos is not None and self._noise_neg is not None
+            k, dy, dx = crop
+            sl = (k, slice(dy + v0, dy + v1), slice(dx + u0, dx + u1))
+            noise = (self._noise_pos[sl], self._noise_neg[sl])
+        win = np.s_[v0:v1, u0:u1]
+        self._compose(frame[win], mask[win], self._background[win], noise)
+
+    def _compose(
+        self,
+        out: NDArray[np.uint8],
+        mask: NDArray[np.uint8],
+        light: NDArray[np.uint8],
+        noise: tuple[NDArray[np.uint8], NDArray[np.uint8]] | None,
+    ) -> None:
+        """``out = light · (1 − blur(mask) / 255) + noise`` (saturated) on same-shaped views.
 
         OpenCV works on views of preallocated buffers (``dst=``): no copies, no allocations.
         """
-        u0, v0, u1, v1 = box
-        m = self._scratch[: v1 - v0, : u1 - u0]
+        h, w = mask.shape
+        m = self._scratch[:h, :w]
         if self.blur > 0:
-            gaussian_blur_u8(mask[v0:v1, u0:u1], self.blur, dst=m)
+            gaussian_blur_u8(mask, self.blur, dst=m)
             cv2.bitwise_not(m, dst=m)
         else:
-            cv2.bitwise_not(mask[v0:v1, u0:u1], dst=m)
-        out = frame[v0:v1, u0:u1]
-        if crop is None:
-            cv2.multiply(self._background[v0:v1, u0:u1], m, dst=out, scale=_INV255)
+            cv2.bitwise_not(mask, dst=m)
+        if noise is None:
+            cv2.multiply(light, m, dst=out, scale=_INV255)
             return
-        cv2.multiply(self._background[v0:v1, u0:u1], m, dst=m, scale=_INV255)
-        assert self._noise_pos is not None and self._noise_neg is not None
-        k, dy, dx = crop
-        sl = (k, slice(dy + v0, dy + v1), slice(dx + u0, dx + u1))
-        cv2.add(m, self._noise_pos[sl], dst=m)
-        cv2.subtract(m, self._noise_neg[sl], dst=out)
+        cv2.multiply(light, m, dst=m, scale=_INV255)
+        cv2.add(m, noise[0], dst=m)
+        cv2.subtract(m, noise[1], dst=out)
+
+    def _compose_packed(
+        self,
+        frame: NDArray[np.uint8],
+        mask: NDArray[np.uint8],
+        boxes: list[tuple[int, int, int, int]],
+        crop: tuple[int, int, int] | None,
+    ) -> None:
+        """Compose several regions at once, packed side by side into one buffer.
+
+        Composing a region has a fixed cost (several OpenCV calls); copying a region into a
+        pack costs little. The result is the same to the bit: every drawn pixel lies at least
+        ``grow`` (more than the blur's reach) inside its region, so the blur near a region's
+        edge reads zeros whether the neighbour is its reflection or a neighbouring region.
+        """
+        place, ph, pw = _shelves([(u1 - u0, v1 - v0) for u0, v0, u1, v1 in boxes], self.width)
+        if self._pack.shape[1] < ph or self._pack.shape[2] < pw:
+            self._pack = np.zeros(
+                (4, max(ph, self._pack.shape[1]), max(pw, self._pack.shape[2])), np.uint8
+            )
+            self._scratch = np.empty((max(ph, self.height), max(pw, self.width)), np.uint8)
+        pm, pl, pp, pn = self._pack[:, :ph, :pw]
+        pm.fill(0)  # the gaps between regions hold no drawing
+        for (u0, v0, u1, v1), (x, y) in zip(boxes, place, strict=True):
+            dst = np.s_[y : y + v1 - v0, x : x + u1 - u0]
+            pm[dst] = mask[v0:v1, u0:u1]
+            pl[dst] = self._background[v0:v1, u0:u1]
+            if crop is not None:
+                assert self._noise_pos is not None and self._noise_neg is not None
+                k, dy, dx = crop
+                pp[dst] = self._noise_pos[k, dy + v0 : dy + v1, dx + u0 : dx + u1]
+                pn[dst] = self._noise_neg[k, dy + v0 : dy + v1, dx + u0 : dx + u1]
+        res = self._pack[0, :ph, :pw]  # the mask is blurred into the scratch: reuse its buffer
+        self._compose(res, pm, pl, None if crop is None else (pp, pn))
+        for (u0, v0, u1, v1), (x, y) in zip(boxes, place, strict=True):
+            frame[v0:v1, u0:u1] = res[y : y + v1 - v0, x : x + u1 - u0]
 
     def _frame_buffer(
         self, out: NDArray[np.uint8] | None, src: NDArray[np.uint8]
@@ -511,13 +587,17 @@ class MicroscopeRenderer:
         u, v = self.world_to_pixel(x, y, center)
         rp = np.asarray(r) / (self.um_per_px * 1e-6)
         lim = 4 * max(self.width, self.height)
-        for ui, vi, ri, ai in zip(u, v, rp, absorb, strict=True):
-            if abs(ui) > lim or abs(vi) > lim or ui + ri < -2 or vi + ri < -2:
-                continue
-            cu, cv_, cr = int(round(ui * 16)), int(round(vi * 16)), max(1, int(round(ri * 16)))
-            cv2.circle(mask, (cu, cv_), cr, int(round(255 * ai)), -1, cv2.LINE_AA, 4)
-            e = (cr >> 4) + _EXTENT_SLACK_PX
-            boxes.append(((cu >> 4) - e, (cv_ >> 4) - e, (cu >> 4) + e + 1, (cv_ >> 4) + e + 1))
+        keep = ~((np.abs(u) > lim) | (np.abs(v) > lim) | (u + rp < -2) | (v + rp < -2))
+        cu = np.rint(u[keep] * 16).astype(np.int64)
+        cv_ = np.rint(v[keep] * 16).astype(np.int64)
+        cr = np.maximum(1, np.rint(rp[keep] * 16).astype(np.int64))
+        level = np.rint(255 * np.asarray(absorb)[keep]).astype(np.int64)
+        for a, b, c, g in zip(cu.tolist(), cv_.tolist(), cr.tolist(), level.tolist(), strict=True):
+            cv2.circle(mask, (a, b), c, g, -1, cv2.LINE_AA, 4)
+        e = (cr >> 4) + _EXTENT_SLACK_PX
+        bu, bv = cu >> 4, cv_ >> 4
+        ext = ((bu - e).tolist(), (bv - e).tolist(), (bu + e + 1).tolist(), (bv + e + 1).tolist())
+        boxes.extend(zip(*ext, strict=True))
 
 
 # --------------------------------------------------------------------------------------------

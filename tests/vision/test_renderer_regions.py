@@ -94,3 +94,34 @@ def test_render_into_a_buffer_equals_a_new_frame(fresh: bool) -> None:
         b.render(0.0, 0.0, 0.0, 0.0, out=np.zeros((480, 640), np.float64))
     with pytest.raises(ConfigError, match="out"):
         b.render(0.0, 0.0, 0.0, 0.0, out=np.zeros((240, 320), np.uint8))
+
+
+class _OneByOne(MicroscopeRenderer):
+    """The renderer composing every region on its own (the reference for packing)."""
+
+    def _compose_packed(self, frame, mask, boxes, crop) -> None:
+        for box in boxes:
+            self._compose_region(frame, mask, box, crop)
+
+
+class _CountPacks(MicroscopeRenderer):
+    packs = 0
+
+    def _compose_packed(self, frame, mask, boxes, crop) -> None:
+        self.packs += 1
+        super()._compose_packed(frame, mask, boxes, crop)
+
+
+@pytest.mark.parametrize("blur", [0.0, 1.0, 2.3])
+def test_packed_regions_equal_regions_composed_one_by_one(blur: float) -> None:
+    rng = np.random.default_rng(11)
+    packed, single = _CountPacks(seed=2, blur=blur), _OneByOne(seed=2, blur=blur)
+    for _ in range(30):
+        x, y = rng.uniform(-170e-6, 170e-6, 2)
+        n = int(rng.integers(1, 12))
+        imp = np.column_stack([rng.uniform(-175e-6, 175e-6, (n, 2)), rng.uniform(2e-6, 9e-6, n)])
+        heading, phase = rng.uniform(-3, 3), rng.uniform(0, 6)
+        a = packed.render(x, y, heading, phase, impurities=imp)
+        b = single.render(x, y, heading, phase, impurities=imp)
+        np.testing.assert_array_equal(a, b)
+    assert packed.packs >= 5  # the packed path ran
