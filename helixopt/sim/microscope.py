@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from helixopt.core.checks import finite, fraction, positive
 from helixopt.core.exceptions import ConfigError
-from helixopt.vision.blur import gaussian_blur_u8
+from helixopt.vision.blur import blur_reach, gaussian_blur_u8
 from helixopt.vision.helix import check_point, helix_axial_points, helix_geometry
 
 __all__ = ["MicroscopeRenderer", "SyntheticVideo", "synthetic_video"]
@@ -388,13 +388,10 @@ class MicroscopeRenderer:
         else:
             frame = self._frame_buffer(out, self._noisy[int(self._rng.integers(NOISY_BACKGROUNDS))])
             crop = self._crop()
-        w, h = self.width, self.height
-        inner = [b for b in regions if b[0] > 0 and b[1] > 0 and b[2] < w and b[3] < h]
-        if len(inner) > 1:  # regions at the frame's border: its reflection rule applies there
-            self._compose_packed(frame, mask, inner, crop)
-            regions = [b for b in regions if b not in inner]
-        for box in regions:
-            self._compose_region(frame, mask, box, crop)
+        if len(regions) > 1:
+            self._compose_packed(frame, mask, regions, crop)
+        elif regions:
+            self._compose_region(frame, mask, regions[0], crop)
         return frame
 
     def _draw_robot(
@@ -493,30 +490,51 @@ class MicroscopeRenderer:
 
         Composing a region has a fixed cost (several OpenCV calls); copying a region into a
         pack costs little. The result is the same to the bit: every drawn pixel lies at least
-        ``grow`` (more than the blur's reach) inside its region, so the blur near a region's
-        edge reads zeros whether the neighbour is its reflection or a neighbouring region.
+        ``grow`` (more than the blur's reach) inside its region's inner sides, so the blur
+        near them reads zeros whether beyond is the region's reflection or the pack; sides on
+        the frame's border get the reflection the frame's blur uses (reflect-101), and a gap
+        of the blur's reach keeps that from the neighbours.
         """
-        place, ph, pw = _shelves([(u1 - u0, v1 - v0) for u0, v0, u1, v1 in boxes], self.width)
+        reach = blur_reach(self.blur) if self.blur > 0 else 0
+        w_, h_ = self.width, self.height
+        pads = [
+            (reach * (v0 == 0), reach * (v1 == h_), reach * (u0 == 0), reach * (u1 == w_))
+            for u0, v0, u1, v1 in boxes
+        ]
+        sizes = [
+            (u1 - u0 + p[2] + p[3] + reach, v1 - v0 + p[0] + p[1] + reach)
+            for (u0, v0, u1, v1), p in zip(boxes, pads, strict=True)
+        ]
+        place, ph, pw = _shelves(sizes, self.width)
         if self._pack.shape[1] < ph or self._pack.shape[2] < pw:
-            self._pack = np.zeros(
-                (4, max(ph, self._pack.shape[1]), max(pw, self._pack.shape[2])), np.uint8
-            )
+            shape = (4, max(ph, self._pack.shape[1]), max(pw, self._pack.shape[2]))
+            self._pack = np.zeros(shape, np.uint8)
             self._scratch = np.empty((max(ph, self.height), max(pw, self.width)), np.uint8)
         pm, pl, pp, pn = self._pack[:, :ph, :pw]
         pm.fill(0)  # the gaps between regions hold no drawing
-        for (u0, v0, u1, v1), (x, y) in zip(boxes, place, strict=True):
-            dst = np.s_[y : y + v1 - v0, x : x + u1 - u0]
-            pm[dst] = mask[v0:v1, u0:u1]
-            pl[dst] = self._background[v0:v1, u0:u1]
+        inner = []
+        for (u0, v0, u1, v1), (x, y), (top, bot, left, right) in zip(
+            boxes, place, pads, strict=True
+        ):
+            win = np.s_[y + top : y + top + v1 - v0, x + left : x + left + u1 - u0]
+            inner.append(win)
+            if top or bot or left or right:
+                block = np.s_[y : y + top + v1 - v0 + bot, x : x + left + u1 - u0 + right]
+                pm[block] = cv2.copyMakeBorder(
+                    mask[v0:v1, u0:u1], top, bot, left, right, cv2.BORDER_REFLECT_101
+                )
+            else:
+                pm[win] = mask[v0:v1, u0:u1]
+            pl[win] = self._background[v0:v1, u0:u1]
             if crop is not None:
                 assert self._noise_pos is not None and self._noise_neg is not None
                 k, dy, dx = crop
-                pp[dst] = self._noise_pos[k, dy + v0 : dy + v1, dx + u0 : dx + u1]
-                pn[dst] = self._noise_neg[k, dy + v0 : dy + v1, dx + u0 : dx + u1]
+                pp[win] = self._noise_pos[k, dy + v0 : dy + v1, dx + u0 : dx + u1]
+                pn[win] = self._noise_neg[k, dy + v0 : dy + v1, dx + u0 : dx + u1]
         res = self._pack[0, :ph, :pw]  # the mask is blurred into the scratch: reuse its buffer
         self._compose(res, pm, pl, None if crop is None else (pp, pn))
-        for (u0, v0, u1, v1), (x, y) in zip(boxes, place, strict=True):
-            frame[v0:v1, u0:u1] = res[y : y + v1 - v0, x : x + u1 - u0]
+        for (u0, v0, u1, v1), win in zip(boxes, inner, strict=True):
+            frame[v0:v1, u0:u1] = res[win]
 
     def _frame_buffer(
         self, out: NDArray[np.uint8] | None, src: NDArray[np.uint8]

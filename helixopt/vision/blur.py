@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["gaussian_blur_u8"]
+__all__ = ["blur_reach", "gaussian_blur_u8"]
 
 #: The fixed-point kernel's taps sum to this (8 fractional bits) ...
 _ONE = 256
@@ -31,6 +31,11 @@ _ONE2 = _ONE * _ONE
 def _kernel_size(sigma: float) -> int:
     """OpenCV's kernel size for ``ksize=(0, 0)`` on 8-bit images: ``round(6σ + 1) | 1``."""
     return int(round(sigma * 6.0 + 1.0)) | 1
+
+
+def blur_reach(sigma: float) -> int:
+    """Pixels the blur of ``sigma`` reads on each side of a pixel: the kernel's half-width."""
+    return _kernel_size(sigma) // 2
 
 
 @functools.lru_cache(maxsize=32)
