@@ -42,14 +42,13 @@ _INV255 = 1.0 / 255.0
 _POSE_NAMES = ("x", "y", "heading", "phase", "wobble", "com_offset")
 #: Pixels added around an object's analytic extent (anti-aliasing and rounding).
 _EXTENT_SLACK_PX = 3
-#: Composing one more region costs about as much as this many pixels of a region (the calls'
-#: fixed cost, 20-60 µs, against ≈ 1.5-3 ns per pixel on large windows; measured: 12 regions
-#: of 73 000 px in all cost as much as the 307 200 px of a 640 × 480 frame): nearby regions
-#: are merged when that adds fewer pixels.
-_REGION_COST_PX = 20000
+#: Composing one more region costs about as much as this many pixels of a region: the regions
+#: are packed into one buffer and composed at once (≈ 2.5-3 ns per pixel), and copying a region
+#: in and out costs ≈ 9 µs (measured: TS robot and 20 impurities at 640 × 480).
+_REGION_COST_PX = 3000
 #: When the regions around the drawn objects would cost more than composing this fraction of
-#: the frame, the frame is composed as a whole (cheaper than many regions).
-_WHOLE_FRAME_FRACTION = 0.5
+#: the frame, the frame is composed as a whole (a pack costs a little more per pixel).
+_WHOLE_FRAME_FRACTION = 0.8
 
 
 def _blur_drawn(mask: NDArray[np.uint8], sigma: float) -> NDArray[np.uint8]:
@@ -80,39 +79,31 @@ def _merge_regions(
     """Grow the boxes ``(u0, v0, u1, v1)`` by ``grow`` px, clip them to the frame, merge overlaps.
 
     Returns disjoint regions that hold every drawn pixel plus ``grow`` px of margin, or the
-    whole frame when composing them would cost more than half of it. Two regions are also
-    merged when their union adds fewer than ``_REGION_COST_PX`` pixels (composing a region
-    has a fixed cost). Each pass compares every region with those kept so far (integer
-    arithmetic on tuples, no restart after a merge); passes repeat until none merges, so the
-    result is disjoint whatever the order.
+    whole frame when composing them would cost more than ``_WHOLE_FRAME_FRACTION`` of it
+    (each region counted ``_REGION_COST_PX`` more). Boxes that overlap or touch are merged
+    into their bounding box; passes over the boxes sorted by ``u0`` repeat until none merges,
+    so the result is disjoint.
     """
     rs = []
     for u0, v0, u1, v1 in boxes:
         b = (max(u0 - grow, 0), max(v0 - grow, 0), min(u1 + grow, width), min(v1 + grow, height))
         if b[0] < b[2] and b[1] < b[3]:
             rs.append(b)
-    cost_px = _REGION_COST_PX
-    merged = True
-    while merged and len(rs) > 1:
+    merged = len(rs) > 1
+    while merged:
         merged = False
-        out: list[tuple[int, int, int, int]] = []
+        rs.sort()
+        out: list[list[int]] = []
         for u0, v0, u1, v1 in rs:
-            area = (u1 - u0) * (v1 - v0)
-            i = len(out) - 1
-            while i >= 0:
-                a0, b0, a1, b1 = out[i]
-                n0, m0 = min(u0, a0), min(v0, b0)
-                n1, m1 = max(u1, a1), max(v1, b1)
-                union = (n1 - n0) * (m1 - m0)
-                overlap = a0 <= u1 and u0 <= a1 and b0 <= v1 and v0 <= b1
-                if overlap or union - area - (a1 - a0) * (b1 - b0) <= cost_px:
-                    u0, v0, u1, v1, area = n0, m0, n1, m1, union
-                    del out[i]
+            for r in out:  # kept boxes start left of u0: test their right end first
+                if r[2] >= u0 and r[0] <= u1 and r[1] <= v1 and v0 <= r[3]:
+                    r[1], r[2], r[3] = min(r[1], v0), max(r[2], u1), max(r[3], v1)
                     merged = True
-                i -= 1
-            out.append((u0, v0, u1, v1))
-        rs = out
-    cost = sum((b[2] - b[0]) * (b[3] - b[1]) for b in rs) + _REGION_COST_PX * len(rs)
+                    break
+            else:
+                out.append([u0, v0, u1, v1])
+        rs = [(a, b, c, d) for a, b, c, d in out]
+    cost = sum((r[2] - r[0]) * (r[3] - r[1]) for r in rs) + _REGION_COST_PX * len(rs)
     if cost > _WHOLE_FRAME_FRACTION * width * height:
         return [(0, 0, width, height)]
     return rs
@@ -509,7 +500,9 @@ class MicroscopeRenderer:
         if self._pack.shape[1] < ph or self._pack.shape[2] < pw:
             shape = (4, max(ph, self._pack.shape[1]), max(pw, self._pack.shape[2]))
             self._pack = np.zeros(shape, np.uint8)
-            self._scratch = np.empty((max(ph, self.height), max(pw, self.width)), np.uint8)
+            self._scratch = np.empty(
+                (max(shape[1], self.height), max(shape[2], self.width)), np.uint8
+            )
         pm, pl, pp, pn = self._pack[:, :ph, :pw]
         pm.fill(0)  # the gaps between regions hold no drawing
         inner = []
