@@ -251,7 +251,8 @@ class RobotTracker:
         (default: a quarter body length plus 3 frames at 300 µm/s). Beyond the horizon the
         gate opens to the whole frame.
     max_speed : float
-        Largest plausible robot speed, m/s; sets the default gate and the search window.
+        Largest plausible robot speed, m/s; sets the default gate and caps the filtered speed
+        that sizes the search window around the prediction.
     com_offset : float
         Known offset (m, + towards the head) of the centre of mass from the geometric centre of
         the silhouette, added along the heading (uneven mass, Fig. 12).

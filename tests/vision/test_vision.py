@@ -401,6 +401,27 @@ def test_gating_keeps_the_robot_when_a_similar_decoy_appears():
     assert np.max(np.hypot(a["x"] - v.x, a["y"] - v.y)) < FALSE_DISP_MAX + 0.2e-6
 
 
+def test_search_window_follows_the_robot_and_a_jump_beyond_it_is_still_found():
+    cam = MicroscopeRenderer(seed=8, noise=3.0)
+    v = synthetic_video(40, renderer=cam, heading=0.5, start=(-40e-6, -20e-6), seed=2)
+    frames = v.frames.copy()
+    x, y = v.x.copy(), v.y.copy()
+    for k in range(25, 40):  # the robot jumps 40 µm sideways at frame 25: inside the gate,
+        x[k] -= 40e-6 * math.sin(0.5)  # outside the window around the prediction
+        y[k] += 40e-6 * math.cos(0.5)
+        frames[k] = cam.render(x[k], y[k], v.heading[k], v.phase[k])
+    tr = RobotTracker(0.5)
+    ms = []
+    for k, f in enumerate(frames):
+        ms.append(tr.update(f, v.t[k]))
+        if k == 20:  # steady state: the window holds the robot, not most of the frame
+            ru, rv = tr._window_half(v.t[k] + 1 / 30)
+            assert (2 * ru) * (2 * rv) < 0.3 * 640 * 480
+    a = _arrays(ms)
+    assert (a["status"] == "ok").all()
+    assert np.max(np.hypot(a["rx"] - x, a["ry"] - y)) < FALSE_DISP_MAX + 0.2e-6
+
+
 def test_robot_touching_an_impurity_is_reported_occluded_and_not_swapped():
     cam = MicroscopeRenderer(seed=2, noise=4.0)
     v = synthetic_video(60, renderer=cam, heading=0.5, start=(-20e-6, -10e-6), seed=1)
