@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from helixopt.core.checks import finite, fraction, positive
 from helixopt.core.exceptions import ConfigError
+from helixopt.sim.sensor_noise import rounded_gaussian_parts
 from helixopt.vision.blur import blur_reach, gaussian_blur_u8
 from helixopt.vision.helix import check_point, helix_axial_points, helix_geometry
 
@@ -220,14 +221,9 @@ class MicroscopeRenderer:
         self._noisy: NDArray[np.uint8] | None = None
         if self.noise > 0 and not self.fresh_noise:
             pad, h, w = NOISE_PAD_PX, self.height, self.width
-            bank = self._rng.normal(0.0, self.noise, (NOISE_BANKS, h + pad, w + pad))
-            np.rint(bank, out=bank)
-            # the positive and negative parts, saturated at 255 (in place: no copies of the bank)
-            part = np.maximum(bank, 0.0)
-            self._noise_pos = np.minimum(part, 255.0, out=part).astype(np.uint8)
-            part = np.negative(bank, out=bank)
-            np.maximum(part, 0.0, out=part)
-            self._noise_neg = np.minimum(part, 255.0, out=part).astype(np.uint8)
+            self._noise_pos, self._noise_neg = rounded_gaussian_parts(
+                self._rng, self.noise, (NOISE_BANKS, h + pad, w + pad)
+            )
             self._noisy = np.empty((NOISY_BACKGROUNDS, h, w), np.uint8)
             for i in range(NOISY_BACKGROUNDS):
                 self._noisy[i] = self._add_noise(self._background, self._crop(), (0, 0, w, h))
