@@ -177,7 +177,45 @@ for name in runs[0]:
     wins = sum(means[name][k] < best[k] for k in METRICS)
     print(name.ljust(30) + "".join(f"{means[name][k]:10.3f}" for k in METRICS) + f"  {wins}/6")
 
+# %% [markdown]
+# ## 3. The same step tests through the camera
+#
+# The vision-off bench measures positions with white noise, which puts heading noise into
+# 0.3–4 Hz. The OpenCV tracker's error lies mostly at the field's rotation frequency (the
+# rotating helix moves its barycentre). The step tests are run again through the rendered
+# microscope and the tracker, on a frame large enough to hold the whole run (1200 × 1200 px at
+# 0.75 µm/px), with the same designs.
+
+
 # %%
-summary = {"fast": FAST, "seeds": SEEDS, "bands_hz": BANDS_HZ, "budget_deg": budget, "means": means}
+def through_camera(seed: int) -> dict[str, dict[str, float]]:
+    """The study's step tests of PID, SVR and D²-OIC on bench ``seed``, measured by the tracker."""
+    cfg = study(seed)
+    dsg = dw.design(cfg)
+    loop = dataclasses.replace(
+        cfg.loop, vision=True, camera_width=1200, camera_height=1200, um_per_px=0.75
+    )
+    on_camera = dataclasses.replace(dsg, config=cfg.replace(loop=loop))
+    metrics = run_step_tests(on_camera)["metrics"]
+    return {k: metrics[k] for k in ("PID", "SVR", "D2-OIC")}
+
+
+camera_runs = [through_camera(s) for s in SEEDS]
+camera_means = {
+    name: {k: float(np.mean([r[name][k] for r in camera_runs])) for k in METRICS}
+    for name in camera_runs[0]
+}
+for name, m in camera_means.items():
+    print(name.ljust(30) + "".join(f"{m[k]:10.3f}" for k in METRICS))
+
+# %%
+summary = {
+    "fast": FAST,
+    "seeds": SEEDS,
+    "bands_hz": BANDS_HZ,
+    "budget_deg": budget,
+    "means": means,
+    "camera_means": camera_means,
+}
 (OUT / "summary.json").write_text(json.dumps(summary, indent=2))
 print(f"wrote {OUT / 'summary.json'}")
