@@ -10,6 +10,7 @@ segment, the signed distance error ``E_d`` (eq. 12) and the segment's direction,
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,6 +22,14 @@ from helixopt.core.exceptions import ConfigError
 __all__ = ["ReferencePath", "PathPoint", "Path"]
 
 _TWO_PI = 2.0 * math.pi
+
+#: Most segments :meth:`ReferencePath.nearest` scans with plain floats (about 5 µs + 0.25 µs a
+#: segment, measured); more segments take the numpy path (about 25 µs at any count).
+_SCALAR_SEGMENTS = 64
+
+#: Largest coordinate (m) of a path and a position for the plain-float scan: far below the
+#: overflow of the products it forms, so it never meets Inf or NaN.
+_SCALAR_BOUND = 1e100
 
 
 def _point(value: ArrayLike, name: str) -> np.ndarray:
@@ -80,6 +89,8 @@ class ReferencePath:
     _len2: np.ndarray = field(init=False, repr=False)
     _cum: np.ndarray = field(init=False, repr=False)
     _tangent: np.ndarray = field(init=False, repr=False)
+    _rows: tuple[tuple[float, float, float, float, float], ...] = field(init=False, repr=False)
+    _cum_list: list[float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         pts = np.array(self.points, dtype=float, copy=True)
@@ -106,6 +117,11 @@ class ReferencePath:
         object.__setattr__(self, "_len2", len2)
         object.__setattr__(self, "_cum", cum)
         object.__setattr__(self, "_tangent", tangent)
+        # per segment (start x, y, direction x, y, squared length) as floats for nearest()
+        cols = (pts[:-1, 0], pts[:-1, 1], seg[:, 0], seg[:, 1], len2)
+        rows = tuple(zip(*(c.tolist() for c in cols), strict=True))
+        object.__setattr__(self, "_rows", rows if scale <= _SCALAR_BOUND else ())
+        object.__setattr__(self, "_cum_list", cum.tolist())
 
     # -- constructors --------------------------------------------------------------------------
     @classmethod
@@ -307,9 +323,19 @@ class ReferencePath:
             raise ConfigError(f"position must be an (x, y) pair in m, got shape {p.shape}")
         lo, hi = 0, self._seg.shape[0]
         if hint is not None and window is not None:
-            lo = max(int(np.searchsorted(self._cum, hint - window, side="right")) - 1, 0)
-            hi = min(int(np.searchsorted(self._cum, hint + window, side="left")) + 1, hi)
+            a, b = hint - window, hint + window
+            if math.isfinite(a) and math.isfinite(b):  # bisect = searchsorted on finite keys
+                lo = max(bisect_right(self._cum_list, a) - 1, 0)
+                hi = min(bisect_left(self._cum_list, b) + 1, hi)
+            else:
+                lo = max(int(np.searchsorted(self._cum, a, side="right")) - 1, 0)
+                hi = min(int(np.searchsorted(self._cum, b, side="left")) + 1, hi)
             hi = max(hi, lo + 1)
+        if hi - lo <= _SCALAR_SEGMENTS and hi <= len(self._rows):
+            px, py = float(p[0]), float(p[1])
+            if abs(px) <= _SCALAR_BOUND and abs(py) <= _SCALAR_BOUND:
+                if hint is None or math.isfinite(hint):
+                    return self._nearest_scalar(px, py, lo, hi, hint)
         base = self.points[lo:hi]
         seg = self._seg[lo:hi]
         rel = p - base
@@ -335,6 +361,56 @@ class ReferencePath:
         cross = seg_j[0] * rel[j_local, 1] - seg_j[1] * rel[j_local, 0]
         signed = dist if cross >= 0.0 else -dist
         arclen = float(self._cum[j] + t * math.sqrt(float(self._len2[j])))
+        return PathPoint(j, t, proj, signed, float(self._tangent[j]), arclen)
+
+    def _nearest_scalar(
+        self, px: float, py: float, lo: int, hi: int, hint: float | None
+    ) -> PathPoint:
+        """:meth:`nearest` over segments ``lo:hi`` in plain floats, to the bit as numpy does it.
+
+        Each product sum is formed as numpy's ``einsum`` forms it (``0 + a₀b₀ + a₁b₁``), the
+        clip and the last-of-equal minimum as ``np.clip`` and ``argmin`` over the reversed
+        array; positions and the path are bounded (:data:`_SCALAR_BOUND`), so nothing is NaN.
+        """
+        rows = self._rows
+        fracs: list[float] = []
+        d2s: list[float] = []
+        best = math.inf
+        j_local = 0
+        for k in range(lo, hi):
+            bx, by, sx, sy, l2 = rows[k]
+            rx = px - bx
+            ry = py - by
+            fr = (0.0 + rx * sx + ry * sy) / l2
+            if fr < 0.0:
+                fr = 0.0
+            elif fr > 1.0:
+                fr = 1.0
+            dx = rx - fr * sx
+            dy = ry - fr * sy
+            d2 = 0.0 + dx * dx + dy * dy
+            if d2 <= best:
+                best, j_local = d2, k - lo
+            fracs.append(fr)
+            d2s.append(d2)
+        if hint is not None:
+            limit = best * (1.0 + 1e-9) + 1e-30
+            ties = [i for i, d2 in enumerate(d2s) if d2 <= limit]
+            if len(ties) > 1:
+                cum = self._cum_list
+                gap = math.inf
+                for i in ties:
+                    g = abs(cum[lo + i] + fracs[i] * math.sqrt(rows[lo + i][4]) - hint)
+                    if g <= gap:
+                        gap, j_local = g, i
+        j = lo + j_local
+        t = fracs[j_local]
+        bx, by, sx, sy, l2 = rows[j]
+        dist = math.sqrt(d2s[j_local])
+        cross = sx * (py - by) - sy * (px - bx)
+        signed = dist if cross >= 0.0 else -dist
+        arclen = self._cum_list[j] + t * math.sqrt(l2)
+        proj = np.array([bx + t * sx, by + t * sy])
         return PathPoint(j, t, proj, signed, float(self._tangent[j]), arclen)
 
     def nearest_many(self, positions: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
