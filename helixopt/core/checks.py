@@ -20,6 +20,7 @@ from helixopt.core.exceptions import ConfigError
 
 __all__ = ["finite", "fraction", "positive", "positive_int", "wrap_angle"]
 
+_PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
 
@@ -155,8 +156,10 @@ def wrap_angle(angle: ArrayLike) -> Any:
     float or numpy.ndarray
         The same angles in (−π, π] (a float for scalar input).
     """
-    if isinstance(angle, float | int):
-        return math.pi - (math.pi - float(angle)) % _TWO_PI
+    if type(angle) is float:  # the per-tick case, checked first (a type test is the cheapest)
+        return _PI - (_PI - angle) % _TWO_PI
+    if isinstance(angle, (float, int)):
+        return _PI - (_PI - float(angle)) % _TWO_PI
     a = np.asarray(angle, dtype=float)
     out = np.pi - np.mod(np.pi - a, _TWO_PI)
     return float(out) if out.ndim == 0 else out
