@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from bisect import bisect_right
 from collections.abc import Callable
 from typing import Any
 
@@ -255,6 +256,7 @@ class SVRFeedforward(HeadingController):
             vals = np.unwrap(self._eval(grid))
             # periodic: end value must equal the start modulo 2π
             self._grid, self._vals = grid, vals
+            self._grid_list, self._vals_list = grid.tolist(), vals.tolist()
             mids = 0.5 * (grid[1:] + grid[:-1])
             exact = self._eval(mids)
             approx = np.interp(mids, grid, vals)
@@ -274,6 +276,19 @@ class SVRFeedforward(HeadingController):
         """``C_nl(θ_r)`` in rad (unwrapped; from the table when tabulated)."""
         if self.table_size is None:
             return float(self._eval(np.array([ref]))[0])
+        grid = self._grid_list
+        x = float(ref)
+        if grid[0] < x < grid[-1]:
+            # np.interp's own steps in plain floats: the node at or below x, that node's value
+            # if x is on it, else slope * (x - x_j) + y_j (NaN there: numpy decides)
+            j = bisect_right(grid, x) - 1
+            vals = self._vals_list
+            xj = grid[j]
+            if xj == x:
+                return vals[j]
+            y = (vals[j + 1] - vals[j]) / (grid[j + 1] - xj) * (x - xj) + vals[j]
+            if y == y:
+                return y
         return float(np.interp(ref, self._grid, self._vals))
 
     def _step(self, ref: float, err: float | None) -> float:
@@ -381,8 +396,12 @@ class LinearController:
             acc += bi * ei
         for ai, yi in zip(self._al, self._y, strict=True):
             acc -= ai * yi
-        if self.limit is not None:
-            acc = min(max(acc, -self.limit), self.limit)
+        limit = self.limit
+        if limit is not None:  # = min(max(acc, -limit), limit), NaN kept
+            if acc > limit:
+                acc = limit
+            elif acc < -limit:
+                acc = -limit
         if self._y:
             self._y.pop()
             self._y.insert(0, acc)
