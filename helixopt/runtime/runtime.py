@@ -91,9 +91,10 @@ def in_plane_field(angle: float, freq: float, mag: float, t: np.ndarray) -> np.n
     th = _TWO_PI * freq * t
     s = np.sin(th)
     out = np.empty((t.shape[0], 3))
-    out[:, 0] = mag * math.sin(angle) * s
-    out[:, 1] = -mag * math.cos(angle) * s
-    out[:, 2] = mag * np.cos(th)
+    cols = out.T  # the products written in place (no temporaries)
+    np.multiply(mag * math.sin(angle), s, out=cols[0])
+    np.multiply(-mag * math.cos(angle), s, out=cols[1])
+    np.multiply(mag, np.cos(th), out=cols[2])
     return out
 
 
@@ -153,6 +154,8 @@ class Runtime:
         self.exact_field = bool(exact_field)
         self.info = dict(info or {})
         self._offsets = np.arange(cfg.samples_per_period) / cfg.field_rate
+        self._frequency = cfg.field_frequency
+        self._magnitude = cfg.field_magnitude
         self._estimator = MotionEstimator(
             cfg.heading_window,
             cfg.heading_estimator,
@@ -281,7 +284,8 @@ class Runtime:
         -------
         StepOutput
         """
-        if self._schedule is None and self._follower is None:
+        follower = self._follower
+        if follower is None and self._schedule is None:
             raise ConfigError("call follow_path() or follow_heading() before step()")
         t = float(t_s)
         if self._t0 is None:
@@ -295,43 +299,36 @@ class Runtime:
                     f"position_m must be finite (m) or None for no frame, got {position_m!r}"
                 )
             self._x, self._y = x, y
-            self._estimator.update(t, x, y)
-        heading = self._estimator.heading
-        if self._follower is not None:
-            if frame:  # new measured position: new guidance; otherwise the last one is held
-                g = self._follower((self._x, self._y))
+            heading = self._estimator.update(t, x, y)
+            if follower is not None:  # new guidance; between frames the last one is held
+                g = follower((x, y))
                 self._theta_r, self._e_meas, self._finished = (
                     g.desired_heading,
                     g.distance,
                     g.finished,
                 )
         else:
+            heading = self._estimator.heading
+        if follower is None:
             self._theta_r = float(self._schedule(t - self._t0))  # type: ignore[misc]
-        u = self.controller(t, self._theta_r, heading)
+        theta_r = self._theta_r
+        controller = self.controller
+        u = controller(t, theta_r, heading)
         currents = np.asarray(self.allocator(self._field(u, t)))
-        last = self.controller.last
-        peak = float(max(currents.max(), -currents.min()))
-        out = StepOutput(
-            currents,
-            self._theta_r,
-            u,
-            last.get("u_nl", math.nan),
-            last.get("u_lin", math.nan),
-            heading,
-            self._e_meas,
-            self._finished,
-            peak,
-        )
+        last = controller.last
+        u_nl = last.get("u_nl", math.nan)
+        u_lin = last.get("u_lin", math.nan)
+        peak = float(np.abs(currents).max())  # = max(max I, -min I)
+        e_meas, finished = self._e_meas, self._finished
         self._rows.append(
-            (t, float(frame), self._x, self._y, heading, self._theta_r, u, out.u_nl, out.u_lin,
-             self._e_meas, peak)
-        )  # fmt: skip
+            (t, float(frame), self._x, self._y, heading, theta_r, u, u_nl, u_lin, e_meas, peak)
+        )
         self._currents.append(currents[0].copy())
-        return out
+        return StepOutput(currents, theta_r, u, u_nl, u_lin, heading, e_meas, finished, peak)
 
     def _field(self, u: float, t: float) -> np.ndarray:
-        cfg = self.config
         if self.exact_field:
+            cfg = self.config
             _, B = rotating_field(
                 in_plane_axis(u),
                 cfg.field_frequency,
@@ -341,7 +338,7 @@ class Runtime:
                 t0=t,
             )
             return B
-        return in_plane_field(u, cfg.field_frequency, cfg.field_magnitude, t + self._offsets)
+        return in_plane_field(u, self._frequency, self._magnitude, t + self._offsets)
 
     # -- the run log ---------------------------------------------------------------------------
     def log_columns(self) -> dict[str, np.ndarray]:
