@@ -436,11 +436,16 @@ class Allocator:
         if arr.ndim == 2 and arr.shape[1:] == (3,) and arr.shape[0] > 0:
             # fast batch path: when no sample needs a limit, the least-norm currents are the
             # allocation (NaN/Inf fail these comparisons and reach _check_fields)
-            out = (arr - self._off) @ self.pinv.T
-            if (np.abs(out) <= self._imax_full).all() and (
-                np.einsum("ij,ij->i", arr, arr) <= self._bmax2
-            ).all():
-                if not capped or ((out * out) @ self._R_full <= self._pmax).all():
+            # (no background field: arr - 0 is arr, and a C-contiguous arr meets the same BLAS
+            # call as the difference would; count_nonzero is the cheapest all())
+            eff = arr if not self._has_off and arr.flags.carray else arr - self._off
+            out = eff @ self.pinv.T
+            fits = np.abs(out) <= self._imax_full
+            if np.count_nonzero(fits) == fits.size:
+                within = np.einsum("ij,ij->i", arr, arr) <= self._bmax2
+                if np.count_nonzero(within) == within.size and (
+                    not capped or ((out * out) @ self._R_full <= self._pmax).all()
+                ):
                     return out
         return self._run(_check_fields(arr), self.policy, full_reach=False).currents
 
