@@ -27,6 +27,10 @@ _TWO_PI = 2.0 * math.pi
 #: segment, measured); more segments take the numpy path (about 25 µs at any count).
 _SCALAR_SEGMENTS = 64
 
+#: (position, segment) pairs per chunk of :meth:`ReferencePath.nearest_many`: its temporaries
+#: stay in cache (2000 positions × 100 segments: 2.5 ms, against 9 ms in one chunk).
+_MANY_PAIRS = 10_000
+
 #: Largest coordinate (m) of a path and a position for the plain-float scan: far below the
 #: overflow of the products it forms, so it never meets Inf or NaN.
 _SCALAR_BOUND = 1e100
@@ -440,18 +444,27 @@ class ReferencePath:
         ok = np.all(np.isfinite(p), axis=1)
         rows = np.flatnonzero(ok)
         k = self._seg.shape[0]
-        chunk = max(1, 2_000_000 // max(k, 1))
+        bx, by = self.points[:-1, 0], self.points[:-1, 1]
+        sx, sy = self._seg[:, 0], self._seg[:, 1]
+        chunk = max(1, _MANY_PAIRS // max(k, 1))
         for start in range(0, rows.size, chunk):
             r = rows[start : start + chunk]
-            rel = p[r, None, :] - self.points[None, :-1, :]  # (c, k, 2)
-            frac = np.einsum("ckj,kj->ck", rel, self._seg) / self._len2
+            # (c, k) planes per coordinate; the sums formed as nearest() forms them
+            rx = p[r, 0, None] - bx
+            ry = p[r, 1, None] - by
+            frac = rx * sx
+            frac += 0.0  # einsum's 0 + a0b0 + a1b1 (a -0 product gives +0)
+            frac += ry * sy
+            frac /= self._len2
             np.clip(frac, 0.0, 1.0, out=frac)
-            diff = rel - frac[..., None] * self._seg
-            d2 = np.einsum("ckj,ckj->ck", diff, diff)
+            dx = rx - frac * sx
+            dy = ry - frac * sy
+            d2 = dx * dx
+            d2 += dy * dy
             j = k - 1 - np.argmin(d2[:, ::-1], axis=1)
             ar = np.arange(r.size)
             t = frac[ar, j]
-            cross = self._seg[j, 0] * rel[ar, j, 1] - self._seg[j, 1] * rel[ar, j, 0]
+            cross = sx[j] * ry[ar, j] - sy[j] * rx[ar, j]
             dd = np.sqrt(d2[ar, j])
             dist[r] = np.where(cross >= 0.0, dd, -dd)
             seg_idx[r] = j
