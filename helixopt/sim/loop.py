@@ -530,49 +530,60 @@ _FLAGS = ("stepped_out", "in_dish", "stuck")
 _FLOAT_FIELDS = tuple(
     name for name in _ARRAY_FIELDS if name not in ("currents", "path", "meas_status", *_FLAGS)
 )
+#: The float columns :meth:`_Columns.put` fills, in the order of its row; the other float
+#: columns (true errors, true motion heading) are computed after the run.
+_PUT_FIELDS = (
+    "t",
+    "x",
+    "y",
+    "heading",
+    "motion_heading",
+    "meas_x",
+    "meas_y",
+    "meas_heading",
+    "desired_heading",
+    "command_angle",
+    "u_nl",
+    "u_lin",
+    "distance_error_measured",
+    "current_peak",
+)
 
 
 class _Columns:
-    """The record's columns, filled one control tick at a time."""
+    """The record's columns, filled one control tick at a time.
+
+    A tick is one row of floats (:data:`_PUT_FIELDS`, then the flags and the camera code),
+    written in one assignment; :meth:`trimmed` splits the rows into columns.
+    """
 
     def __init__(self, n_max: int, n_coils: int) -> None:
-        self.cols = {name: np.full(n_max, np.nan) for name in _FLOAT_FIELDS}
+        self.rows = np.full((n_max, len(_PUT_FIELDS) + len(_FLAGS) + 1), np.nan)
         self.currents = np.full((n_max, n_coils), np.nan)
-        self.flags = {k: np.zeros(n_max, dtype=bool) for k in _FLAGS}
-        self.meas_status = np.zeros(n_max, dtype=np.int8)
         self.n = 0
 
     def put(self, i: int, t: float, state: Any, out: StepOutput, rt: Runtime, code: int) -> None:
         """Record the state at ``t`` (before this period) and what the runtime commanded."""
-        c = self.cols
-        c["t"][i] = t
-        c["x"][i] = state.x
-        c["y"][i] = state.y
-        c["heading"][i] = state.heading
-        c["motion_heading"][i] = state.motion_heading
-        c["meas_x"][i], c["meas_y"][i] = rt.measured_position
-        c["meas_heading"][i] = out.measured_heading
-        c["desired_heading"][i] = out.desired_heading
-        c["command_angle"][i] = out.command_angle
-        c["u_nl"][i] = out.u_nl
-        c["u_lin"][i] = out.u_lin
-        c["distance_error_measured"][i] = out.distance
+        mx, my = rt.measured_position
+        self.rows[i] = (
+            t, state.x, state.y, state.heading, state.motion_heading, mx, my,
+            out.measured_heading, out.desired_heading, out.command_angle, out.u_nl, out.u_lin,
+            out.distance, out.current_peak,
+            bool(state.stepped_out), bool(state.in_dish), bool(state.stuck), code,
+        )  # fmt: skip
         self.currents[i] = out.currents[0]
-        c["current_peak"][i] = out.current_peak
-        f = self.flags
-        f["stepped_out"][i] = bool(state.stepped_out)
-        f["in_dish"][i] = bool(state.in_dish)
-        f["stuck"][i] = bool(state.stuck)
-        self.meas_status[i] = code
         self.n = i + 1
 
     def trimmed(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """The filled rows: the float columns, and the currents, flags and camera codes."""
         n = self.n
-        data = {k: v[:n] for k, v in self.cols.items()}
-        arrays = {k: v[:n] for k, v in self.flags.items()}
+        rows = self.rows[:n]
+        k = len(_PUT_FIELDS)
+        put = {name: rows[:, j].copy() for j, name in enumerate(_PUT_FIELDS)}
+        data = {name: put.get(name, np.full(n, np.nan)) for name in _FLOAT_FIELDS}
+        arrays = {name: rows[:, k + j] != 0.0 for j, name in enumerate(_FLAGS)}
         arrays["currents"] = self.currents[:n]
-        arrays["meas_status"] = self.meas_status[:n]
+        arrays["meas_status"] = rows[:, -1].astype(np.int8)
         return data, arrays
 
 
