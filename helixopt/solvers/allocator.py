@@ -40,6 +40,7 @@ Examples
 
 from __future__ import annotations
 
+import math
 import weakref
 from dataclasses import dataclass
 
@@ -160,6 +161,7 @@ class Allocator:
         self._sense = np.concatenate([np.zeros(m), 5 * np.ones(3)]).astype(np.intc)
         self._imax_full = system.max_current.copy()
         self._bmax2 = system.max_field**2
+        self._b_entry = _entry_bound(self._bmax2)
         # background field at p (zero for most systems): G I + B_off = B
         self._off = system.offset_field(self.p) if system.has_offset else np.zeros(3)
         self._has_off = bool(system.has_offset)
@@ -442,10 +444,12 @@ class Allocator:
             out = eff @ self.pinv.T
             fits = np.abs(out) <= self._imax_full
             if np.count_nonzero(fits) == fits.size:
-                within = np.einsum("ij,ij->i", arr, arr) <= self._bmax2
-                if np.count_nonzero(within) == within.size and (
-                    not capped or ((out * out) @ self._R_full <= self._pmax).all()
-                ):
+                # no entry above _b_entry: every |B|² is within the field limit, no need to form it
+                within = np.abs(arr).max() <= self._b_entry
+                if not within:
+                    norms_ok = np.einsum("ij,ij->i", arr, arr) <= self._bmax2
+                    within = np.count_nonzero(norms_ok) == norms_ok.size
+                if within and (not capped or ((out * out) @ self._R_full <= self._pmax).all()):
                     return out
         return self._run(_check_fields(arr), self.policy, full_reach=False).currents
 
@@ -550,6 +554,19 @@ class Allocator:
             if hi - lo <= 1e-15 * (1.0 + hi):
                 break
         return f_hi
+
+
+def _entry_bound(bmax2: float) -> float:
+    """The largest ``m`` with ``0 + m² + m² + m² <= bmax2`` in floating point (as ``einsum`` sums).
+
+    Rounding is monotone, so a field whose three entries are all within ``±m`` has
+    ``einsum("ij,ij->i")`` of its squares within ``bmax2`` (T²): the batch fast path need not
+    form it.
+    """
+    m = math.sqrt(bmax2 / 3.0)
+    while 0.0 + m * m + m * m + m * m > bmax2:
+        m = math.nextafter(m, 0.0)
+    return m
 
 
 def _check_fields(B: ArrayLike) -> np.ndarray:
