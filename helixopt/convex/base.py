@@ -293,6 +293,9 @@ class ConvexProblem:
     """
 
     name: str = "convex problem"
+    #: Per-solver options of this kind of problem, over :data:`DEFAULT_SOLVER_OPTIONS` and under
+    #: a call's ``solver_options``.
+    solver_defaults: Mapping[str, Mapping[str, Any]] = MappingProxyType({})
 
     _problem: cp.Problem
     _constraints: dict[str, cp.Constraint]
@@ -473,7 +476,8 @@ class ConvexProblem:
         verbose : bool, optional
             Print the solver's log.
         solver_options : Mapping, optional
-            Options for the solver; they override :data:`DEFAULT_SOLVER_OPTIONS`.
+            Options for the solver; they override :attr:`solver_defaults` and
+            :data:`DEFAULT_SOLVER_OPTIONS`.
         **parameter_values
             Parameter values by name, as in :meth:`set_parameters`.
 
@@ -498,6 +502,7 @@ class ConvexProblem:
         if unset:
             raise ConfigError(f"{self.name}: parameters not set: {', '.join(unset)}")
         options = dict(DEFAULT_SOLVER_OPTIONS.get(solver, {}))
+        options.update(self.solver_defaults.get(solver, {}))
         options.update(solver_options or {})
         return self._solve_problem(solver, warm_start=warm_start, verbose=verbose, **options)
 

@@ -54,6 +54,7 @@ True
 from __future__ import annotations
 
 from collections.abc import Sequence
+from types import MappingProxyType
 
 import cvxpy as cp
 import numpy as np
@@ -144,6 +145,11 @@ class VRFTProblem(ConvexProblem):
     """
 
     name = "vrft"
+    #: Clarabel stops at a duality gap relative to the objective. When bounds bind, the
+    #: objective is far above the unconstrained minimum, and at the default 1e-8 θ can be off by
+    #: ~1e-4 (e.g. one gain fixed by equal bounds: 1.6e-4, found by the property test against
+    #: ``scipy.optimize.lsq_linear``); 1e-10 costs two interior-point iterations.
+    solver_defaults = MappingProxyType({"CLARABEL": MappingProxyType({"tol_gap_rel": 1e-10})})
 
     def __init__(
         self,
