@@ -145,11 +145,14 @@ class VRFTProblem(ConvexProblem):
     """
 
     name = "vrft"
-    #: Clarabel stops at a duality gap relative to the objective. When bounds bind, the
-    #: objective is far above the unconstrained minimum, and at the default 1e-8 θ can be off by
-    #: ~1e-4 (e.g. one gain fixed by equal bounds: 1.6e-4, found by the property test against
-    #: ``scipy.optimize.lsq_linear``); 1e-10 costs two interior-point iterations.
-    solver_defaults = MappingProxyType({"CLARABEL": MappingProxyType({"tol_gap_rel": 1e-10})})
+    #: Clarabel stops at a duality gap; θ's error goes as the gap's square root over the
+    #: curvature, so at the default gaps (1e-8) θ can be ~1e-4 off where bounds bind hard (one
+    #: gain fixed by equal bounds: 1.6e-4 against the exact active-set optimum, found by the
+    #: property test against ``scipy.optimize.lsq_linear``). Gaps of 1e-12 bring it to 1e-8 for
+    #: two more interior-point iterations.
+    solver_defaults = MappingProxyType(
+        {"CLARABEL": MappingProxyType({"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12})}
+    )
 
     def __init__(
         self,
