@@ -46,6 +46,7 @@ from helixopt.sim.loop import simulate
 from helixopt.studies import design_workflow as dw
 from helixopt.studies.config import StudyConfig, bench_plant
 from helixopt.studies.protocols import run_step_tests
+from helixopt.studio.report import STEP_KEYS
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 OUT = Path(os.environ.get("HELIXOPT_OUTPUT_DIR", "helixopt-demo")) / "heading_jitter"
@@ -60,14 +61,7 @@ def study(seed: int) -> StudyConfig:
 
 
 BANDS_HZ = [(0.0, 0.1), (0.1, 0.3), (0.3, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 8.0), (8.0, 50.0)]
-METRICS = [
-    "max_error_deg",
-    "steady_state_error_deg",
-    "settling_time_s",
-    "jitter_deg",
-    "overshoot_deg",
-    "iae_deg_s",
-]
+METRICS = STEP_KEYS  # the six step metrics of the study's reports
 
 
 def band_rms_deg(x: np.ndarray, fs: float = 100.0) -> list[float]:

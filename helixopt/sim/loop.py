@@ -530,24 +530,10 @@ _FLAGS = ("stepped_out", "in_dish", "stuck")
 _FLOAT_FIELDS = tuple(
     name for name in _ARRAY_FIELDS if name not in ("currents", "path", "meas_status", *_FLAGS)
 )
-#: The float columns :meth:`_Columns.put` fills, in the order of its row; the other float
-#: columns (true errors, true motion heading) are computed after the run.
-_PUT_FIELDS = (
-    "t",
-    "x",
-    "y",
-    "heading",
-    "motion_heading",
-    "meas_x",
-    "meas_y",
-    "meas_heading",
-    "desired_heading",
-    "command_angle",
-    "u_nl",
-    "u_lin",
-    "distance_error_measured",
-    "current_peak",
-)
+#: The float columns computed after the run from the true positions and the path.
+_AFTER_RUN_FIELDS = ("true_motion_heading", "distance_error", "yaw_error", "arclength")
+#: The float columns :meth:`_Columns.put` fills, in the order of its row.
+_PUT_FIELDS = tuple(name for name in _FLOAT_FIELDS if name not in _AFTER_RUN_FIELDS)
 
 
 class _Columns:
@@ -568,7 +554,7 @@ class _Columns:
         self.rows[i] = (
             t, state.x, state.y, state.heading, state.motion_heading, mx, my,
             out.measured_heading, out.desired_heading, out.command_angle, out.u_nl, out.u_lin,
-            out.distance, out.current_peak,
+            out.current_peak, out.distance,
             bool(state.stepped_out), bool(state.in_dish), bool(state.stuck), code,
         )  # fmt: skip
         self.currents[i] = out.currents[0]
