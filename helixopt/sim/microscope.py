@@ -432,12 +432,7 @@ class MicroscopeRenderer:
     ) -> None:
         """Write the window ``box`` of ``frame``: light through the blurred mask, plus noise."""
         u0, v0, u1, v1 = box
-        noise = None
-        if crop is not None:
-            assert self._noise_pos is not None and self._noise_neg is not None
-            k, dy, dx = crop
-            sl = (k, slice(dy + v0, dy + v1), slice(dx + u0, dx + u1))
-            noise = (self._noise_pos[sl], self._noise_neg[sl])
+        noise = None if crop is None else self._noise_window(crop, box)
         win = np.s_[v0:v1, u0:u1]
         self._compose(frame[win], mask[win], self._background[win], noise)
 
@@ -516,10 +511,7 @@ class MicroscopeRenderer:
                 pm[win] = mask[v0:v1, u0:u1]
             pl[win] = self._background[v0:v1, u0:u1]
             if crop is not None:
-                assert self._noise_pos is not None and self._noise_neg is not None
-                k, dy, dx = crop
-                pp[win] = self._noise_pos[k, dy + v0 : dy + v1, dx + u0 : dx + u1]
-                pn[win] = self._noise_neg[k, dy + v0 : dy + v1, dx + u0 : dx + u1]
+                pp[win], pn[win] = self._noise_window(crop, (u0, v0, u1, v1))
         res = self._pack[0, :ph, :pw]  # the mask is blurred into the scratch: reuse its buffer
         self._compose(res, pm, pl, None if crop is None else (pp, pn))
         for (u0, v0, u1, v1), win in zip(boxes, inner, strict=True):
@@ -554,11 +546,18 @@ class MicroscopeRenderer:
         self, img: NDArray[np.uint8], crop: tuple[int, int, int], box: tuple[int, int, int, int]
     ) -> NDArray[np.uint8]:
         """``img`` (the frame's window ``box``) plus the noise field ``crop``, saturated."""
+        pos, neg = self._noise_window(crop, box)
+        return cv2.subtract(cv2.add(img, pos), neg)
+
+    def _noise_window(
+        self, crop: tuple[int, int, int], box: tuple[int, int, int, int]
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+        """The positive and negative noise parts for the frame's window ``box`` (views)."""
         assert self._noise_pos is not None and self._noise_neg is not None
         k, dy, dx = crop
         u0, v0, u1, v1 = box
         sl = (k, slice(dy + v0, dy + v1), slice(dx + u0, dx + u1))
-        return cv2.subtract(cv2.add(img, self._noise_pos[sl]), self._noise_neg[sl])
+        return self._noise_pos[sl], self._noise_neg[sl]
 
     def _compose_whole(self, mask: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """The whole frame with fresh noise for every pixel (``fresh_noise=True``)."""
