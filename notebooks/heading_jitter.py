@@ -41,7 +41,6 @@ import numpy as np
 from scipy.signal import welch
 
 from helixopt.control.controllers import D2OIC
-from helixopt.datadriven.vrft import ExtendedPID, VRFTBounds, vrft
 from helixopt.sim.loop import simulate
 from helixopt.studies import design_workflow as dw
 from helixopt.studies.config import StudyConfig, bench_plant
@@ -111,9 +110,10 @@ for name in ("SVR", "PID", "D2-OIC"):
 
 # %%
 def tune_variant(cfg: StudyConfig, data: dict, inverse_map, delay: int, lowpass_hz=None):
-    """VRFT as the study does it, with M(z) = z^-delay (1 − a)/(z − a), a = exp(−dt/T), and
-    optionally the prefilter (1 − M) M F² weighted towards the low frequencies, where the
-    camera's heading noise is small (F a first-order low-pass at ``lowpass_hz``)."""
+    """The study's VRFT with M(z) = z^-delay (1 − a)/(z − a), a = exp(−dt/T) (the ZOH of
+    1/(T s + 1), delayed), and optionally the prefilter (1 − M) M F² weighted towards the low
+    frequencies, where the camera's heading noise is small (F a first-order low-pass at
+    ``lowpass_hz``)."""
     dt = 1.0 / cfg.loop.control_rate
     a = math.exp(-dt / cfg.reference_time_constant)
     M = control.tf([1.0 - a], np.r_[[1.0, -a], np.zeros(delay)], dt)
@@ -122,16 +122,7 @@ def tune_variant(cfg: StudyConfig, data: dict, inverse_map, delay: int, lowpass_
         b = math.exp(-2 * math.pi * lowpass_hz * dt)
         lp = control.tf([1.0 - b], [1.0, -b], dt)
         prefilter = (1 - M) * M * lp * lp
-    bounds = VRFTBounds(
-        zero_radius=cfg.vrft_zero_radius,
-        magnitude=[(2 * math.pi * f, cfg.vrft_max_gain) for f in (2.0, 5.0, 10.0, 20.0, 50.0)],
-    )
-    y0 = float(data["y"][0])
-    return vrft(
-        data["u"], data["y"], M, ExtendedPID(order=cfg.vrft_order), dt=dt, prefilter=prefilter,
-        u_nl=dw._unwrapped_map(inverse_map), equilibrium=(y0, y0), iv=data["y_iv"],
-        stability=cfg.stability, bounds=bounds,
-    )  # fmt: skip
+    return dw.tune_feedback(data, inverse_map, cfg, reference_model=M, prefilter=prefilter)
 
 
 def variants(seed: int) -> dict[str, dict[str, float]]:

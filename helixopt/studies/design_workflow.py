@@ -383,7 +383,14 @@ def _unwrapped_map(inverse_map: Any) -> Callable[[np.ndarray], np.ndarray]:
     return f
 
 
-def tune_feedback(data: Mapping[str, np.ndarray], inverse_map: Any, cfg: StudyConfig) -> Any:
+def tune_feedback(
+    data: Mapping[str, np.ndarray],
+    inverse_map: Any,
+    cfg: StudyConfig,
+    *,
+    reference_model: control.TransferFunction | None = None,
+    prefilter: Any = "standard",
+) -> Any:
     """VRFT of the extended PID in D²-OIC mode (eq. 25) with the stability constraint.
 
     Parameters
@@ -394,13 +401,18 @@ def tune_feedback(data: Mapping[str, np.ndarray], inverse_map: Any, cfg: StudyCo
         The feedforward's inverse model (fed the virtual reference).
     cfg : StudyConfig
         Order, reference model and δ_N.
+    reference_model : control.TransferFunction, optional
+        M in place of the study's ``1 / (T s + 1)`` (e.g. one carrying a delay).
+    prefilter : str or control.TransferFunction, optional
+        VRFT's prefilter L (see :func:`helixopt.datadriven.vrft.vrft`; default ``"standard"``).
 
     Returns
     -------
     helixopt.datadriven.vrft.VRFTResult
     """
-
-    M = control.tf([1.0], [cfg.reference_time_constant, 1.0])
+    M = reference_model
+    if M is None:
+        M = control.tf([1.0], [cfg.reference_time_constant, 1.0])
     magnitude = (
         [(2 * math.pi * f, cfg.vrft_max_gain) for f in (2.0, 5.0, 10.0, 20.0, 50.0)]
         if cfg.vrft_max_gain is not None
@@ -417,6 +429,7 @@ def tune_feedback(data: Mapping[str, np.ndarray], inverse_map: Any, cfg: StudyCo
         M,
         ExtendedPID(order=cfg.vrft_order),
         dt=1.0 / cfg.loop.control_rate,
+        prefilter=prefilter,
         u_nl=_unwrapped_map(inverse_map),
         equilibrium=(y0, y0),
         iv=data["y_iv"] if cfg.vrft_iv else None,
