@@ -26,6 +26,11 @@
 #    low frequencies (where the camera's noise is small), the Kalman heading filter (noise
 #    levels identified from the data), the filter with the delayed reference model, and the
 #    best hand-tuned PI found by a grid search (a peer that uses no VRFT at all).
+# 3. **The same step tests through the camera** (rendered frames and the OpenCV tracker).
+# 4. **The cause**: the feedback's gain scaled from 0 up, small proportional against small
+#    integral gains, and where the VRFT controller's integral gain comes from (the certificate).
+# 5. **A feedback shaped for the loop's phase** (a gated PI, hand-chosen gains), on the design
+#    benches and on six benches no choice was made on.
 #
 # Set `HELIXOPT_FAST=1` for one bench and a short steady run.
 
@@ -40,7 +45,7 @@ import control
 import numpy as np
 from scipy.signal import welch
 
-from helixopt.control.controllers import D2OIC
+from helixopt.control.controllers import D2OIC, LinearController
 from helixopt.sim.loop import simulate
 from helixopt.studies import design_workflow as dw
 from helixopt.studies.config import StudyConfig, bench_plant
@@ -57,6 +62,17 @@ STEADY_S = 12.0 if FAST else 40.0
 def study(seed: int) -> StudyConfig:
     """The default study on bench ``seed`` (its smaller workload under ``HELIXOPT_FAST``)."""
     return StudyConfig.fast(seed=seed) if FAST else StudyConfig(seed=seed)
+
+
+HOLDOUT = [6] if FAST else [6, 7, 8, 9, 10, 11]  # benches no choice was made on
+_designs: dict[int, dw.Design] = {}
+
+
+def designed(seed: int) -> dw.Design:
+    """The default design on bench ``seed`` (computed once per bench)."""
+    if seed not in _designs:
+        _designs[seed] = dw.design(study(seed))
+    return _designs[seed]
 
 
 BANDS_HZ = [(0.0, 0.1), (0.1, 0.3), (0.3, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 8.0), (8.0, 50.0)]
@@ -78,8 +94,8 @@ def band_rms_deg(x: np.ndarray, fs: float = 100.0) -> list[float]:
 # count only in part and the bands between 0.3 and 4 Hz count fully.
 
 # %%
-cfg0 = study(0)
-dsg0 = dw.design(cfg0)
+dsg0 = designed(0)
+cfg0 = dsg0.config
 budget: dict[str, list[float]] = {}
 print("band, Hz".ljust(38) + "".join(f"{a:>4g}-{b:<4g}" for a, b in BANDS_HZ))
 for name in ("SVR", "PID", "D2-OIC"):
@@ -127,8 +143,8 @@ def tune_variant(cfg: StudyConfig, data: dict, inverse_map, delay: int, lowpass_
 
 def variants(seed: int) -> dict[str, dict[str, float]]:
     """Six-metric means of the study's step tests for each variant on bench ``seed``."""
-    cfg = study(seed)
-    dsg = dw.design(cfg)
+    dsg = designed(seed)
+    cfg = dsg.config
     out = {k: v for k, v in run_step_tests(dsg)["metrics"].items() if k != "open loop"}
     dt = 1.0 / cfg.loop.control_rate
     for label, estimator, delay, lowpass_hz in (
@@ -175,8 +191,8 @@ for name in runs[0]:
 # %%
 def through_camera(seed: int) -> dict[str, dict[str, float]]:
     """The study's step tests of PID, SVR and D²-OIC on bench ``seed``, measured by the tracker."""
-    cfg = study(seed)
-    dsg = dw.design(cfg)
+    dsg = designed(seed)
+    cfg = dsg.config
     loop = dataclasses.replace(
         cfg.loop, vision=True, camera_width=1200, camera_height=1200, um_per_px=0.75
     )
@@ -193,6 +209,146 @@ camera_means = {
 for name, m in camera_means.items():
     print(name.ljust(30) + "".join(f"{m[k]:10.3f}" for k in METRICS))
 
+
+# %% [markdown]
+# ## 4. Why any feedback of this shape raises the jitter: the loop's phase
+#
+# Three experiments on the same benches isolate the cause.
+#
+# * **Gain scaling.** D²-OIC with its VRFT controller scaled by g. Measurement noise adds
+#   variance at second order in g (∝ g²). A change at first order (∝ g) comes from the
+#   feedback's correlation with the heading's own fluctuations: |S|² ≈ 1 − 2g Re L, so the
+#   feedback amplifies them wherever Re L < 0, i.e. where the loop's phase lag exceeds 90°.
+# * **Small proportional against small integral gains.** The loop lags 0.25–0.3 s: the
+#   0.2 s estimation window and the robot's own turn. An integral's −90° plus that lag is beyond
+#   −90° at every frequency, so a small integral raises the jitter. A proportional gain keeps
+#   Re L > 0 up to about 0.8 Hz, so a small one lowers it.
+# * **Where the VRFT controller's integral comes from.** In D²-OIC mode the feedforward already
+#   gives roughly the reference model's response, so the least-squares fit has almost nothing to
+#   explain and, left alone, returns θ ≈ 0. The small-gain certificate |δ(e^{jω})| ≤ δ_N is what
+#   sets the gains. At ω = 0 it requires k_i T G(1) ≥ 1 − δ_N, so the integral gain is the
+#   certificate's, and it shrinks as δ_N grows.
+
+
+# %%
+def d2oic_with(dsg: dw.Design, feedback) -> dict[str, float]:
+    """Step-test means of the SVR feedforward with ``feedback`` (a transfer function or a
+    :class:`LinearController`) in D²-OIC's parallel structure."""
+    cfg = dsg.config
+    ctrl = D2OIC(dsg.inverse_map, feedback, dt=1.0 / cfg.loop.control_rate,
+                 feedback_limit=cfg.feedback_limit)  # fmt: skip
+    return run_step_tests(dsg, controllers={"x": ctrl})["metrics"]["x"]
+
+
+def mean_over(rows: list[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """Per-variant means over benches of the six step metrics."""
+    return {n: {k: float(np.mean([r[n][k] for r in rows])) for k in METRICS} for n in rows[0]}
+
+
+GAINS = [0.0, 0.03, 0.1, 0.3, 1.0]
+gain_rows, small_rows, cert_rows = [], [], []
+for seed in SEEDS:
+    dsg = designed(seed)
+    dt = 1.0 / dsg.config.loop.control_rate
+    C = dsg.vrft.controller
+    gain_rows.append({f"g = {g:g}": d2oic_with(dsg, g * C) for g in GAINS})
+    small_rows.append(
+        {
+            "P, kp = 0.1": d2oic_with(dsg, control.tf([0.1], [1.0], dt)),
+            "P, kp = 0.2": d2oic_with(dsg, control.tf([0.2], [1.0], dt)),
+            "I, ki = 0.3 /s": d2oic_with(dsg, control.tf([0.3 * dt, 0.0], [1.0, -1.0], dt)),
+            "I, ki = 1 /s": d2oic_with(dsg, control.tf([1.0 * dt, 0.0], [1.0, -1.0], dt)),
+        }
+    )
+    data = dw.collect_vrft_data(dsg.config, dsg.inverse_map)
+    row = {}
+    for dn in (0.8, 0.9, 0.95, None):
+        res = dw.tune_feedback(data, dsg.inverse_map, dsg.config.replace(stability=dn))
+        th = res.theta  # (θ0 + θ1 z + θ2 z²)/(z² − z): ki dt = Σθ, kp = −θ1 − 2θ2, kd/dt = θ2
+        row[f"delta_N = {dn}"] = {
+            "ki_per_s": float(th.sum() / dt),
+            "kp": float(-th[1] - 2 * th[2]),
+            "kd_over_dt": float(th[2]),
+            "active": res.solve_report.active(),
+        }
+    cert_rows.append(row)
+
+gain_scan = mean_over(gain_rows)
+small_gain = mean_over(small_rows)
+svr_jitter = float(np.mean([r["SVR"]["jitter_deg"] for r in runs]))
+print(f"jitter, mean over {len(SEEDS)} bench(es); SVR alone {svr_jitter:.3f}°")
+for name, m in {**gain_scan, **small_gain}.items():
+    sse = m["steady_state_error_deg"]
+    print(f"  {name:22s} {m['jitter_deg']:.3f}°   steady-state error {sse:.2f}°")
+print("the VRFT controller by delta_N (bench", SEEDS[0], "):")
+for name, r in cert_rows[0].items():
+    print(f"  {name:16s} ki {r['ki_per_s']:6.2f}/s  kp {r['kp']:6.3f}  kd/dt {r['kd_over_dt']:6.3f}"
+          f"  active: {', '.join(r['active']) or 'none'}")  # fmt: skip
+
+
+# %% [markdown]
+# ## 5. A feedback shaped for the phase, on the design benches and on new ones
+#
+# The evidence suggests a proportional-dominant feedback. It has a small integral gain for the
+# steady-state error, and it acts only near the target, leaving the large moves to the
+# feedforward as in the paper's rationale. Here that is a positional PI (kp 0.4,
+# ki 1.5 /s):
+#
+# * its proportional action is gated to |e| < 30°: during a fast turn the motion heading
+#   measured over the window swings far past the truth, and a proportional kick on that swing
+#   is what makes the overshoot;
+# * it integrates only when |e| < 20°;
+# * at the ±15° limit it stops integrating.
+#
+# Its gains are chosen by hand, not by VRFT, so the test that matters is on benches it was not
+# chosen on (seeds 6–11).
+
+
+# %%
+class GatedPI(LinearController):
+    """Positional PI for D²-OIC's feedback: P gated to ``|e| < p_gate``, I to ``|e| < i_gate``,
+    conditional integration at ``± limit`` (rad; gains in 1 and 1/s)."""
+
+    def __init__(self, kp, ki, *, dt, limit, p_gate, i_gate):
+        super().__init__(control.tf([kp + ki * dt, -kp], [1.0, -1.0], dt), dt=dt, limit=limit)
+        self.kp, self.ki, self.p_gate, self.i_gate = kp, ki, p_gate, i_gate
+
+    def reset(self):
+        super().reset()
+        self.integral = 0.0
+
+    def step(self, e):
+        integral = self.integral + (self.ki * self.dt * e if abs(e) < self.i_gate else 0.0)
+        u = (self.kp * e if abs(e) < self.p_gate else 0.0) + integral
+        if abs(u) > self.limit:
+            u = math.copysign(self.limit, u)
+            if abs(integral) > abs(self.integral):
+                integral = self.integral  # do not integrate further into the limit
+        self.integral = max(-self.limit, min(self.limit, integral))
+        self.output = u
+        return u
+
+
+def shaped(seed: int) -> dict[str, dict[str, float]]:
+    """PID, SVR alone, the default D²-OIC and D²-OIC with the gated PI on bench ``seed``."""
+    dsg = designed(seed)
+    cfg = dsg.config
+    out = {k: v for k, v in run_step_tests(dsg)["metrics"].items() if k != "open loop"}
+    pi = GatedPI(0.4, 1.5, dt=1.0 / cfg.loop.control_rate, limit=cfg.feedback_limit,
+                 p_gate=math.radians(30), i_gate=math.radians(20))  # fmt: skip
+    out["D2-OIC, gated PI"] = d2oic_with(dsg, pi)
+    return out
+
+
+shaped_means = {"design": mean_over([shaped(s) for s in SEEDS]),
+                "holdout": mean_over([shaped(s) for s in HOLDOUT])}  # fmt: skip
+for part, table in shaped_means.items():
+    print(f"{part} benches ({SEEDS if part == 'design' else HOLDOUT})")
+    rivals = {k: min(table["PID"][k], table["SVR"][k]) for k in METRICS}
+    for name, m in table.items():
+        wins = sum(m[k] < rivals[k] for k in METRICS)
+        print("  " + name.ljust(22) + "".join(f"{m[k]:9.3f}" for k in METRICS) + f"  {wins}/6")
+
 # %%
 summary = {
     "fast": FAST,
@@ -201,6 +357,10 @@ summary = {
     "budget_deg": budget,
     "means": means,
     "camera_means": camera_means,
+    "gain_scan": gain_scan,
+    "small_gain": small_gain,
+    "certificate": cert_rows,
+    "shaped_means": shaped_means,
 }
 (OUT / "summary.json").write_text(json.dumps(summary, indent=2))
 print(f"wrote {OUT / 'summary.json'}")

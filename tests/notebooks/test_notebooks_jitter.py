@@ -25,3 +25,16 @@ def test_heading_jitter_notebook(tmp_path: Path, run_notebook) -> None:
     assert set(s["means"]) >= {"PID", "SVR", "D2-OIC", "D2-OIC, Kalman heading"}
     assert set(s["camera_means"]) == {"PID", "SVR", "D2-OIC"}
     assert all(math.isfinite(v["jitter_deg"]) for v in s["means"].values())
+    # the gain scan starts from the feedforward alone: g = 0 is the SVR controller, to the bit
+    assert s["gain_scan"]["g = 0"] == s["means"]["SVR"]
+    # a small proportional gain lowers the jitter below the feedforward's (Re L > 0 in the band)
+    assert s["small_gain"]["P, kp = 0.2"]["jitter_deg"] < s["means"]["SVR"]["jitter_deg"]
+    # the VRFT controller's integral gain is the certificate's: it falls as delta_N grows, and
+    # without the certificate the fit returns almost no controller
+    cert = s["certificate"][0]
+    ki = [cert[f"delta_N = {d}"]["ki_per_s"] for d in (0.8, 0.9, 0.95)]
+    assert ki[0] > ki[1] > ki[2] > 0
+    assert "stability" in cert["delta_N = 0.8"]["active"]
+    assert abs(cert["delta_N = None"]["ki_per_s"]) < 0.1 * ki[0]
+    assert set(s["shaped_means"]) == {"design", "holdout"}
+    assert "D2-OIC, gated PI" in s["shaped_means"]["holdout"]
