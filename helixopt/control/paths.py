@@ -9,8 +9,10 @@ segment, the signed distance error ``E_d`` (eq. 12) and the segment's direction,
 
 from __future__ import annotations
 
+import functools
 import math
 from bisect import bisect_left, bisect_right
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,9 +25,10 @@ __all__ = ["ReferencePath", "PathPoint", "Path"]
 
 _TWO_PI = 2.0 * math.pi
 
-#: Most segments :meth:`ReferencePath.nearest` scans with plain floats (about 5 µs + 0.25 µs a
-#: segment, measured); more segments take the numpy path (about 25 µs at any count).
-_SCALAR_SEGMENTS = 64
+#: Most segments :meth:`ReferencePath.nearest` scans with its compiled loop (:func:`_scan`,
+#: about 3 µs a call with 100-200 segments, against 25-70 µs for the numpy path, which the
+#: tests use as the reference by setting this to -1).
+_SCALAR_SEGMENTS = 1 << 62
 
 #: (position, segment) pairs per chunk of :meth:`ReferencePath.nearest_many`: its temporaries
 #: stay in cache (2000 positions × 100 segments: 2.5 ms, against 9 ms in one chunk).
@@ -41,6 +44,65 @@ def _point(value: ArrayLike, name: str) -> np.ndarray:
     if p.shape != (2,) or not np.all(np.isfinite(p)):
         raise ConfigError(f"{name} must be a finite (x, y) pair in m, got {value!r}")
     return p
+
+
+def _scan(
+    rows: np.ndarray,
+    cum: np.ndarray,
+    lo: int,
+    hi: int,
+    px: float,
+    py: float,
+    hint: float,
+    use_hint: bool,
+) -> tuple[int, float, float]:
+    """The nearest of segments ``lo:hi`` to ``(px, py)``: its index, fraction and squared distance.
+
+    The numpy path of :meth:`ReferencePath.nearest` in scalar steps, to the bit: each product
+    sum is formed as ``einsum`` forms it (``0 + a₀b₀ + a₁b₁``), the clip and the last-of-equal
+    minimum as ``np.clip`` and ``argmin`` over the reversed array; with ``use_hint``, of the
+    segments within the tie tolerance the one whose projection is nearest in arclength to
+    ``hint`` (the later on a tie). Positions and the path are bounded (:data:`_SCALAR_BOUND`),
+    so nothing is NaN. Compiled by :func:`_scan_kernel`.
+    """
+    fracs = np.empty(hi - lo)
+    d2s = np.empty(hi - lo)
+    best = math.inf
+    j = 0
+    for i in range(hi - lo):
+        rx = px - rows[lo + i, 0]
+        ry = py - rows[lo + i, 1]
+        sx, sy = rows[lo + i, 2], rows[lo + i, 3]
+        fr = (0.0 + rx * sx + ry * sy) / rows[lo + i, 4]
+        if fr < 0.0:
+            fr = 0.0
+        elif fr > 1.0:
+            fr = 1.0
+        dx = rx - fr * sx
+        dy = ry - fr * sy
+        d2 = 0.0 + dx * dx + dy * dy
+        if d2 <= best:
+            best, j = d2, i
+        fracs[i] = fr
+        d2s[i] = d2
+    if use_hint:
+        limit = best * (1.0 + 1e-9) + 1e-30
+        if np.sum(d2s <= limit) > 1:
+            gap = math.inf
+            for i in range(hi - lo):
+                if d2s[i] <= limit:
+                    g = abs(cum[lo + i] + fracs[i] * math.sqrt(rows[lo + i, 4]) - hint)
+                    if g <= gap:
+                        gap, j = g, i
+    return lo + j, fracs[j], d2s[j]
+
+
+@functools.cache
+def _scan_kernel() -> Callable[..., tuple[int, float, float]]:
+    """:func:`_scan` compiled by numba (imported on first use: ``import`` stays light)."""
+    from numba import njit
+
+    return njit(cache=True, nogil=True)(_scan)
 
 
 @dataclass(frozen=True)
@@ -93,7 +155,7 @@ class ReferencePath:
     _len2: np.ndarray = field(init=False, repr=False)
     _cum: np.ndarray = field(init=False, repr=False)
     _tangent: np.ndarray = field(init=False, repr=False)
-    _rows: tuple[tuple[float, float, float, float, float], ...] = field(init=False, repr=False)
+    _rows: np.ndarray = field(init=False, repr=False)
     _cum_list: list[float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -121,10 +183,10 @@ class ReferencePath:
         object.__setattr__(self, "_len2", len2)
         object.__setattr__(self, "_cum", cum)
         object.__setattr__(self, "_tangent", tangent)
-        # per segment (start x, y, direction x, y, squared length) as floats for nearest()
-        cols = (pts[:-1, 0], pts[:-1, 1], seg[:, 0], seg[:, 1], len2)
-        rows = tuple(zip(*(c.tolist() for c in cols), strict=True))
-        object.__setattr__(self, "_rows", rows if scale <= _SCALAR_BOUND else ())
+        # per segment (start x, y, direction x, y, squared length) for nearest()'s compiled scan
+        rows = np.column_stack([pts[:-1, 0], pts[:-1, 1], seg[:, 0], seg[:, 1], len2])
+        rows.setflags(write=False)
+        object.__setattr__(self, "_rows", rows if scale <= _SCALAR_BOUND else rows[:0])
         object.__setattr__(self, "_cum_list", cum.tolist())
 
     # -- constructors --------------------------------------------------------------------------
@@ -370,47 +432,12 @@ class ReferencePath:
     def _nearest_scalar(
         self, px: float, py: float, lo: int, hi: int, hint: float | None
     ) -> PathPoint:
-        """:meth:`nearest` over segments ``lo:hi`` in plain floats, to the bit as numpy does it.
-
-        Each product sum is formed as numpy's ``einsum`` forms it (``0 + a₀b₀ + a₁b₁``), the
-        clip and the last-of-equal minimum as ``np.clip`` and ``argmin`` over the reversed
-        array; positions and the path are bounded (:data:`_SCALAR_BOUND`), so nothing is NaN.
-        """
-        rows = self._rows
-        fracs: list[float] = []
-        d2s: list[float] = []
-        best = math.inf
-        j_local = 0
-        for k in range(lo, hi):
-            bx, by, sx, sy, l2 = rows[k]
-            rx = px - bx
-            ry = py - by
-            fr = (0.0 + rx * sx + ry * sy) / l2
-            if fr < 0.0:
-                fr = 0.0
-            elif fr > 1.0:
-                fr = 1.0
-            dx = rx - fr * sx
-            dy = ry - fr * sy
-            d2 = 0.0 + dx * dx + dy * dy
-            if d2 <= best:
-                best, j_local = d2, k - lo
-            fracs.append(fr)
-            d2s.append(d2)
-        if hint is not None:
-            limit = best * (1.0 + 1e-9) + 1e-30
-            ties = [i for i, d2 in enumerate(d2s) if d2 <= limit]
-            if len(ties) > 1:
-                cum = self._cum_list
-                gap = math.inf
-                for i in ties:
-                    g = abs(cum[lo + i] + fracs[i] * math.sqrt(rows[lo + i][4]) - hint)
-                    if g <= gap:
-                        gap, j_local = g, i
-        j = lo + j_local
-        t = fracs[j_local]
-        bx, by, sx, sy, l2 = rows[j]
-        dist = math.sqrt(d2s[j_local])
+        """:meth:`nearest` over segments ``lo:hi`` by the compiled :func:`_scan`, to the bit."""
+        j, t, d2 = _scan_kernel()(
+            self._rows, self._cum, lo, hi, px, py, 0.0 if hint is None else hint, hint is not None
+        )
+        bx, by, sx, sy, l2 = self._rows[j].tolist()
+        dist = math.sqrt(d2)
         cross = sx * (py - by) - sy * (px - bx)
         signed = dist if cross >= 0.0 else -dist
         arclen = self._cum_list[j] + t * math.sqrt(l2)

@@ -40,7 +40,7 @@ def _key(path: ReferencePath, pos: np.ndarray, hint: float | None, window: float
     )
 
 
-def test_nearest_in_plain_floats_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_nearest_compiled_scan_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
     rng = np.random.default_rng(7)
     n = 0
     for path in _paths():
@@ -57,6 +57,49 @@ def test_nearest_in_plain_floats_equals_the_numpy_path(monkeypatch: pytest.Monke
             assert fast == _key(path, pos, hint, window)
             n += len(fast) > 1
     assert n > 2000  # most cases project (the rest raise on both paths)
+
+
+def _random_path(rng: np.random.Generator) -> ReferencePath:
+    """A random polyline: a random walk, a closed one (ties at its ends) or one on a grid."""
+    n = int(rng.integers(2, 400))
+    kind = rng.integers(3)
+    if kind == 0:
+        pts = np.cumsum(rng.standard_normal((n, 2)) * 10.0 ** rng.uniform(-7, 0), axis=0)
+    elif kind == 1:  # a closed loop: its first and last points coincide
+        a = np.sort(rng.uniform(0, 2 * np.pi, n))
+        r = 10.0 ** rng.uniform(-5, -3) * (1 + 0.3 * rng.random(n))
+        pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
+        pts = np.vstack([pts, pts[:1]])
+    else:  # grid points: exactly equal distances to several segments
+        steps = rng.integers(-1, 2, (n, 2)) * 1e-6
+        pts = np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)])
+    keep = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0, axis=1)])
+    pts = pts[keep]
+    if len(pts) < 2:
+        pts = np.array([[0.0, 0.0], [1e-6, 0.0]])
+    return ReferencePath(pts)
+
+
+def test_compiled_scan_equals_the_numpy_path_on_random_paths(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rng = np.random.default_rng(11)
+    n = 0
+    for _ in range(150):
+        path = _random_path(rng)
+        length, scale = path.length, float(np.max(np.abs(path.points)))
+        for _ in range(40):
+            pos = path.points[rng.integers(path.n_points)].copy()
+            if rng.random() > 0.1:  # else exactly on a vertex
+                pos += rng.standard_normal(2) * max(scale, 1e-9) * 10.0 ** rng.uniform(-4, 0)
+            hint = None if rng.random() < 0.2 else float(rng.uniform(-0.1, 1.1) * length)
+            window = None if rng.random() < 0.2 else float(length * 10.0 ** rng.uniform(-3, 0))
+            monkeypatch.setattr(paths, "_SCALAR_SEGMENTS", 1 << 62)
+            fast = _key(path, pos, hint, window)
+            monkeypatch.setattr(paths, "_SCALAR_SEGMENTS", -1)
+            assert fast == _key(path, pos, hint, window)
+            n += len(fast) > 1
+    assert n > 4000
 
 
 def test_nearest_many_equals_nearest_point_by_point(monkeypatch: pytest.MonkeyPatch) -> None:
