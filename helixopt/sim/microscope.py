@@ -241,10 +241,12 @@ class MicroscopeRenderer:
         cu, cv_ = 0.35 * (w - 1), 0.40 * (h - 1)
         du2 = (np.arange(w, dtype=np.float64) - cu) ** 2
         dv2 = (np.arange(h, dtype=np.float64) - cv_) ** 2
-        r2 = du2[None, :] + dv2[:, None]
-        r2 /= r2.max()
-        bg = self.brightness * (1.0 - self.illumination * r2)
-        return np.clip(np.rint(bg, out=bg), 0, 255).astype(np.uint8)
+        bg = du2[None, :] + dv2[:, None]  # r², then in place (the same operations, no copies)
+        bg /= bg.max()
+        bg *= self.illumination
+        np.subtract(1.0, bg, out=bg)
+        bg *= self.brightness
+        return np.clip(np.rint(bg, out=bg), 0, 255, out=bg).astype(np.uint8)
 
     def world_to_pixel(
         self, x: ArrayLike, y: ArrayLike, center: tuple[float, float] = (0.0, 0.0)

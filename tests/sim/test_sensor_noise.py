@@ -35,3 +35,14 @@ def test_an_empty_frame_shows_the_noise_level() -> None:
     resid = frames - cam.background.astype(float)
     assert resid.mean() == pytest.approx(0.0, abs=0.05)
     assert resid.std() == pytest.approx(np.sqrt(25 + 1 / 12), rel=0.02)
+
+
+@pytest.mark.parametrize("sigma", [0.7, 3.0])
+def test_the_compiled_split_equals_the_table_look_ups(sigma: float) -> None:
+    from helixopt.sim.sensor_noise import _NOISE_LEVELS, _tables
+
+    pos, neg = rounded_gaussian_parts(np.random.default_rng(5), sigma, (3, 70, 90))
+    draws = np.random.default_rng(5).integers(0, _NOISE_LEVELS, (3, 70, 90), dtype=np.uint16)
+    lut_pos, lut_neg = _tables(sigma)
+    assert np.array_equal(pos, lut_pos[draws]) and np.array_equal(neg, lut_neg[draws])
+    assert pos.shape == neg.shape == (3, 70, 90)
