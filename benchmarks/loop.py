@@ -13,7 +13,10 @@ plant. Timed side by side in one run:
   the fast path must equal;
 * vision on, 320 × 240 px at 1 µm/px (the loop's default camera) and 640 × 480 px at
   0.5 µm/px (the renderer's default; same field of view) — target ≥ 25× real time at
-  640 × 480; each run includes setting up its camera (the renderer's noise banks, ≈ 30-50 ms);
+  640 × 480; each run includes setting up its camera (the renderer's noise banks, ≈ 5 ms at
+  640 × 480; the noise level's look-up tables, ≈ 1.5 ms, are made once per process and kept,
+  for any renderer of the same noise level, and numba's compiled kernels load at the warm-up
+  — what a user's second run in a process gets too);
 * the components per simulated second: plant (100 ``apply_currents`` calls of 10 samples),
   allocation (100 batches of 10), render + track (30 frames of the TS robot, wire radius
   4 µm, on a plain background; the loop's robot has a 5 µm wire, whose drawing costs more).
