@@ -26,6 +26,9 @@ the region around the drawn robot (blur, illumination, noise from pre-drawn bank
 tracker searches a window around its prediction that holds the silhouette at the predicted
 heading plus a tenth of a body length and three frames at the filtered speed.
 
+OpenCV runs on one thread, as in ``benchmarks/vision.py``: every figure is one core's (on a
+shared machine OpenCV's worker threads otherwise wait for the other cores).
+
 Prints a table; the last line is one JSON object with the figures and ratios.
 
 Run::
@@ -42,6 +45,7 @@ import platform
 import time
 
 import control
+import cv2
 import numpy as np
 
 from helixopt.control.controllers import D2OIC
@@ -113,6 +117,7 @@ def _bare_run(duration: float, path: ReferencePath) -> tuple[float, float]:
 
 
 def main() -> None:
+    cv2.setNumThreads(1)
     long_line = ReferencePath.line((0, 0), (5e-3, 0), 101)  # never finished within the run
     # a circle of radius 60 µm (≈ 9.8 s at ≈ 39 µm/s) stays in the 320 × 240 µm view
     short_line = ReferencePath.arc((0, 0), 60 * UM, -np.pi / 2, 1.5 * np.pi, 200)
