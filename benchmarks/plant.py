@@ -100,16 +100,15 @@ def averaged_rows() -> dict[str, float]:
     P[plant_mod._P_HS] = 1e-3
     B = cur[:n_py] @ q._true_coils.field_matrix().T
     rows = n_py // plant_mod.NOISE_EVERY + 2
-    rng = np.random.default_rng(0)
-    nrm, uni = rng.standard_normal((rows, 7)), np.zeros((rows, 2))
-    imp, imp_nrm = np.zeros((0, 6)), np.zeros((rows, 0, 2))
-    o, f = np.empty((n_py, 7)), np.empty(n_py, np.int8)
+    R = np.random.default_rng(0).standard_normal((rows, 7))  # the random rows (no impurities)
+    imp = np.zeros((0, 6))
+    o = np.empty((n_py, 8))
 
     def py() -> None:
-        plant_mod._averaged_kernel.py_func(B, 1, S.copy(), P, imp, nrm, uni, imp_nrm, o, f)
+        plant_mod._averaged_kernel.py_func(B, 1, S.copy(), P, imp, R, o)
 
     def nb() -> None:
-        plant_mod._averaged_kernel(B, 1, S.copy(), P, imp, nrm, uni, imp_nrm, o, f)
+        plant_mod._averaged_kernel(B, 1, S.copy(), P, imp, R, o)
 
     nb()
     out["kernel_numba"] = _rate(nb, n_py * 1e-3, repeat=5, name="kernel_numba")

@@ -4,7 +4,12 @@ Both kernels advance a flat state vector ``S`` (layout ``_T`` … ``_NSTATE``) w
 vector ``P`` (layout ``_P_HS`` … ``_NPARAM``) that :class:`helixopt.sim.plant.Plant` fills from the
 robot and the disturbances; the random numbers come in as arrays, so the kernels are
 deterministic functions of their inputs. They write one row per plant step into ``out`` (``t, x,
-y, heading, vx_filtered, phase, vy_filtered``) and the status bits into ``flags``.
+y, heading, vx_filtered, phase, vy_filtered`` and the status bits as a float).
+
+:func:`averaged_step`, called once per control period, takes few arguments (each array argument
+costs numba a fraction of a microsecond to unbox): ``S``, ``P`` and the impurities are views of
+one buffer ``W`` (:func:`split_buffer`), and the random rows of all streams are side by side in
+one array ``R`` (columns :data:`_R_NRM`, :data:`_R_UNI`, :data:`_R_IMP`).
 """
 
 from __future__ import annotations
@@ -18,27 +23,33 @@ from numba import njit
 _MIN_RATE = 0.1
 
 # state vector layout (shared by both kernels where it makes sense); the first _NREPORT slots
-# are what ``Plant.state`` reports, in its order
-_T, _X, _Y, _HEAD, _VXF, _VYF, _PHASE, _SO, _IND, _STUCKI = range(10)
-_NREPORT = 10
-_ALPHA = 10
-_NF = 11  # 11, 12, 13 filtered normalised B_{k-1} x B_k
-_WF, _MF = 14, 15
-_BP = 16  # 16, 17, 18 previous field sample
-_HASPREV = 19
-_DX, _DY, _DR = 20, 21, 22
-_STUCKT = 23
-_SENSE = 24  # rotation sense of the field axis relative to the body axis
-_E = 25  # 25, 26, 27 last valid field axis
-_BETA = 28
-_AXF = 29  # resolved: filtered axial rotation rate
-_Q = 30  # resolved: 30..38 rotation matrix (row-major)
-_STEP = 39
-_NC = 40  # averaged: global step counter for the noise blocks
-_NC0 = 41  # noise block index of row 0 of the arrays nrm, uni, imp_nrm
-_NSAMP = 42  # global field-sample counter (advanced by _averaged_kernel; resolved: by Plant)
-_NOISE0 = 43  # averaged: sample index of row 0 of the field noise array
-_NSTATE = 44
+# are what ``Plant.state`` reports, in its order (the heading wrapped and the motion heading are
+# derived from _HEAD and the filtered velocity by _finish_report at the end of each call)
+_T, _X, _Y, _HEADW, _MHEAD, _PHASE, _VXF, _VYF, _SO, _IND, _STUCKI = range(11)
+_NREPORT = 11
+_HEAD = 11  # heading, not wrapped
+_ALPHA = 12
+_NF = 13  # 13, 14, 15 filtered normalised B_{k-1} x B_k
+_WF, _MF = 16, 17
+_BP = 18  # 18, 19, 20 previous field sample
+_HASPREV = 21
+_DX, _DY, _DR = 22, 23, 24
+_STUCKT = 25
+_SENSE = 26  # rotation sense of the field axis relative to the body axis
+_E = 27  # 27, 28, 29 last valid field axis
+_BETA = 30
+_AXF = 31  # resolved: filtered axial rotation rate
+_Q = 32  # resolved: 32..40 rotation matrix (row-major)
+_STEP = 41
+_NC = 42  # averaged: global step counter for the noise blocks
+_NC0 = 43  # averaged: noise block index of row 0 of the random rows R
+_NSAMP = 44  # global field-sample counter (advanced by _averaged_kernel; resolved: by Plant)
+_NOISE0 = 45  # averaged: sample index of row 0 of the field noise array
+_NSTATE = 46
+
+# columns of the random rows R: 7 normals, then (with impurities) 2 uniforms and 2 normals per
+# impurity (impurity i in columns _R_IMP + 2 i, _R_IMP + 2 i + 1)
+_R_NRM, _R_UNI, _R_IMP = 0, 7, 9
 
 # parameter vector layout
 (
@@ -79,8 +90,19 @@ _NSTATE = 44
     _P_APERP,
     _P_CPERP,
     _P_M,
-) = range(37)
-_NPARAM = 37
+    _P_NOISE,
+    _P_NSUB,
+) = range(39)
+_NPARAM = 39
+#: Offset of the impurities (m rows of 6) in the buffer W = S | P | impurities.
+_W_IMP = _NSTATE + _NPARAM
+
+
+@njit(cache=True)
+def split_buffer(W):  # pragma: no cover - numba
+    """The views ``S``, ``P`` and impurities ``(m, 6)`` of one buffer ``W``."""
+    m = (W.shape[0] - _W_IMP) // 6
+    return W[:_NSTATE], W[_NSTATE:_W_IMP], W[_W_IMP:].reshape((m, 6))
 
 
 @njit(cache=True)
@@ -143,11 +165,12 @@ _ROBOT_SHARE = 0.3
 
 
 @njit(cache=True)
-def _impurities_and_wall(S, P, h, vx, vy, imp, imp_row, uni_row, hn):  # pragma: no cover
+def _impurities_and_wall(S, P, h, vx, vy, imp, r_row, hn):  # pragma: no cover - numba
     """Move impurities, apply steric contact / trapping and the dish wall; return the position.
 
-    ``imp_row`` (m, 2) holds this noise block's normals and ``hn`` its random-walk step (m),
-    zero on steps without a noise update.
+    ``r_row`` is this noise block's row of random numbers (uniforms at :data:`_R_UNI`, the
+    impurities' normals from :data:`_R_IMP` on) and ``hn`` its random-walk step (m), zero on
+    steps without a noise update.
     """
     m = imp.shape[0]
     rr = P[_P_R]
@@ -159,8 +182,8 @@ def _impurities_and_wall(S, P, h, vx, vy, imp, imp_row, uni_row, hn):  # pragma:
     dxs, dys = 0.0, 0.0
     for i in range(m):
         ox, oy = imp[i, 0], imp[i, 1]
-        imp[i, 0] += fx * h + hn * imp_row[i, 0]
-        imp[i, 1] += fy * h + hn * imp_row[i, 1]
+        imp[i, 0] += fx * h + hn * r_row[_R_IMP + 2 * i]
+        imp[i, 1] += fy * h + hn * r_row[_R_IMP + 2 * i + 1]
         # leaving the square around the robot, an impurity re-enters on the other side
         if i != stuck_i:
             if imp[i, 0] - cx > reg:
@@ -196,9 +219,9 @@ def _impurities_and_wall(S, P, h, vx, vy, imp, imp_row, uni_row, hn):  # pragma:
             if d < lim:
                 if imp[i, 4] < 0.5:  # a new contact
                     imp[i, 4] = 1.0
-                    if imp[i, 3] > 0.5 and imp[i, 5] <= 0.0 and uni_row[0] < P[_P_PSTICK]:
+                    if imp[i, 3] > 0.5 and imp[i, 5] <= 0.0 and r_row[_R_UNI] < P[_P_PSTICK]:
                         S[_STUCKI] = float(i)
-                        S[_STUCKT] = -P[_P_TSTICK] * math.log(max(uni_row[1], 1e-300))
+                        S[_STUCKT] = -P[_P_TSTICK] * math.log(max(r_row[_R_UNI + 1], 1e-300))
                         break
                 if d > 1e-12:  # steric: the robot shoves the impurity aside and is deflected
                     ov = lim - d
@@ -219,7 +242,20 @@ def _impurities_and_wall(S, P, h, vx, vy, imp, imp_row, uni_row, hn):  # pragma:
 
 
 @njit(cache=True)
-def _record(S, P, h, x, y, out, flags, idx):  # pragma: no cover - numba
+def _status_bits(S):  # pragma: no cover - numba
+    """The status flags of ``S``: 1 stepped out, 2 in the dish, 4 stuck (column 7 of ``out``)."""
+    fl = 0
+    if S[_SO] > 0.5:
+        fl |= 1
+    if S[_IND] > 0.5:
+        fl |= 2
+    if S[_STUCKI] >= 0.0:
+        fl |= 4
+    return fl
+
+
+@njit(cache=True)
+def _record(S, P, h, x, y, out, idx):  # pragma: no cover - numba
     """Velocity filter, position/time update and one output row (raw; finished in NumPy)."""
     av = h / P[_P_TAUV]
     if av > 1.0:
@@ -236,14 +272,18 @@ def _record(S, P, h, x, y, out, flags, idx):  # pragma: no cover - numba
     out[idx, 4] = S[_VXF]
     out[idx, 5] = S[_PHASE]
     out[idx, 6] = S[_VYF]
-    fl = 0
-    if S[_SO] > 0.5:
-        fl |= 1
-    if S[_IND] > 0.5:
-        fl |= 2
-    if S[_STUCKI] >= 0.0:
-        fl |= 4
-    flags[idx] = fl
+    out[idx, 7] = _status_bits(S)
+
+
+_TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True)
+def _finish_report(S):  # pragma: no cover - numba
+    """The report slots derived from the state: the heading wrapped to (−π, π] with the same
+    operations as :func:`helixopt.core.checks.wrap_angle`, and the motion heading."""
+    S[_HEADW] = math.pi - (math.pi - S[_HEAD]) % _TWO_PI
+    S[_MHEAD] = math.atan2(S[_VYF], S[_VXF])
 
 
 #: The slow and white-noise disturbances are updated every this many plant steps (exactly
@@ -252,7 +292,7 @@ NOISE_EVERY = 10
 
 
 @njit(cache=True)
-def _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags):  # pragma: no cover
+def _averaged_kernel(B, nsub, S, P, imp, R, out):  # pragma: no cover - numba
     h = P[_P_HS] / nsub
     hn = NOISE_EVERY * h
     r_ou = math.exp(-hn / P[_P_OUTAU])
@@ -308,16 +348,16 @@ def _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags):  # prag
             hn_imp = 0.0
             if noisy:
                 # OU drifts D_x, D_y, D_r; spin-top jitter and rotational Brownian as one kick
-                S[_DX] = S[_DX] * r_ou + q_ou * nrm[row, 3]
-                S[_DY] = S[_DY] * r_ou + q_ou * nrm[row, 4]
-                S[_DR] = S[_DR] * r_dr + q_dr * nrm[row, 5]
+                S[_DX] = S[_DX] * r_ou + q_ou * R[row, _R_NRM + 3]
+                S[_DY] = S[_DY] * r_ou + q_ou * R[row, _R_NRM + 4]
+                S[_DR] = S[_DR] * r_dr + q_dr * R[row, _R_NRM + 5]
                 var = P[_P_DROT]
                 if P[_P_DST] > 0.0 and wso > 0.0:
                     q = wr / wso
                     if q > 1.0:
                         q = 1.0
                     var += P[_P_DST] * q
-                alpha += math.sqrt(2.0 * var * hn) * nrm[row, 2]
+                alpha += math.sqrt(2.0 * var * hn) * R[row, _R_NRM + 2]
                 hn_imp = s_imp
             S[_NC] += 1.0
             alpha += S[_DR] * h
@@ -359,12 +399,12 @@ def _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags):  # prag
             vx += P[_P_FLOWX] + S[_DX]
             vy += P[_P_FLOWY] + S[_DY]
             if noisy and s_par > 0.0:
-                bp = s_par * nrm[row, 0]
-                bn = s_perp * nrm[row, 1]
+                bp = s_par * R[row, _R_NRM + 0]
+                bn = s_perp * R[row, _R_NRM + 1]
                 vx += (bp * ca - bn * sa) / h
                 vy += (bp * sa + bn * ca) / h
-            x, y = _impurities_and_wall(S, P, h, vx, vy, imp, imp_nrm[row], uni[row], hn_imp)
-            _record(S, P, h, x, y, out, flags, step)
+            x, y = _impurities_and_wall(S, P, h, vx, vy, imp, R[row], hn_imp)
+            _record(S, P, h, x, y, out, step)
             step += 1
 
 
@@ -422,7 +462,7 @@ def _body_rates(Q, P, mb0, mb1, mb2, bx, by, bz, cperp):  # pragma: no cover - n
 
 
 @njit(cache=True)
-def _resolved_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags, cperp):  # pragma: no cover
+def _resolved_kernel(B, nsub, S, P, R, out, cperp):  # pragma: no cover - numba
     hs = P[_P_HS]
     h = hs / nsub
     psi = P[_P_TILT]
@@ -474,19 +514,19 @@ def _resolved_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags, cperp): 
             vy -= kap * wax * P[_P_R] * e1x
             if sub % nsub == 0:
                 # slow disturbances and the record once per field sample
-                _common_drifts(S, P, hs, nrm[step])
+                _common_drifts(S, P, hs, R[step])
             vx += P[_P_FLOWX] + S[_DX]
             vy += P[_P_FLOWY] + S[_DY]
             if sub % nsub == 0:
                 if P[_P_DPAR] > 0.0:
-                    sp = math.sqrt(2.0 * P[_P_DPAR] / hs) * nrm[step, 0]
-                    sn = math.sqrt(2.0 * P[_P_DPERP] / hs) * nrm[step, 1]
+                    sp = math.sqrt(2.0 * P[_P_DPAR] / hs) * R[step, _R_NRM + 0]
+                    sn = math.sqrt(2.0 * P[_P_DPERP] / hs) * R[step, _R_NRM + 1]
                     ca, sa = math.cos(alpha), math.sin(alpha)
                     # the kick is applied over this sub-step only, so scale to the sample
                     vx += (sp * ca - sn * sa) * nsub
                     vy += (sp * sa + sn * ca) * nsub
                 if P[_P_DROT] > 0.0 or S[_DR] != 0.0:
-                    dth = S[_DR] * hs + math.sqrt(2.0 * P[_P_DROT] * hs) * nrm[step, 2]
+                    dth = S[_DR] * hs + math.sqrt(2.0 * P[_P_DROT] * hs) * R[step, _R_NRM + 2]
                     _rot_apply(Q, 0.0, 0.0, dth, 1.0, Qn)
                     for i in range(9):
                         Q[i] = Qn[i]
@@ -504,23 +544,11 @@ def _resolved_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags, cperp): 
             elif r < P[_P_RMAX] - 1e-7:
                 S[_IND] = 1.0
             xs, ys = x, y
-        _record(S, P, hs, xs, ys, out, flags, step)
+        _record(S, P, hs, xs, ys, out, step)
         step += 1
     for i in range(9):
         S[_Q + i] = Q[i]
-
-
-@njit(cache=True)
-def _status_bits(S):  # pragma: no cover - numba
-    """The status flags of ``S``: 1 stepped out, 2 in the dish, 4 stuck (as in ``flags``)."""
-    fl = 0
-    if S[_SO] > 0.5:
-        fl |= 1
-    if S[_IND] > 0.5:
-        fl |= 2
-    if S[_STUCKI] >= 0.0:
-        fl |= 4
-    return fl
+    _finish_report(S)
 
 
 #: Returned by :func:`averaged_step` when the field samples are not all finite (nothing ran).
@@ -531,37 +559,44 @@ NEED_ROWS = -3
 
 
 @njit(cache=True)
-def averaged_step(
-    B, noise, scale, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags
-):  # pragma: no cover
+def averaged_step(B, noise, W, R, out):  # pragma: no cover - numba
     """One call of the averaged plant: checks, field noise, the kernel, the first status change.
 
     Parameters
     ----------
     B : ndarray (k, 3)
-        Noiseless field samples, T; the noise ``scale · noise[n0 : n0 + k]`` (T), with ``n0 =
-        S[_NSAMP] − S[_NOISE0]``, is added in place with the same two roundings as ``B += scale
-        * noise`` in NumPy (none if ``scale`` is 0; ``noise`` may then have 0 rows).
-    nsub, S, P, imp, nrm, uni, imp_nrm, out, flags
-        As for ``_averaged_kernel``: ``nrm``, ``uni`` and ``imp_nrm`` are indexed by noise
-        block from ``S[_NC0]`` on. The caller passes whole arrays of pre-drawn random numbers
-        with these offsets in ``S``, not per-call slices.
+        Noiseless field samples, T; the noise ``P[_P_NOISE] · noise[n0 : n0 + k]`` (T), with
+        ``n0 = S[_NSAMP] − S[_NOISE0]``, is added in place with the same two roundings as ``B
+        += scale * noise`` in NumPy (none if the scale is 0; ``noise`` may then have 0 rows).
+    noise : ndarray (n, 3)
+        Pre-drawn standard normals of the field noise, row ``i`` for sample ``S[_NOISE0] + i``.
+    W : ndarray
+        ``S``, ``P`` (with ``P[_P_NSUB]`` plant steps per field sample) and the impurities in
+        one buffer (:func:`split_buffer`).
+    R : ndarray (rows, 7 + …)
+        The random rows of ``_averaged_kernel``, row ``i`` for noise block ``S[_NC0] + i``. The
+        caller passes whole arrays of pre-drawn random numbers with these offsets in ``S``, not
+        per-call slices.
+    out : ndarray (k · P[_P_NSUB], 8)
+        One row per plant step, written by the kernel.
 
     Returns
     -------
     int
-        :data:`NEED_ROWS` if ``noise`` or the block arrays end before the rows this call needs,
+        :data:`NEED_ROWS` if ``noise`` or ``R`` end before the rows this call needs,
         :data:`NOT_FINITE` if a field sample is NaN or infinite (in both cases S is untouched);
         else the index of the first step whose status flags differ from those before the call,
         or -1. The step counter ``S[_STEP]`` has advanced by the number of steps.
     """
+    S, P, imp = split_buffer(W)
     k = B.shape[0]
+    nsub = int(P[_P_NSUB])
+    scale = P[_P_NOISE]
     add = scale > 0.0
     n0 = int(S[_NSAMP]) - int(S[_NOISE0])
     nc, row0 = int(S[_NC]), int(S[_NC0])
     first, last = nc // NOISE_EVERY - row0, (nc + k * nsub - 1) // NOISE_EVERY - row0
-    rows = min(nrm.shape[0], uni.shape[0], imp_nrm.shape[0])
-    if (add and (n0 < 0 or n0 + k > noise.shape[0])) or first < 0 or last >= rows:
+    if (add and (n0 < 0 or n0 + k > noise.shape[0])) or first < 0 or last >= R.shape[0]:
         return NEED_ROWS
     for i in range(k):
         for j in range(3):
@@ -572,9 +607,11 @@ def averaged_step(
                 return NOT_FINITE
             B[i, j] = b
     prev = _status_bits(S)
-    _averaged_kernel(B, nsub, S, P, imp, nrm, uni, imp_nrm, out, flags)
-    S[_STEP] += flags.shape[0]
-    for i in range(flags.shape[0]):
-        if flags[i] != prev:
+    nsteps = k * nsub
+    _averaged_kernel(B, nsub, S, P, imp, R, out)
+    S[_STEP] += nsteps
+    _finish_report(S)
+    for i in range(nsteps):
+        if out[i, 7] != prev:
             return i
     return -1

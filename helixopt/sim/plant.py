@@ -78,7 +78,9 @@ from helixopt.sim.kernels import (
     _ALPHA,
     _E,
     _HEAD,
+    _HEADW,
     _IND,
+    _MHEAD,
     _NC,
     _NC0,
     _NOISE0,
@@ -108,6 +110,8 @@ from helixopt.sim.kernels import (
     _P_KAPPA,
     _P_KW,
     _P_M,
+    _P_NOISE,
+    _P_NSUB,
     _P_OUS,
     _P_OUTAU,
     _P_PSTICK,
@@ -129,6 +133,7 @@ from helixopt.sim.kernels import (
     _STEP,
     _STUCKI,
     _T,
+    _W_IMP,
     _X,
     _Y,
     NEED_ROWS,
@@ -190,37 +195,38 @@ def _as_disturbances(d: Disturbances | str) -> Disturbances:
 class _Pool:
     """Rows of random numbers addressed by a global index, drawn in batches of ≥ 4096 rows.
 
-    Several streams share one index (``(generator, row shape, uniform)`` each). :meth:`cover`
-    returns the whole buffers, whose row ``i`` is global row :attr:`base` ``+ i``, so a call
-    passes them to the kernels with an offset instead of slicing them.
+    Several streams share one index (``(generator, row shape, uniform)`` each); one row holds
+    the streams' rows flattened and side by side, in the order of the streams (so the kernels
+    get one array). :meth:`cover` returns the whole buffer, whose row ``i`` is global row
+    :attr:`base` ``+ i``, so a call passes it to the kernels with an offset instead of slicing.
     """
 
     def __init__(self, *streams: tuple[np.random.Generator, tuple[int, ...], bool]) -> None:
         self._streams = streams
         self.base = 0
         self._end = 0
-        self._bufs = tuple(np.empty((0, *shape)) for _, shape, _ in streams)
+        self._buf = np.empty((0, sum(math.prod(shape) for _, shape, _ in streams)))
 
-    def cover(self, start: int, count: int) -> tuple[np.ndarray, ...]:
-        """The buffers, holding at least global rows ``start … start + count − 1``."""
+    def cover(self, start: int, count: int) -> np.ndarray:
+        """The buffer, holding at least global rows ``start … start + count − 1``."""
         if start >= self.base and start + count <= self._end:
-            return self._bufs
+            return self._buf
         if start < self.base:
             raise RuntimeError("random rows were already discarded")  # pragma: no cover
         keep = start - self.base
         need = count - max(0, self._end - start)
-        bufs = []
-        for (rng, shape, uniform), buf in zip(self._streams, self._bufs, strict=True):
-            buf = buf[keep:]
-            if need > 0:
-                size = (max(need, 4096), *shape)
-                new = rng.uniform(size=size) if uniform else rng.standard_normal(size)
-                buf = np.concatenate([buf, new])
-            bufs.append(buf)
-        self._bufs = tuple(bufs)
+        buf = self._buf[keep:]
+        if need > 0:
+            n, new = max(need, 4096), []
+            for rng, shape, uniform in self._streams:  # each stream's draw as it always was
+                size = (n, *shape)
+                rows = rng.uniform(size=size) if uniform else rng.standard_normal(size)
+                new.append(rows.reshape(n, math.prod(shape)))
+            buf = np.concatenate([buf, np.concatenate(new, axis=1)])
+        self._buf = buf
         self.base = start
-        self._end = start + self._bufs[0].shape[0]
-        return self._bufs
+        self._end = start + buf.shape[0]
+        return buf
 
 
 _NO_NOISE = np.zeros((0, 3))
@@ -348,7 +354,9 @@ class Plant:
     @property
     def state(self) -> PlantState:
         """The current :class:`PlantState`."""
-        t, x, y, head, vx, vy, phase, so, ind, stuck_i = self._report.tolist()
+        # the kernels wrap the heading and compute the motion heading; math.hypot stays here
+        # (numba's hypot is the C library's, which differs from CPython's in the last bit)
+        t, x, y, head, mh, phase, vx, vy, so, ind, stuck_i = self._report.tolist()
         st = _new_state(PlantState)
         # a frozen dataclass built without its __init__ (a fraction of the cost, same fields)
         _set_dict(
@@ -358,8 +366,8 @@ class Plant:
                 "t": t,
                 "x": x,
                 "y": y,
-                "heading": wrap_angle(head),
-                "motion_heading": math.atan2(vy, vx),
+                "heading": head,
+                "motion_heading": mh,
                 "phase": phase,
                 "speed": math.hypot(vx, vy),
                 "stepped_out": so > 0.5,
@@ -429,6 +437,7 @@ class Plant:
         else:
             dpar = dperp = drot = 0.0
         P = np.zeros(_NPARAM)
+        P[_P_NOISE] = self._field_noise
         P[_P_TAUF] = FIELD_FILTER_TIME
         P[_P_DPR] = rb.distance_per_radian
         P[_P_WSO_PER_T] = rb.magnetic_moment * math.cos(tilt) / c_eff
@@ -464,8 +473,14 @@ class Plant:
 
     def _reset_state(self) -> None:
         x, y, th = self._start
-        S = np.zeros(_NSTATE)
+        m = self._dist.impurity_count
+        # S, P and the impurities are views of one buffer (the averaged kernel's argument W)
+        W = self._W = np.zeros(_W_IMP + 6 * m)
+        W[_NSTATE:_W_IMP] = self._params
+        self._params = W[_NSTATE:_W_IMP]
+        S = W[:_NSTATE]
         S[_X], S[_Y], S[_ALPHA], S[_HEAD] = x, y, th, th
+        S[_HEADW], S[_MHEAD] = wrap_angle(th), math.atan2(0.0, 0.0)  # what the kernels report
         S[_E], S[_E + 1] = math.cos(th), math.sin(th)
         S[_STUCKI] = -1.0
         S[_IND] = 1.0
@@ -476,10 +491,9 @@ class Plant:
         e3 = np.cross(e1, e2)
         S[_Q : _Q + 9] = np.column_stack([e1, e2, e3]).ravel()
         self._S = S
-        self._report = S[:_NREPORT]  # a view: t, x, y, heading, vx, vy, phase, status (state)
+        self._report = S[:_NREPORT]  # a view: what ``state`` reports (see kernels._NREPORT)
         self._P_start = (x, y)
         self._params[_P_X0], self._params[_P_Y0] = x, y
-        m = self._dist.impurity_count
         # random streams indexed by global sample / noise-block number, so the draws do not
         # depend on how the currents are split into calls
         self._noise = _Pool((self._stream("noise"), (3,), False))
@@ -490,11 +504,10 @@ class Plant:
         )
         # what the averaged kernel reads (whole buffers, offsets in S); refilled by _draw_rows
         self._noise_rows = _NO_NOISE
-        self._nrm, self._uni, self._imp_nrm = self._rows.cover(0, 0)
+        self._R = self._rows.cover(0, 0)
         d = self._dist
         imp_rng = self._stream("impurities")
-        m = d.impurity_count
-        imp = np.zeros((m, 6))
+        imp = self._imp = W[_W_IMP:].reshape(m, 6)
         if m:
             imp[:, 0] = x + imp_rng.uniform(-d.impurity_region, d.impurity_region, m)
             imp[:, 1] = y + imp_rng.uniform(-d.impurity_region, d.impurity_region, m)
@@ -504,14 +517,13 @@ class Plant:
             dist = np.hypot(imp[:, 0] - x, imp[:, 1] - y)
             close = dist < imp[:, 2] + 3 * self._robot.radius
             imp[close, 0] += np.sign(imp[close, 0] - x + 1e-12) * 4 * self._robot.radius
-        self._imp = imp
         self._G_pos: tuple[float, float] | None = None
         self._GT = np.zeros((self._coils.n_coils, 3))  # the true field matrix, transposed
         self._B_off = np.zeros(3)
         self._events: list[PlantEvent] = []
         self._flags = self._current_flags()
         self._dtf = math.nan  # the sample period of the last call (set by _set_period)
-        self._bufs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._bufs: dict[int, np.ndarray] = {}
 
     def reset(
         self,
@@ -596,97 +608,92 @@ class Plant:
         """Sub-steps per field sample and the block length for the sample period ``dt_field``."""
         n = max(1, math.ceil(dt_field / self._dt - 1e-9))
         self._nsub = n if self._mode == "averaged" else self._substeps * n
+        self._params[_P_NSUB] = self._nsub
         self._chunk = max(1, int(_CHUNK_TIME / dt_field))
         self._params[_P_HS] = dt_field
         self._dtf = dt_field
 
-    def _buffers(self, nsteps: int) -> tuple[np.ndarray, np.ndarray]:
-        """New output rows and flags for ``nsteps`` steps (``_bufs`` keeps them for reuse)."""
+    def _buffers(self, nsteps: int) -> np.ndarray:
+        """New output rows (flags in column 7) for ``nsteps`` steps, kept in ``_bufs`` for reuse."""
         if len(self._bufs) > 8:
             self._bufs.clear()
-        buf = (np.empty((nsteps, 7)), np.empty(nsteps, dtype=np.int8))
-        self._bufs[nsteps] = buf
+        buf = self._bufs[nsteps] = np.empty((nsteps, 8))
         return buf
 
-    def _run(
-        self, cur: np.ndarray, dt_field: float, sample_every: int | None
-    ) -> list[np.ndarray] | None:
+    def _run(self, cur: np.ndarray, dt_field: float, sample_every: int | None) -> np.ndarray | None:
         if dt_field != self._dtf:
             self._set_period(dt_field)
         chunk = self._chunk
         if cur.shape[0] > chunk and not np.isfinite(cur).all():
             self._refuse_currents(cur)  # several blocks: refuse before integrating any
         pieces: list[np.ndarray] = []
-        flag_pieces: list[np.ndarray] = []
         for start in range(0, cur.shape[0], chunk):
             base = int(self._S[_STEP])
-            out, flags = self._block(cur[start : start + chunk])
+            out = self._block(cur[start : start + chunk])
             if sample_every is not None:
-                nsteps = flags.shape[0]
+                nsteps = out.shape[0]
                 idx = np.flatnonzero((base + np.arange(1, nsteps + 1)) % sample_every == 0)
                 pieces.append(out[idx])
-                flag_pieces.append(flags[idx])
-        if sample_every is None:
-            return None
-        return [np.concatenate(pieces), np.concatenate(flag_pieces)]
+        return None if sample_every is None else np.concatenate(pieces)
 
-    def _block(self, block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _block(self, block: np.ndarray) -> np.ndarray:
         """Integrate one block of currents (at most ``_CHUNK_TIME`` s) with the kernel.
 
-        The output rows and flags it returns are reused by the next call of the same size.
+        The output rows it returns (flags in column 7) are reused by the next call of the same
+        size.
         """
         if not self._averaged:
             return self._resolved_block(block)
-        S = self._S
         k = block.shape[0]
         B = self._noiseless_field(block)
         nsteps = k * self._nsub
-        out, flags = self._bufs.get(nsteps) or self._buffers(nsteps)
-        while (change := averaged_step(B, self._noise_rows, self._field_noise, self._nsub, S,
-                                       self._params, self._imp, self._nrm, self._uni,
-                                       self._imp_nrm, out, flags)) == NEED_ROWS:  # fmt: skip
+        out = self._bufs.get(nsteps)
+        if out is None:
+            out = self._buffers(nsteps)
+        while (change := averaged_step(B, self._noise_rows, self._W, self._R, out)) == NEED_ROWS:
             self._draw_rows(k, nsteps)  # the pre-drawn random numbers ran out: draw more
         if change == NOT_FINITE:
             self._refuse_currents(block)
         if change >= 0:
-            self._log_events(out, flags)
-        return out, flags
+            self._log_events(out)
+        return out
 
     def _draw_rows(self, k: int, nsteps: int) -> None:
         """Make the averaged kernel's random-number arrays hold the next ``k`` samples' rows."""
         S = self._S
         if self._field_noise > 0.0:
-            self._noise_rows = self._noise.cover(int(S[_NSAMP]), k)[0]
+            self._noise_rows = self._noise.cover(int(S[_NSAMP]), k)
             S[_NOISE0] = self._noise.base
         nc = int(S[_NC])
         first = nc // NOISE_EVERY
         rows = (nc + nsteps - 1) // NOISE_EVERY - first + 1
-        self._nrm, self._uni, self._imp_nrm = self._rows.cover(first, rows)
+        self._R = self._rows.cover(first, rows)
         S[_NC0] = self._rows.base
 
-    def _resolved_block(self, block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _resolved_block(self, block: np.ndarray) -> np.ndarray:
         """:meth:`_block` of the rotation-resolved mode (one output row per field sample)."""
         S, k = self._S, block.shape[0]
         n = int(S[_NSAMP])
         B = self._noiseless_field(block)
         if self._field_noise > 0.0:
-            noise = self._noise.cover(n, k)[0]
+            noise = self._noise.cover(n, k)
             B += self._field_noise * noise[n - self._noise.base : n - self._noise.base + k]
         if not np.isfinite(B).all():
             self._refuse_currents(block)
-        rows = self._rows.cover(n, k)
+        R = self._rows.cover(n, k)
         r0 = n - self._rows.base
-        nrm, uni, imp_nrm = (a[r0 : r0 + k] for a in rows)
-        out, flags = self._bufs.get(k) or self._buffers(k)
-        _resolved_kernel(B, self._nsub, S, self._params, self._imp, nrm, uni, imp_nrm, out,
-                         flags, self._cperp_resolved)  # fmt: skip
+        out = self._bufs.get(k)
+        if out is None:
+            out = self._buffers(k)
+        _resolved_kernel(B, self._nsub, S, self._params, R[r0 : r0 + k], out, self._cperp_resolved)
         S[_STEP] += k
         S[_NSAMP] += k
-        self._log_events(out, flags)
-        return out, flags
+        self._log_events(out)
+        return out
 
-    def _log_events(self, out: np.ndarray, flags: np.ndarray) -> None:
+    def _log_events(self, out: np.ndarray) -> None:
         prev = self._flags
+        flags = out[:, 7]
         last = int(flags[-1])
         if last == prev and not (flags != prev).any():
             return
@@ -762,9 +769,9 @@ class Plant:
         """
         sample_every = positive_int(sample_every, "sample_every")
         cur, dtf = self._check_currents(currents, dt_field)
-        res = self._run(cur, dtf, sample_every)
-        assert res is not None
-        out, flags = res
+        out = self._run(cur, dtf, sample_every)
+        assert out is not None
+        flags = out[:, 7].astype(np.int8)
         return PlantTrace(
             t=out[:, 0].copy(),
             x=out[:, 1].copy(),

@@ -22,33 +22,39 @@ def _currents(plant: Plant, seconds: float) -> np.ndarray:
     return allocate(plant.coils, B)
 
 
+def _buffer(p: Plant) -> np.ndarray:
+    """A copy of the plant's buffer W = S | P | impurities, set for 1 ms samples, 1 step each,
+    field noise 1e-4 T."""
+    W = p._W.copy()
+    P = W[K._NSTATE : K._W_IMP]
+    P[K._P_HS], P[K._P_NSUB], P[K._P_NOISE] = 1e-3, 1.0, 1e-4
+    return W
+
+
 def test_averaged_step_equals_numpy_noise_and_the_bare_kernel() -> None:
     rng = np.random.default_rng(3)
     p = Plant("TS", "harsh", seed=4)
-    P = p._params.copy()
-    P[K._P_HS] = 1e-3
-    k = 40
+    k, m = 40, p._imp.shape[0]
     B = rng.normal(0.0, 5e-3, (k, 3))
     noise = rng.standard_normal((k, 3))
     rows = k // K.NOISE_EVERY + 2
-    nrm = rng.standard_normal((rows, 7))
-    uni = rng.uniform(size=(rows, 2))
-    imp_nrm = rng.standard_normal((rows, p._imp.shape[0], 2))
+    R = np.hstack([rng.standard_normal((rows, 7)), rng.uniform(size=(rows, 2)),
+                   rng.standard_normal((rows, 2 * m))])  # fmt: skip
     outs = []
     for fast in (True, False):
-        S, imp = p._S.copy(), p._imp.copy()
-        out, flags = np.empty((k, 7)), np.empty(k, np.int8)
+        W = _buffer(p)
+        out = np.empty((k, 8))
         if fast:
-            ret = K.averaged_step(
-                B.copy(), noise, 1e-4, 1, S, P, imp, nrm, uni, imp_nrm, out, flags
-            )
+            ret = K.averaged_step(B.copy(), noise, W, R, out)
             assert ret == -1 or 0 <= ret < k
         else:
+            S, P, imp = W[: K._NSTATE], W[K._NSTATE : K._W_IMP], W[K._W_IMP :].reshape(m, 6)
             Bn = B.copy()
             Bn += 1e-4 * noise
-            K._averaged_kernel(Bn, 1, S, P, imp, nrm, uni, imp_nrm, out, flags)
+            K._averaged_kernel(Bn, 1, S, P, imp, R, out)
             S[K._STEP] += k  # averaged_step also counts the steps
-        outs.append((S, imp, out, flags))
+            K._finish_report(S)  # and derives the reported headings
+        outs.append((W, out))
     for a, b in zip(*outs, strict=True):
         np.testing.assert_array_equal(a, b)
 
@@ -99,39 +105,47 @@ def test_state_is_a_plain_frozen_record() -> None:
 
 def test_averaged_step_asks_for_rows_it_lacks_and_touches_nothing() -> None:
     p = Plant("TS", "bench", seed=2)
-    P = p._params.copy()
-    P[K._P_HS] = 1e-3
+    W0 = _buffer(p)
     k, rng = 20, np.random.default_rng(0)
     B, noise = rng.normal(0.0, 5e-3, (k, 3)), rng.standard_normal((k, 3))
-    out, flags = np.empty((k, 7)), np.empty(k, np.int8)
+    out = np.empty((k, 8))
     need = k // K.NOISE_EVERY  # noise blocks of the 20 steps
     for n_noise, n_rows in ((k - 1, need), (k, need - 1)):  # one sample / one block short
-        S, B0 = p._S.copy(), B.copy()
-        nrm, uni = np.zeros((n_rows, 7)), np.zeros((n_rows, 2))
-        args = (S, P, p._imp, nrm, uni, np.zeros((n_rows, 0, 2)), out, flags)
-        assert K.averaged_step(B0, noise[:n_noise], 1e-4, 1, *args) == K.NEED_ROWS
-        np.testing.assert_array_equal(S, p._S)
+        W, B0 = W0.copy(), B.copy()
+        R = np.zeros((n_rows, 7))
+        assert K.averaged_step(B0, noise[:n_noise], W, R, out) == K.NEED_ROWS
+        np.testing.assert_array_equal(W, W0)
         np.testing.assert_array_equal(B0, B)
-    S = p._S.copy()
-    args = (S, P, p._imp, np.zeros((need, 7)), np.zeros((need, 2)), np.zeros((need, 0, 2)))
-    assert K.averaged_step(B.copy(), noise, 1e-4, 1, *args, out, flags) != K.NEED_ROWS
-    assert S[K._NSAMP] == k and S[K._STEP] == k
+    W = W0.copy()
+    assert K.averaged_step(B.copy(), noise, W, np.zeros((need, 7)), out) != K.NEED_ROWS
+    assert W[K._NSAMP] == k and W[K._STEP] == k
+
+
+def _pool() -> _Pool:
+    return _Pool(
+        (np.random.default_rng(1), (3,), False),
+        (np.random.default_rng(2), (2,), True),
+        (np.random.default_rng(3), (4, 2), False),
+    )
 
 
 def test_random_rows_do_not_depend_on_how_they_are_requested() -> None:
-    def pool() -> object:
-        return _Pool(
-            (np.random.default_rng(1), (3,), False), (np.random.default_rng(2), (2,), True)
-        )
-
-    whole = pool().cover(0, 9000)
-    piecewise, start = pool(), 0
+    whole = _pool().cover(0, 9000)
+    piecewise, start = _pool(), 0
     for count in [1, 10, 7, 4096, 3, 4100, 700] + [10] * 8:
-        bufs = piecewise.cover(start, count)
-        for got, ref in zip(bufs, whole, strict=True):
-            row = start - piecewise.base
-            np.testing.assert_array_equal(got[row : row + count], ref[start : start + count])
+        got = piecewise.cover(start, count)
+        row = start - piecewise.base
+        np.testing.assert_array_equal(got[row : row + count], whole[start : start + count])
         start += count
+
+
+def test_random_rows_hold_each_stream_as_drawn_alone_side_by_side() -> None:
+    whole = _pool().cover(0, 5000)
+    assert whole.shape == (5000, 3 + 2 + 8)
+    np.testing.assert_array_equal(whole[:, :3], np.random.default_rng(1).standard_normal((5000, 3)))
+    np.testing.assert_array_equal(whole[:, 3:5], np.random.default_rng(2).uniform(size=(5000, 2)))
+    ref = np.random.default_rng(3).standard_normal((5000, 4, 2))
+    np.testing.assert_array_equal(whole[:, 5:].reshape(5000, 4, 2), ref)
 
 
 @pytest.mark.parametrize("dist", ["bench", "harsh"])
