@@ -9,7 +9,8 @@ y, heading, vx_filtered, phase, vy_filtered`` and the status bits as a float).
 :func:`averaged_step`, called once per control period, takes few arguments (each array argument
 costs numba a fraction of a microsecond to unbox): ``S``, ``P`` and the impurities are views of
 one buffer ``W`` (:func:`split_buffer`), and the random rows of all streams are side by side in
-one array ``R`` (columns :data:`_R_NRM`, :data:`_R_UNI`, :data:`_R_IMP`).
+one array ``R`` (columns :data:`_R_NRM`, :data:`_R_UNI`, :data:`_R_IMP`; drawn by
+:class:`_Pool`).
 """
 
 from __future__ import annotations
@@ -45,11 +46,50 @@ _NC = 42  # averaged: global step counter for the noise blocks
 _NC0 = 43  # averaged: noise block index of row 0 of the random rows R
 _NSAMP = 44  # global field-sample counter (advanced by _averaged_kernel; resolved: by Plant)
 _NOISE0 = 45  # averaged: sample index of row 0 of the field noise array
-_NSTATE = 46
+_GNEAR = 46  # 1 if the robot is surely within _P_GDIST of (_P_GX, _P_GY), set by _finish_report
+_NSTATE = 47
 
 # columns of the random rows R: 7 normals, then (with impurities) 2 uniforms and 2 normals per
 # impurity (impurity i in columns _R_IMP + 2 i, _R_IMP + 2 i + 1)
 _R_NRM, _R_UNI, _R_IMP = 0, 7, 9
+
+
+class _Pool:
+    """Rows of random numbers addressed by a global index, drawn in batches of ≥ 4096 rows.
+
+    Several streams share one index (``(generator, row shape, uniform)`` each); one row holds
+    the streams' rows flattened and side by side, in the order of the streams (so the kernels
+    get one array). :meth:`cover` returns the whole buffer, whose row ``i`` is global row
+    :attr:`base` ``+ i``, so a call passes it to the kernels with an offset instead of slicing.
+    """
+
+    def __init__(self, *streams: tuple[np.random.Generator, tuple[int, ...], bool]) -> None:
+        self._streams = streams
+        self.base = 0
+        self._end = 0
+        self._buf = np.empty((0, sum(math.prod(shape) for _, shape, _ in streams)))
+
+    def cover(self, start: int, count: int) -> np.ndarray:
+        """The buffer, holding at least global rows ``start … start + count − 1``."""
+        if start >= self.base and start + count <= self._end:
+            return self._buf
+        if start < self.base:
+            raise RuntimeError("random rows were already discarded")  # pragma: no cover
+        keep = start - self.base
+        need = count - max(0, self._end - start)
+        buf = self._buf[keep:]
+        if need > 0:
+            n, new = max(need, 4096), []
+            for rng, shape, uniform in self._streams:  # each stream's draw as it always was
+                size = (n, *shape)
+                rows = rng.uniform(size=size) if uniform else rng.standard_normal(size)
+                new.append(rows.reshape(n, math.prod(shape)))
+            buf = np.concatenate([buf, np.concatenate(new, axis=1)])
+        self._buf = buf
+        self.base = start
+        self._end = start + buf.shape[0]
+        return buf
+
 
 # parameter vector layout
 (
@@ -92,8 +132,11 @@ _R_NRM, _R_UNI, _R_IMP = 0, 7, 9
     _P_M,
     _P_NOISE,
     _P_NSUB,
-) = range(39)
-_NPARAM = 39
+    _P_GX,
+    _P_GY,
+    _P_GDIST,
+) = range(42)
+_NPARAM = 42
 #: Offset of the impurities (m rows of 6) in the buffer W = S | P | impurities.
 _W_IMP = _NSTATE + _NPARAM
 
@@ -278,12 +321,22 @@ def _record(S, P, h, x, y, out, idx):  # pragma: no cover - numba
 _TWO_PI = 2.0 * math.pi
 
 
+#: Relative margin of the test behind ``S[_GNEAR]``: ``math.hypot`` (CPython's, used by the
+#: plant's exact test) and ``sqrt(dx² + dy²)`` differ by a few 1e-16 relative at most.
+_NEAR_MARGIN = 1e-9
+
+
 @njit(cache=True)
-def _finish_report(S):  # pragma: no cover - numba
-    """The report slots derived from the state: the heading wrapped to (−π, π] with the same
-    operations as :func:`helixopt.core.checks.wrap_angle`, and the motion heading."""
+def _finish_report(S, P):  # pragma: no cover - numba
+    """The slots derived from the state at the end of a call: the heading wrapped to (−π, π]
+    with the same operations as :func:`helixopt.core.checks.wrap_angle`, the motion heading, and
+    ``S[_GNEAR]`` = 1 if the robot is surely nearer than ``P[_P_GDIST]`` to where the field
+    matrix was evaluated (else 0: the plant then decides with its exact test)."""
     S[_HEADW] = math.pi - (math.pi - S[_HEAD]) % _TWO_PI
     S[_MHEAD] = math.atan2(S[_VYF], S[_VXF])
+    dx, dy = S[_X] - P[_P_GX], S[_Y] - P[_P_GY]
+    near = math.sqrt(dx * dx + dy * dy) < P[_P_GDIST] * (1.0 - _NEAR_MARGIN)
+    S[_GNEAR] = 1.0 if near else 0.0
 
 
 #: The slow and white-noise disturbances are updated every this many plant steps (exactly
@@ -548,7 +601,7 @@ def _resolved_kernel(B, nsub, S, P, R, out, cperp):  # pragma: no cover - numba
         step += 1
     for i in range(9):
         S[_Q + i] = Q[i]
-    _finish_report(S)
+    _finish_report(S, P)
 
 
 #: Returned by :func:`averaged_step` when the field samples are not all finite (nothing ran).
@@ -610,7 +663,7 @@ def averaged_step(B, noise, W, R, out):  # pragma: no cover - numba
     nsteps = k * nsub
     _averaged_kernel(B, nsub, S, P, imp, R, out)
     S[_STEP] += nsteps
-    _finish_report(S)
+    _finish_report(S, P)
     for i in range(nsteps):
         if out[i, 7] != prev:
             return i

@@ -77,6 +77,7 @@ from helixopt.sim.disturbances import DISTURBANCE_PRESETS, Disturbances
 from helixopt.sim.kernels import (
     _ALPHA,
     _E,
+    _GNEAR,
     _HEAD,
     _HEADW,
     _IND,
@@ -106,6 +107,9 @@ from helixopt.sim.kernels import (
     _P_DST,
     _P_FLOWX,
     _P_FLOWY,
+    _P_GDIST,
+    _P_GX,
+    _P_GY,
     _P_HS,
     _P_KAPPA,
     _P_KW,
@@ -139,6 +143,7 @@ from helixopt.sim.kernels import (
     NEED_ROWS,
     NOISE_EVERY,
     NOT_FINITE,
+    _Pool,
     _resolved_kernel,
     averaged_step,
 )
@@ -192,47 +197,12 @@ def _as_disturbances(d: Disturbances | str) -> Disturbances:
     )
 
 
-class _Pool:
-    """Rows of random numbers addressed by a global index, drawn in batches of ≥ 4096 rows.
-
-    Several streams share one index (``(generator, row shape, uniform)`` each); one row holds
-    the streams' rows flattened and side by side, in the order of the streams (so the kernels
-    get one array). :meth:`cover` returns the whole buffer, whose row ``i`` is global row
-    :attr:`base` ``+ i``, so a call passes it to the kernels with an offset instead of slicing.
-    """
-
-    def __init__(self, *streams: tuple[np.random.Generator, tuple[int, ...], bool]) -> None:
-        self._streams = streams
-        self.base = 0
-        self._end = 0
-        self._buf = np.empty((0, sum(math.prod(shape) for _, shape, _ in streams)))
-
-    def cover(self, start: int, count: int) -> np.ndarray:
-        """The buffer, holding at least global rows ``start … start + count − 1``."""
-        if start >= self.base and start + count <= self._end:
-            return self._buf
-        if start < self.base:
-            raise RuntimeError("random rows were already discarded")  # pragma: no cover
-        keep = start - self.base
-        need = count - max(0, self._end - start)
-        buf = self._buf[keep:]
-        if need > 0:
-            n, new = max(need, 4096), []
-            for rng, shape, uniform in self._streams:  # each stream's draw as it always was
-                size = (n, *shape)
-                rows = rng.uniform(size=size) if uniform else rng.standard_normal(size)
-                new.append(rows.reshape(n, math.prod(shape)))
-            buf = np.concatenate([buf, np.concatenate(new, axis=1)])
-        self._buf = buf
-        self.base = start
-        self._end = start + buf.shape[0]
-        return buf
-
-
 _NO_NOISE = np.zeros((0, 3))
+_hypot = math.hypot
 _F64 = np.dtype(np.float64)
 _new_state = object.__new__
 _set_dict = object.__setattr__
+_PlantState = PlantState
 _EVENT_BITS = ((1, "stepped_out", "resynchronised"), (4, "stuck", "released"))
 
 
@@ -357,7 +327,7 @@ class Plant:
         # the kernels wrap the heading and compute the motion heading; math.hypot stays here
         # (numba's hypot is the C library's, which differs from CPython's in the last bit)
         t, x, y, head, mh, phase, vx, vy, so, ind, stuck_i = self._report.tolist()
-        st = _new_state(PlantState)
+        st = _new_state(_PlantState)
         # a frozen dataclass built without its __init__ (a fraction of the cost, same fields)
         _set_dict(
             st,
@@ -369,7 +339,7 @@ class Plant:
                 "heading": head,
                 "motion_heading": mh,
                 "phase": phase,
-                "speed": math.hypot(vx, vy),
+                "speed": _hypot(vx, vy),
                 "stepped_out": so > 0.5,
                 "in_dish": ind > 0.5,
                 "stuck": stuck_i >= 0,
@@ -438,6 +408,7 @@ class Plant:
             dpar = dperp = drot = 0.0
         P = np.zeros(_NPARAM)
         P[_P_NOISE] = self._field_noise
+        P[_P_GDIST] = FIELD_REFRESH_DISTANCE
         P[_P_TAUF] = FIELD_FILTER_TIME
         P[_P_DPR] = rb.distance_per_radian
         P[_P_WSO_PER_T] = rb.magnetic_moment * math.cos(tilt) / c_eff
@@ -561,17 +532,29 @@ class Plant:
         The true field matrix is re-evaluated when the robot moved more than
         :data:`FIELD_REFRESH_DISTANCE` since the last evaluation.
         """
-        S, pos = self._S, self._G_pos
-        x, y = S.item(_X), S.item(_Y)
-        if pos is None or math.hypot(x - pos[0], y - pos[1]) > FIELD_REFRESH_DISTANCE:
-            self._GT = self._true_coils.field_matrix((x, y, 0.0)).T
-            if self._true_coils.has_offset:  # background field, present at zero current
-                self._B_off = self._true_coils.offset_field((x, y, 0.0))
-            self._G_pos = (x, y)
+        if not self._S.item(_GNEAR):
+            self._refresh_field()
         B = block.dot(self._GT)  # the same BLAS product as block @ G.T, without the ufunc
         if self._has_offset:
             B += self._B_off
         return B
+
+    def _refresh_field(self) -> None:
+        """Re-evaluate the true field matrix (and the background field) at the robot if it moved
+        more than :data:`FIELD_REFRESH_DISTANCE` since the last evaluation.
+
+        Called when the kernels' ``S[_GNEAR]`` (a test with a margin) is not 1, so it decides.
+        """
+        S, pos = self._S, self._G_pos
+        x, y = S.item(_X), S.item(_Y)
+        if pos is not None and math.hypot(x - pos[0], y - pos[1]) <= FIELD_REFRESH_DISTANCE:
+            return
+        self._GT = self._true_coils.field_matrix((x, y, 0.0)).T
+        if self._has_offset:  # background field, present at zero current
+            self._B_off = self._true_coils.offset_field((x, y, 0.0))
+        self._G_pos = (x, y)
+        self._params[_P_GX], self._params[_P_GY] = x, y
+        S[_GNEAR] = 1.0  # the robot is where the matrix was evaluated
 
     def _check_currents(self, currents: ArrayLike, dt_field: float) -> tuple[np.ndarray, float]:
         """Shape, type and sample period; finiteness is checked by the kernels' callers.
@@ -644,18 +627,20 @@ class Plant:
         """
         if not self._averaged:
             return self._resolved_block(block)
-        k = block.shape[0]
         B = self._noiseless_field(block)
-        nsteps = k * self._nsub
+        nsteps = block.shape[0] * self._nsub
         out = self._bufs.get(nsteps)
         if out is None:
             out = self._buffers(nsteps)
-        while (change := averaged_step(B, self._noise_rows, self._W, self._R, out)) == NEED_ROWS:
-            self._draw_rows(k, nsteps)  # the pre-drawn random numbers ran out: draw more
-        if change == NOT_FINITE:
-            self._refuse_currents(block)
-        if change >= 0:
-            self._log_events(out)
+        change = averaged_step(B, self._noise_rows, self._W, self._R, out)
+        if change != -1:
+            while change == NEED_ROWS:  # the pre-drawn random numbers ran out: draw more
+                self._draw_rows(block.shape[0], nsteps)
+                change = averaged_step(B, self._noise_rows, self._W, self._R, out)
+            if change == NOT_FINITE:
+                self._refuse_currents(block)
+            if change >= 0:
+                self._log_events(out)
         return out
 
     def _draw_rows(self, k: int, nsteps: int) -> None:
@@ -736,11 +721,11 @@ class Plant:
         if (
             type(currents) is np.ndarray
             and currents.dtype is _F64
-            and currents.ndim == 2
-            and currents.shape[1] == self._n_coils
             and type(dt_field) is float
             and dt_field == self._dtf
-            and 1 <= currents.shape[0] <= self._chunk
+            and currents.ndim == 2
+            and 1 <= len(currents) <= self._chunk
+            and currents.shape[1] == self._n_coils
         ):  # the loop's call: one block of float64 currents at the previous period, which
             # _check_currents would pass unchanged (the kernel checks finiteness)
             self._block(currents)

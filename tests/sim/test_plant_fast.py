@@ -7,13 +7,16 @@ small blocks are refused before anything is integrated.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import in_plane_axis, rotating_field
 from helixopt.sim import kernels as K
-from helixopt.sim.plant import Plant, _Pool
+from helixopt.sim.kernels import _Pool
+from helixopt.sim.plant import FIELD_REFRESH_DISTANCE, Plant
 from helixopt.solvers.allocator import allocate
 
 
@@ -53,7 +56,7 @@ def test_averaged_step_equals_numpy_noise_and_the_bare_kernel() -> None:
             Bn += 1e-4 * noise
             K._averaged_kernel(Bn, 1, S, P, imp, R, out)
             S[K._STEP] += k  # averaged_step also counts the steps
-            K._finish_report(S)  # and derives the reported headings
+            K._finish_report(S, P)  # and derives the reported headings and S[_GNEAR]
         outs.append((W, out))
     for a, b in zip(*outs, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -70,6 +73,22 @@ def test_ten_ms_blocks_equal_one_call_bit_for_bit() -> None:
     assert xs[-1] == ta.x[-1]
     np.testing.assert_array_equal(np.array(xs), ta.x[9::10])
     assert a.state == b.state
+
+
+def test_field_matrix_is_refreshed_exactly_when_the_robot_moved_past_the_distance() -> None:
+    """The kernels' near-test (with a margin) leaves the decision to the exact one."""
+    p = Plant("TS", "bench", seed=1)
+    cur = _currents(p, 6.0)
+    refreshes = 0
+    for i in range(0, cur.shape[0], 10):
+        pos, s = p._G_pos, p.state
+        moved = pos is None or math.hypot(s.x - pos[0], s.y - pos[1]) > FIELD_REFRESH_DISTANCE
+        p.apply_currents(cur[i : i + 10])
+        assert (p._G_pos is not pos) == moved
+        if moved:
+            assert p._G_pos == (s.x, s.y)
+            refreshes += 1
+    assert refreshes >= 5
 
 
 def test_bad_currents_in_a_small_block_are_refused_before_integrating() -> None:
