@@ -208,10 +208,10 @@ _ROBOT_SHARE = 0.3
 
 
 @njit(cache=True)
-def _impurities_and_wall(S, P, h, vx, vy, imp, r_row, hn):  # pragma: no cover - numba
-    """Move impurities, apply steric contact / trapping and the dish wall; return the position.
+def _impurities(S, P, h, vx, vy, imp, R, row, hn):  # pragma: no cover - numba
+    """Move impurities, apply steric contact / trapping; return the position before the wall.
 
-    ``r_row`` is this noise block's row of random numbers (uniforms at :data:`_R_UNI`, the
+    ``R[row]`` is this noise block's row of random numbers (uniforms at :data:`_R_UNI`, the
     impurities' normals from :data:`_R_IMP` on) and ``hn`` its random-walk step (m), zero on
     steps without a noise update.
     """
@@ -225,8 +225,8 @@ def _impurities_and_wall(S, P, h, vx, vy, imp, r_row, hn):  # pragma: no cover -
     dxs, dys = 0.0, 0.0
     for i in range(m):
         ox, oy = imp[i, 0], imp[i, 1]
-        imp[i, 0] += fx * h + hn * r_row[_R_IMP + 2 * i]
-        imp[i, 1] += fy * h + hn * r_row[_R_IMP + 2 * i + 1]
+        imp[i, 0] += fx * h + hn * R[row, _R_IMP + 2 * i]
+        imp[i, 1] += fy * h + hn * R[row, _R_IMP + 2 * i + 1]
         # leaving the square around the robot, an impurity re-enters on the other side
         if i != stuck_i:
             if imp[i, 0] - cx > reg:
@@ -262,9 +262,9 @@ def _impurities_and_wall(S, P, h, vx, vy, imp, r_row, hn):  # pragma: no cover -
             if d < lim:
                 if imp[i, 4] < 0.5:  # a new contact
                     imp[i, 4] = 1.0
-                    if imp[i, 3] > 0.5 and imp[i, 5] <= 0.0 and r_row[_R_UNI] < P[_P_PSTICK]:
+                    if imp[i, 3] > 0.5 and imp[i, 5] <= 0.0 and R[row, _R_UNI] < P[_P_PSTICK]:
                         S[_STUCKI] = float(i)
-                        S[_STUCKT] = -P[_P_TSTICK] * math.log(max(r_row[_R_UNI + 1], 1e-300))
+                        S[_STUCKT] = -P[_P_TSTICK] * math.log(max(R[row, _R_UNI + 1], 1e-300))
                         break
                 if d > 1e-12:  # steric: the robot shoves the impurity aside and is deflected
                     ov = lim - d
@@ -274,14 +274,21 @@ def _impurities_and_wall(S, P, h, vx, vy, imp, r_row, hn):  # pragma: no cover -
                     imp[i, 1] -= (1.0 - _ROBOT_SHARE) * ov * ddy / d
             else:
                 imp[i, 4] = 0.0
-    r = math.sqrt(x * x + y * y)
-    if r > P[_P_RMAX]:
-        x *= P[_P_RMAX] / r
-        y *= P[_P_RMAX] / r
-        S[_IND] = 0.0
-    elif r < P[_P_RMAX] - 1e-7:
-        S[_IND] = 1.0
     return x, y
+
+
+@njit(cache=True)
+def _wall(rmax, x, y, ind):  # pragma: no cover - numba
+    """The dish wall: the position held inside ``rmax`` and the in-dish flag ``ind`` (scalars
+    only, so that numba counts no references on every step)."""
+    r = math.sqrt(x * x + y * y)
+    if r > rmax:
+        x *= rmax / r
+        y *= rmax / r
+        ind = 0.0
+    elif r < rmax - 1e-7:
+        ind = 1.0
+    return x, y, ind
 
 
 @njit(cache=True)
@@ -456,7 +463,13 @@ def _averaged_kernel(B, nsub, S, P, imp, R, out):  # pragma: no cover - numba
                 bn = s_perp * R[row, _R_NRM + 1]
                 vx += (bp * ca - bn * sa) / h
                 vy += (bp * sa + bn * ca) / h
-            x, y = _impurities_and_wall(S, P, h, vx, vy, imp, R[row], hn_imp)
+            # (inline, not in a helper taking the arrays: numba would count references to
+            # them with atomic operations on every step)
+            if imp.shape[0] > 0:
+                x, y = _impurities(S, P, h, vx, vy, imp, R, row, hn_imp)
+            else:  # never stuck: the free motion of _impurities
+                x, y = S[_X] + vx * h, S[_Y] + vy * h
+            x, y, S[_IND] = _wall(P[_P_RMAX], x, y, S[_IND])
             _record(S, P, h, x, y, out, step)
             step += 1
 
