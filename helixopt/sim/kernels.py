@@ -141,7 +141,9 @@ _NPARAM = 42
 _W_IMP = _NSTATE + _NPARAM
 
 
-@njit(cache=True)
+# inline="always" (numba IR inlining into averaged_step, the same operations): fewer reference
+# counts per call
+@njit(cache=True, inline="always")
 def split_buffer(W):  # pragma: no cover - numba
     """The views ``S``, ``P`` and impurities ``(m, 6)`` of one buffer ``W``."""
     m = (W.shape[0] - _W_IMP) // 6
@@ -351,7 +353,8 @@ def _finish_report(S, P):  # pragma: no cover - numba
 NOISE_EVERY = 10
 
 
-@njit(cache=True)
+# inline="always": see split_buffer
+@njit(cache=True, inline="always")
 def _averaged_kernel(B, nsub, S, P, imp, R, out):  # pragma: no cover - numba
     h = P[_P_HS] / nsub
     hn = NOISE_EVERY * h
