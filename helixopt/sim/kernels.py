@@ -79,12 +79,15 @@ class _Pool:
         need = count - max(0, self._end - start)
         buf = self._buf[keep:]
         if need > 0:
-            n, new = max(need, 4096), []
+            n, old = max(need, 4096), buf
+            buf = np.empty((old.shape[0] + n, old.shape[1]))
+            buf[: old.shape[0]] = old
+            col = 0
             for rng, shape, uniform in self._streams:  # each stream's draw as it always was
-                size = (n, *shape)
+                size, width = (n, *shape), math.prod(shape)
                 rows = rng.uniform(size=size) if uniform else rng.standard_normal(size)
-                new.append(rows.reshape(n, math.prod(shape)))
-            buf = np.concatenate([buf, np.concatenate(new, axis=1)])
+                buf[old.shape[0] :, col : col + width] = rows.reshape(n, width)
+                col += width
         self._buf = buf
         self.base = start
         self._end = start + buf.shape[0]
