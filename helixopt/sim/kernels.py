@@ -606,16 +606,7 @@ def _resolved_kernel(B, nsub, S, P, R, out, cperp):  # pragma: no cover - numba
             S[_SO] = 1.0 if (omega > _MIN_RATE and abs(S[_AXF]) < 0.95 * omega) else 0.0
             sgn = 1.0 if S[_AXF] * P[_P_CHI] >= 0.0 else -1.0
             S[_HEAD] = alpha if sgn > 0 else alpha + math.pi
-            x = xs + vx * h
-            y = ys + vy * h
-            r = math.sqrt(x * x + y * y)
-            if r > P[_P_RMAX]:
-                x *= P[_P_RMAX] / r
-                y *= P[_P_RMAX] / r
-                S[_IND] = 0.0
-            elif r < P[_P_RMAX] - 1e-7:
-                S[_IND] = 1.0
-            xs, ys = x, y
+            xs, ys, S[_IND] = _wall(P[_P_RMAX], xs + vx * h, ys + vy * h, S[_IND])
         _record(S, P, hs, xs, ys, out, step)
         step += 1
     for i in range(9):
