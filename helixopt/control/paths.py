@@ -9,10 +9,8 @@ segment, the signed distance error ``E_d`` (eq. 12) and the segment's direction,
 
 from __future__ import annotations
 
-import functools
 import math
 from bisect import bisect_left, bisect_right
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,6 +18,7 @@ from numpy.typing import ArrayLike
 
 from helixopt.core.checks import positive_int, wrap_angle
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jit import compiled_on_first_use
 
 __all__ = ["ReferencePath", "PathPoint", "Path"]
 
@@ -97,12 +96,8 @@ def _scan(
     return lo + j, fracs[j], d2s[j]
 
 
-@functools.cache
-def _scan_kernel() -> Callable[..., tuple[int, float, float]]:
-    """:func:`_scan` compiled by numba (imported on first use: ``import`` stays light)."""
-    from numba import njit
-
-    return njit(cache=True, nogil=True)(_scan)
+#: :func:`_scan` compiled by numba (imported on first use: ``import`` stays light).
+_scan_kernel = compiled_on_first_use(_scan)
 
 
 @dataclass(frozen=True)

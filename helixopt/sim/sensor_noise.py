@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import special
+
+from helixopt.core.jit import compiled_on_first_use
 
 __all__ = ["rounded_gaussian_parts"]
 
@@ -85,10 +86,6 @@ def _split(
         neg[i] = lut_neg[d]
 
 
-@functools.cache
-def _split_kernel() -> Callable[..., None]:
-    """:func:`_split` compiled by numba (imported on first use): about 4× faster than the two
-    table look-ups in numpy (measured: 1.4 M draws, 6.5 ms → 1.4 ms)."""
-    from numba import njit
-
-    return njit(cache=True, nogil=True)(_split)
+#: :func:`_split` compiled by numba (imported on first use): about 4× faster than the two table
+#: look-ups in numpy (measured: 1.4 M draws, 6.5 ms → 1.4 ms).
+_split_kernel = compiled_on_first_use(_split)
