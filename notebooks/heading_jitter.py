@@ -75,6 +75,17 @@ def designed(seed: int) -> dw.Design:
     return _designs[seed]
 
 
+_baselines: dict[int, dict[str, dict[str, float]]] = {}
+
+
+def baseline(seed: int) -> dict[str, dict[str, float]]:
+    """Step-test means of the default design's PID, SVR and D²-OIC on bench ``seed`` (once)."""
+    if seed not in _baselines:
+        metrics = run_step_tests(designed(seed))["metrics"]
+        _baselines[seed] = {k: v for k, v in metrics.items() if k != "open loop"}
+    return _baselines[seed]
+
+
 BANDS_HZ = [(0.0, 0.1), (0.1, 0.3), (0.3, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 8.0), (8.0, 50.0)]
 METRICS = STEP_KEYS  # the six step metrics of the study's reports
 
@@ -145,7 +156,7 @@ def variants(seed: int) -> dict[str, dict[str, float]]:
     """Six-metric means of the study's step tests for each variant on bench ``seed``."""
     dsg = designed(seed)
     cfg = dsg.config
-    out = {k: v for k, v in run_step_tests(dsg)["metrics"].items() if k != "open loop"}
+    out = dict(baseline(seed))
     dt = 1.0 / cfg.loop.control_rate
     for label, estimator, delay, lowpass_hz in (
         ("D2-OIC, M with a 60 ms delay", "ls", 6, None),
@@ -333,7 +344,7 @@ def shaped(seed: int) -> dict[str, dict[str, float]]:
     """PID, SVR alone, the default D²-OIC and D²-OIC with the gated PI on bench ``seed``."""
     dsg = designed(seed)
     cfg = dsg.config
-    out = {k: v for k, v in run_step_tests(dsg)["metrics"].items() if k != "open loop"}
+    out = dict(baseline(seed))
     pi = GatedPI(0.4, 1.5, dt=1.0 / cfg.loop.control_rate, limit=cfg.feedback_limit,
                  p_gate=math.radians(30), i_gate=math.radians(20))  # fmt: skip
     out["D2-OIC, gated PI"] = d2oic_with(dsg, pi)
