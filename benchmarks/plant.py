@@ -111,6 +111,9 @@ def averaged_rows() -> dict[str, float]:
         plant_mod._averaged_kernel(B, 1, S.copy(), P, imp, R, o)
 
     nb()
+    # the interpreted loop calls the compiled helpers with Python scalars: compile those
+    # specialisations before timing (on a cold numba cache the one timed run included them)
+    plant_mod._averaged_kernel.py_func(B[:1], 1, S.copy(), P, imp, R, o)
     out["kernel_numba"] = _rate(nb, n_py * 1e-3, repeat=5, name="kernel_numba")
     out["kernel_python_peer"] = _rate(py, n_py * 1e-3, repeat=1, name="kernel_python_peer")
 
