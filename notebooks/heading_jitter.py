@@ -14,9 +14,13 @@
 # %% [markdown]
 # # Where D²-OIC's step jitter comes from, and what the design can do about it
 #
-# On the simulated bench, D²-OIC beats the hand-tuned PID and the SVR feedforward alone on five
-# of the six step metrics, but its steady heading jitter is higher than the SVR alone's. This
-# notebook is the evidence behind the README's account:
+# On the simulated bench, D²-OIC tuned as the paper's eq. 25 prescribes (VRFT of feedforward
+# and feedback together, T = 0.1 s) beats the hand-tuned PID and the SVR feedforward alone on
+# five of the six step metrics, but its steady heading jitter is higher than the SVR alone's.
+# Sections 1–5 analyse that design (`vrft_mode = "d2oic"`); section 6 shows the design that is
+# now the study's default: VRFT of the feedback loop alone (`vrft_mode = "feedback"`,
+# T = 0.5 s), which wins all six on the design benches and on held-out ones. This notebook is
+# the evidence behind the README's account:
 #
 # 1. **A spectral budget** of the true motion heading in a long steady run (seed 0), per band,
 #    for the SVR alone, the PID and D²-OIC, with the camera's noise and without it (a
@@ -31,6 +35,8 @@
 #    integral gains, and where the VRFT controller's integral gain comes from (the certificate).
 # 5. **A feedback shaped for the loop's phase** (a gated PI, hand-chosen gains), on the design
 #    benches and on six benches no choice was made on.
+# 6. **The fix: VRFT of the feedback loop**, with a scan of the reference model's T, on the
+#    design benches and on the held-out ones.
 #
 # Set `HELIXOPT_FAST=1` for one bench and a short steady run.
 
@@ -46,6 +52,7 @@ import numpy as np
 from scipy.signal import welch
 
 from helixopt.control.controllers import D2OIC, LinearController
+from helixopt.core.exceptions import InfeasibleError
 from helixopt.sim.loop import simulate
 from helixopt.studies import design_workflow as dw
 from helixopt.studies.config import StudyConfig, bench_plant
@@ -59,9 +66,13 @@ SEEDS = [0] if FAST else [0, 1, 2, 3, 4, 5]
 STEADY_S = 12.0 if FAST else 40.0
 
 
+PAPER = {"vrft_mode": "d2oic", "reference_time_constant": dw.PAPER_TIME_CONSTANT}
+
+
 def study(seed: int) -> StudyConfig:
-    """The default study on bench ``seed`` (its smaller workload under ``HELIXOPT_FAST``)."""
-    return StudyConfig.fast(seed=seed) if FAST else StudyConfig(seed=seed)
+    """The study on bench ``seed`` with the paper's eq. 25 VRFT (sections 1–5; its smaller
+    workload under ``HELIXOPT_FAST``)."""
+    return StudyConfig.fast(seed=seed, **PAPER) if FAST else StudyConfig(seed=seed, **PAPER)
 
 
 HOLDOUT = [6] if FAST else [6, 7, 8, 9, 10, 11]  # benches no choice was made on
@@ -69,7 +80,7 @@ _designs: dict[int, dw.Design] = {}
 
 
 def designed(seed: int) -> dw.Design:
-    """The default design on bench ``seed`` (computed once per bench)."""
+    """The eq. 25 design on bench ``seed`` (computed once per bench)."""
     if seed not in _designs:
         _designs[seed] = dw.design(study(seed))
     return _designs[seed]
@@ -79,7 +90,7 @@ _baselines: dict[int, dict[str, dict[str, float]]] = {}
 
 
 def baseline(seed: int) -> dict[str, dict[str, float]]:
-    """Step-test means of the default design's PID, SVR and D²-OIC on bench ``seed`` (once)."""
+    """Step-test means of the eq. 25 design's PID, SVR and D²-OIC on bench ``seed`` (once)."""
     if seed not in _baselines:
         metrics = run_step_tests(designed(seed))["metrics"]
         _baselines[seed] = {k: v for k, v in metrics.items() if k != "open loop"}
@@ -360,6 +371,70 @@ for part, table in shaped_means.items():
         wins = sum(m[k] < rivals[k] for k in METRICS)
         print("  " + name.ljust(22) + "".join(f"{m[k]:9.3f}" for k in METRICS) + f"  {wins}/6")
 
+# %% [markdown]
+# ## 6. The fix: VRFT of the feedback loop
+#
+# Under the feedforward alone the command is u = C_nl(r), and C_nl inverts the robot's static
+# map. The plant the feedback acts on is then, to first order, the linear response from the
+# desired heading r to the measured heading y, and the VRFT experiment's own (r, y) are its
+# input and output. VRFT of that loop (`vrft_mode = "feedback"`) fits C(M⁻¹y − y) ≈ r, so
+# the feedback is designed for what it must do beside the feedforward: reject the
+# disturbance, S ≈ 1 − M. The same certificate and bounds apply. Its least squares is no
+# longer flat, so the data set kp as well as ki. The reference model must be slower than the
+# loop's lag (0.25–0.3 s); T is scanned here, and 0.5 s is the study's default. The data are
+# each bench's own VRFT experiment, the one eq. 25 used. When a bench's data certify no PID
+# for the feedback loop at δ_N, the design falls back to eq. 25 with a `DesignFallbackWarning`;
+# such benches are counted here and left out of that row's means.
+
+# %%
+T_SCAN = [0.3, 0.5, 0.8]
+feedback_gains: dict[int, dict[str, dict]] = {}
+
+
+def feedback_loop(seed: int) -> dict[str, dict[str, float]]:
+    """PID, SVR alone, eq. 25 D²-OIC and the feedback-loop VRFT at each T on bench ``seed``."""
+    dsg = designed(seed)
+    out = dict(baseline(seed))
+    for T in T_SCAN:
+        c = dsg.config.replace(vrft_mode="feedback", reference_time_constant=T)
+        try:
+            res = dw.tune_feedback(dsg.vrft_data, dsg.inverse_map, c)
+        except InfeasibleError:
+            continue  # no certified feedback-loop PID on this bench at this T
+        out[f"feedback VRFT, T = {T:g} s"] = d2oic_with(dsg, res.controller)
+        th = res.theta  # the extended PID's (ki dt, kp, kd/dt) as in section 4
+        feedback_gains.setdefault(seed, {})[f"T = {T:g} s"] = {
+            "ki_per_s": float(th.sum() * dsg.config.loop.control_rate),
+            "kp": float(-th[1] - 2 * th[2]),
+            "active": res.solve_report.active(),
+        }
+    return out
+
+
+def means_where_present(rows):
+    """Per-row means over the benches where the row exists, with PID and SVR over the same."""
+    table = {}
+    for name in dict.fromkeys(n for r in rows for n in r):
+        have = [r for r in rows if name in r]
+        table[name] = {k: float(np.mean([r[name][k] for r in have])) for k in METRICS}
+        table[name]["benches"] = len(have)
+        table[name]["rivals"] = {
+            k: float(min(np.mean([r[n][k] for r in have]) for n in ("PID", "SVR"))) for k in METRICS
+        }
+    return table
+
+
+feedback_means = {"design": means_where_present([feedback_loop(s) for s in SEEDS]),
+                  "holdout": means_where_present([feedback_loop(s) for s in HOLDOUT])}  # fmt: skip
+for part, table in feedback_means.items():
+    print(f"{part} benches ({SEEDS if part == 'design' else HOLDOUT})")
+    for name, m in table.items():
+        wins = sum(m[k] < m["rivals"][k] for k in METRICS)
+        print("  " + name.ljust(26) + "".join(f"{m[k]:9.3f}" for k in METRICS)
+              + f"  {wins}/6 on {m['benches']}")  # fmt: skip
+for T, g in feedback_gains[SEEDS[0]].items():
+    print(f"bench {SEEDS[0]}, {T}: ki {g['ki_per_s']:.2f} /s, kp {g['kp']:.3f}")
+
 # %%
 summary = {
     "fast": FAST,
@@ -372,6 +447,8 @@ summary = {
     "small_gain": small_gain,
     "certificate": cert_rows,
     "shaped_means": shaped_means,
+    "feedback_means": feedback_means,
+    "feedback_gains": feedback_gains,
 }
 (OUT / "summary.json").write_text(json.dumps(summary, indent=2))
 print(f"wrote {OUT / 'summary.json'}")

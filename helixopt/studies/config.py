@@ -48,6 +48,7 @@ SCALED_DISTURBANCES = (
 
 #: The weightings of the transfer study (``StudyConfig.transfer_balance``).
 TRANSFER_BALANCES = ("count", "literal")
+VRFT_MODES = ("feedback", "d2oic")
 
 
 @dataclass(frozen=True)
@@ -98,8 +99,14 @@ class StudyConfig:
         within ± this. The feedforward makes the large moves; the feedback removes residual
         errors. Without a limit, a 90° heading step drives the linear loop far outside the
         small-signal region VRFT certified and can end with the robot turned around.
+    vrft_mode : {"feedback", "d2oic"}
+        What VRFT matches to M (:func:`helixopt.studies.design_workflow.tune_feedback`):
+        ``"feedback"`` the feedback loop alone, with the feedforward-linearised robot as its
+        plant (default); ``"d2oic"`` the paper's eq. 25, feedforward and feedback together.
     reference_time_constant : float
-        T of M_r(s) = 1 / (T s + 1), s.
+        T of M_r(s) = 1 / (T s + 1), s. The default 0.5 s is about twice the loop's lag
+        (0.25–0.3 s: the estimation window and the robot's turn). The paper's eq. 25 design
+        used 0.1 s.
     stability : float or None
         δ_N of the small-gain constraint (``None``: unconstrained VRFT).
     pid_gains : tuple of float
@@ -145,7 +152,8 @@ class StudyConfig:
     vrft_hold: tuple[float, float] = (1.0, 3.0)
     vrft_step: float = 60.0 * _DEG
     vrft_order: int = 2
-    reference_time_constant: float = 0.1
+    vrft_mode: str = "feedback"
+    reference_time_constant: float = 0.5
     stability: float | None = 0.8
     vrft_iv: bool = True
     vrft_max_gain: float | None = 1.0
@@ -174,6 +182,8 @@ class StudyConfig:
                 f"chosen_ratio {self.chosen_ratio} must be one of transfer_ratios "
                 f"{self.transfer_ratios}"
             )
+        if self.vrft_mode not in VRFT_MODES:
+            raise ConfigError(f"vrft_mode must be one of {VRFT_MODES}, got {self.vrft_mode!r}")
         if self.transfer_balance not in TRANSFER_BALANCES:
             raise ConfigError(
                 f"transfer_balance must be one of {TRANSFER_BALANCES}, "
@@ -200,8 +210,9 @@ class StudyConfig:
             svr_epsilon=(0.01,),
             cv_folds=3,
             vrft_duration=25.0,
+            # two of the four steps, with the full protocol's timing: the steady window must
+            # lie as far past the step as in the study (a 0.5 s reference model needs it)
             step_pairs=((0.0, 90.0 * _DEG), (90.0 * _DEG, -45.0 * _DEG)),
-            step_duration=6.0,
             line_length=200e-6,
         )
         base.update(changes)

@@ -30,7 +30,7 @@ from sklearn.model_selection import KFold
 
 from helixopt.control.controllers import D2OIC, PID, HeadingController, OpenLoop, SVRFeedforward
 from helixopt.core.checks import wrap_angle
-from helixopt.core.exceptions import ConfigError
+from helixopt.core.exceptions import ConfigError, InfeasibleError
 from helixopt.datadriven.inverse_model import DirectionInverseMap
 from helixopt.datadriven.vrft import ExtendedPID, VRFTBounds, vrft
 from helixopt.runtime.heading import identify_position_noise
@@ -42,6 +42,8 @@ from helixopt.studies.results import jsonable
 
 __all__ = [
     "Design",
+    "DesignFallbackWarning",
+    "PAPER_TIME_CONSTANT",
     "angle_rmse",
     "collect_vrft_data",
     "design",
@@ -49,6 +51,14 @@ __all__ = [
     "tune_feedback",
     "valid_pairs",
 ]
+
+
+PAPER_TIME_CONSTANT = 0.1
+"""T of the reference model of the paper's eq. 25 design (``vrft_mode = "d2oic"``), s."""
+
+
+class DesignFallbackWarning(UserWarning):
+    """The study's feedback-loop VRFT was infeasible and the design used eq. 25 instead."""
 
 
 @dataclass(frozen=True)
@@ -113,6 +123,8 @@ class Design:
             "robot": self.robot,
             "sets": int(len(self.dataset.command_angle)),
             "kernels": self.kernel_scores,
+            "vrft_mode": self.config.vrft_mode,
+            "reference_time_constant_s": self.config.reference_time_constant,
             "vrft_theta": [float(v) for v in np.ravel(self.vrft.theta)],
             "vrft_certificate": jsonable(certificate_dict(cert)),
         }
@@ -391,12 +403,23 @@ def tune_feedback(
     reference_model: control.TransferFunction | None = None,
     prefilter: Any = "standard",
 ) -> Any:
-    """VRFT of the extended PID in D²-OIC mode (eq. 25) with the stability constraint.
+    """VRFT of the extended PID with the stability constraint, in the study's ``vrft_mode``.
+
+    * ``"feedback"`` (default): VRFT of the feedback loop alone. Under the feedforward, the
+      command is u = C_nl(r) and C_nl inverts the robot's static map, so the plant that the
+      feedback acts on is, to first order, the linear response from the desired heading r to
+      the measured heading y. VRFT matches that loop's complementary sensitivity to M:
+      the controller is fitted so that C(M⁻¹y − y) ≈ r. The feedback is designed for what
+      it must do beside the feedforward, namely reject the disturbance with S ≈ 1 − M.
+    * ``"d2oic"``: the paper's eq. 25, C(M⁻¹y − y) ≈ u − C_nl(M⁻¹y). This matches the
+      response of feedforward and feedback together to M. The feedforward already gives about
+      that response, so the fit is nearly flat, and the small-gain certificate alone sets the
+      gains (see ``notebooks/heading_jitter.py``).
 
     Parameters
     ----------
     data : Mapping
-        ``u`` and ``y`` from :func:`collect_vrft_data`.
+        ``u``, ``y``, ``r`` (and ``y_iv``) from :func:`collect_vrft_data`.
     inverse_map : object
         The feedforward's inverse model (fed the virtual reference).
     cfg : StudyConfig
@@ -423,14 +446,18 @@ def tune_feedback(
     # (the heading dynamics are invariant to a rotation of the frame, so (y0, y0) is an
     # operating point); C_nl still sees absolute angles
     y0 = float(data["y"][0])
+    if cfg.vrft_mode == "feedback":  # the plant behind the feedforward: r -> y
+        u, u_nl = data["r"], None
+    else:  # eq. 25: the feedback explains what the feedforward leaves of u
+        u, u_nl = data["u"], _unwrapped_map(inverse_map)
     return vrft(
-        data["u"],
+        u,
         data["y"],
         M,
         ExtendedPID(order=cfg.vrft_order),
         dt=1.0 / cfg.loop.control_rate,
         prefilter=prefilter,
-        u_nl=_unwrapped_map(inverse_map),
+        u_nl=u_nl,
         equilibrium=(y0, y0),
         iv=data["y_iv"] if cfg.vrft_iv else None,
         stability=cfg.stability,
@@ -480,5 +507,20 @@ def design(
     say("closed-loop experiment under the SVR feedforward")
     vdata = collect_vrft_data(cfg, models[chosen], robot=robot)
     say("VRFT of the extended PID with the stability constraint")
-    result = tune_feedback(vdata, models[chosen], cfg)
+    try:
+        result = tune_feedback(vdata, models[chosen], cfg)
+    except InfeasibleError as exc:
+        if cfg.vrft_mode != "feedback":
+            raise
+        # some benches' data certify no feedback-loop PID at δ_N; eq. 25 is the paper's design
+        fallback = cfg.replace(vrft_mode="d2oic", reference_time_constant=PAPER_TIME_CONSTANT)
+        warnings.warn(
+            f"{exc}\nFalling back to the paper's eq. 25 design (vrft_mode='d2oic', "
+            f"T = {PAPER_TIME_CONSTANT} s); the design's config records it.",
+            DesignFallbackWarning,
+            stacklevel=2,
+        )
+        say("no feedback-loop design certified: eq. 25 instead")
+        cfg = fallback
+        result = tune_feedback(vdata, models[chosen], cfg)
     return Design(cfg, robot, data, models[chosen], scores, result, vdata)

@@ -17,7 +17,7 @@ from helixopt.core.cards import Card, CardReader, describe_settings
 from helixopt.core.exceptions import ConfigError
 from helixopt.runtime.heading import ESTIMATORS
 from helixopt.sim.loop import LoopConfig
-from helixopt.studies.config import TRANSFER_BALANCES, StudyConfig
+from helixopt.studies.config import TRANSFER_BALANCES, VRFT_MODES, StudyConfig
 from helixopt.studies.study import PARTS, run_study
 
 __all__ = ["ExperimentCard", "LOOP_UNITS", "STUDY_UNITS"]
@@ -31,6 +31,8 @@ def _config_from_reader(r: CardReader, base: StudyConfig) -> StudyConfig:
         changes["new_robot"] = r.string("new_robot", choices=("TS", "HS"))
     if "disturbances" in r:
         changes["disturbances"] = r.string("disturbances", choices=("bench", "ideal", "harsh"))
+    if "vrft_mode" in r:
+        changes["vrft_mode"] = r.string("vrft_mode", choices=VRFT_MODES)
     if "disturbance_level" in r:
         changes["disturbance_level"] = r.number("disturbance_level", low=0.0)
     for key in ("seed", "n_sets", "points", "new_sets", "cv_folds", "vrft_order"):

@@ -65,7 +65,7 @@ from helixopt.runtime.feedforward import KernelDirectionMap
 from helixopt.runtime.heading import motion_headings
 from helixopt.sim.bench import film_schedule, run_bundle
 from helixopt.sim.loop import LoopConfig
-from helixopt.studies.config import TRIALS, StudyConfig, bench_plant
+from helixopt.studies.config import TRIALS, VRFT_MODES, StudyConfig, bench_plant
 from helixopt.studies.design_workflow import (
     certificate_dict,
     fit_inverse_map,
@@ -252,6 +252,8 @@ def _design(a: CardReader, d: CardReader) -> tuple[AcquisitionProtocol, StudyCon
     for key in ("seed", "cv_folds", "vrft_order"):
         if key in d:
             changes[key] = d.integer(key, low=0)
+    if "vrft_mode" in d:
+        changes["vrft_mode"] = d.string("vrft_mode", choices=VRFT_MODES)
     if "test_fraction" in d:
         changes["test_fraction"] = d.number("test_fraction", low=0.0, high=0.5)
     if "vrft_iv" in d:

@@ -38,3 +38,11 @@ def test_heading_jitter_notebook(tmp_path: Path, run_notebook) -> None:
     assert abs(cert["delta_N = None"]["ki_per_s"]) < 0.1 * ki[0]
     assert set(s["shaped_means"]) == {"design", "holdout"}
     assert "D2-OIC, gated PI" in s["shaped_means"]["holdout"]
+    # VRFT of the feedback loop is not flat: the data set a proportional gain as well, and the
+    # integral gain follows the reference model (ki ~ 1/T for a unit-gain loop)
+    gains = s["feedback_gains"]["0"]
+    assert gains["T = 0.5 s"]["kp"] > 0.1
+    ki = [gains[f"T = {t} s"]["ki_per_s"] for t in ("0.3", "0.5", "0.8")]
+    assert ki[0] > ki[1] > ki[2] > 0
+    assert 0.5 < ki[1] * 0.5 < 1.5
+    assert set(s["feedback_means"]) == {"design", "holdout"}
