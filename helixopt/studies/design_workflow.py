@@ -7,9 +7,11 @@
    20 %; RBF and sigmoid kernels compared by test RMSE (:func:`fit_inverse_map`).
 3. **Closed-loop data under C_nl** and **VRFT** (eqs. 23–25): the robot is steered by the SVR
    feedforward alone along a random heading schedule (:func:`collect_vrft_data`); the logged
-   command ũ and measured heading ỹ feed :func:`helixopt.datadriven.vrft.vrft` in D²-OIC mode
-   (``u_nl`` = the SVR on the virtual reference) with the data-driven small-gain stability
-   constraint (:func:`tune_feedback`).
+   desired heading r and measured heading ỹ feed :func:`helixopt.datadriven.vrft.vrft` as the
+   input and output of the feedback loop's plant (the feedforward-linearised robot), with the
+   data-driven small-gain stability constraint (:func:`tune_feedback`). The paper's eq. 25
+   (command ũ, ``u_nl`` = the SVR on the virtual reference) is ``vrft_mode = "d2oic"``, and
+   the fallback when a bench's data certify no feedback-loop PID.
 
 Nothing here reads a plant's hidden (underscore) attributes: controllers are built from the
 logged data, exactly as on the bench.

@@ -42,7 +42,7 @@ from helixopt.control.paths import ReferencePath
 from helixopt.core.cards import Card, CardReader, load_card
 from helixopt.core.checks import wrap_angle
 from helixopt.core.datafiles import write_table
-from helixopt.core.exceptions import ConfigError
+from helixopt.core.exceptions import ConfigError, InfeasibleError
 from helixopt.datadriven.acquisition import (
     AcquisitionProtocol,
     acquisition_schedule,
@@ -399,7 +399,8 @@ def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[st
     """Design from the card's ``[data]`` files; write ``bundle/``, ``report.md``, ``design.json``.
 
     Stage 1 (``schedule`` and ``trajectory``): the SVR feedforward. Stage 2 (also ``vrft_log``,
-    optionally ``vrft_iv_log``): plus VRFT in D²-OIC mode with the stability constraint.
+    optionally ``vrft_iv_log``): plus VRFT of the feedback (the study's ``vrft_mode``) with
+    the stability constraint.
 
     Returns
     -------
@@ -445,14 +446,27 @@ def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[st
             study = study.replace(vrft_iv=False)
             summary["note"] = "no vrft_iv_log: plain least squares (no instrument)"
         _check_feedforward(log, ff)
-        result = tune_feedback(vrft_data_from_logs(log, log_iv), ff, study)
+        try:
+            result = tune_feedback(vrft_data_from_logs(log, log_iv), ff, study)
+        except InfeasibleError as exc:
+            if study.vrft_mode != "feedback":
+                raise
+            raise InfeasibleError(
+                f'{exc}\nOr design with the paper\'s eq. 25: vrft_mode = "d2oic" and '
+                'reference_time_constant = "0.1 s" in the card\'s [design] table.'
+            ) from exc
         fb = LinearController(result, dt=1.0 / rcfg.control_rate, limit=study.feedback_limit)
         vrft = {
             "theta": [float(v) for v in np.ravel(result.theta)],
             "basis": ", ".join(result.names),
         }
         cert = jsonable(certificate_dict(result.certificate))
-        summary.update(stage="d2oic", vrft_theta=vrft["theta"], vrft_certificate=cert)
+        summary.update(
+            stage="d2oic",
+            vrft_mode=study.vrft_mode,
+            vrft_theta=vrft["theta"],
+            vrft_certificate=cert,
+        )
     bundle = Bundle.from_design(
         robot=lab.robot,
         coils=lab.coils,
