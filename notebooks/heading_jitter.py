@@ -19,7 +19,7 @@
 # five of the six step metrics, but its steady heading jitter is higher than the SVR alone's.
 # Sections 1–5 analyse that design (`vrft_mode = "d2oic"`); section 6 shows the design that is
 # now the study's default: VRFT of the feedback loop alone (`vrft_mode = "feedback"`,
-# T = 0.5 s), which wins all six on the design benches and on held-out ones. This notebook is
+# T = 0.6 s), which wins all six on the design benches and on held-out ones. This notebook is
 # the evidence behind the README's account:
 #
 # 1. **A spectral budget** of the true motion heading in a long steady run (seed 0), per band,
@@ -381,13 +381,15 @@ for part, table in shaped_means.items():
 # the feedback is designed for what it must do beside the feedforward: reject the
 # disturbance, S ≈ 1 − M. The same certificate and bounds apply. Its least squares is no
 # longer flat, so the data set kp as well as ki. The reference model must be slower than the
-# loop's lag (0.25–0.3 s); T is scanned here, and 0.5 s is the study's default. The data are
+# loop's lag (0.25–0.3 s). T is scanned here; the study's default, 0.6 s, is the T whose
+# smallest relative margin over the better of PID and the SVR alone, across the six metrics,
+# is largest on the design benches. The data are
 # each bench's own VRFT experiment, the one eq. 25 used. When a bench's data certify no PID
 # for the feedback loop at δ_N, the design falls back to eq. 25 with a `DesignFallbackWarning`;
 # such benches are counted here and left out of that row's means.
 
 # %%
-T_SCAN = [0.3, 0.5, 0.8]
+T_SCAN = [0.3, 0.4, 0.5, 0.6, 0.8]
 feedback_gains: dict[int, dict[str, dict]] = {}
 
 
@@ -432,6 +434,16 @@ for part, table in feedback_means.items():
         wins = sum(m[k] < m["rivals"][k] for k in METRICS)
         print("  " + name.ljust(26) + "".join(f"{m[k]:9.3f}" for k in METRICS)
               + f"  {wins}/6 on {m['benches']}")  # fmt: skip
+design_rows = feedback_means["design"]
+margins = {
+    name: min(1 - m[k] / m["rivals"][k] for k in METRICS)
+    for name, m in design_rows.items()
+    if name.startswith("feedback VRFT")
+}
+print("smallest relative margin on the design benches:",
+      {n.split(", ")[1]: round(v, 4) for n, v in margins.items()})  # fmt: skip
+print("largest:", max(margins, key=margins.get), "(the study's default T is",
+      StudyConfig().reference_time_constant, "s)")  # fmt: skip
 for T, g in feedback_gains[SEEDS[0]].items():
     print(f"bench {SEEDS[0]}, {T}: ki {g['ki_per_s']:.2f} /s, kp {g['kp']:.3f}")
 
@@ -449,6 +461,7 @@ summary = {
     "shaped_means": shaped_means,
     "feedback_means": feedback_means,
     "feedback_gains": feedback_gains,
+    "feedback_margins": margins,
 }
 (OUT / "summary.json").write_text(json.dumps(summary, indent=2))
 print(f"wrote {OUT / 'summary.json'}")

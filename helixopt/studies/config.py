@@ -104,8 +104,9 @@ class StudyConfig:
         ``"feedback"`` the feedback loop alone, with the feedforward-linearised robot as its
         plant (default); ``"d2oic"`` the paper's eq. 25, feedforward and feedback together.
     reference_time_constant : float
-        T of M_r(s) = 1 / (T s + 1), s. The default 0.5 s is about twice the loop's lag
-        (0.25–0.3 s: the estimation window and the robot's turn). The paper's eq. 25 design
+        T of M_r(s) = 1 / (T s + 1), s. The default 0.6 s is about twice the loop's lag
+        (0.25–0.3 s: the estimation window and the robot's turn), chosen by a scan on the
+        design benches (``notebooks/heading_jitter.py`` section 6). The paper's eq. 25 design
         used 0.1 s.
     stability : float or None
         δ_N of the small-gain constraint (``None``: unconstrained VRFT).
@@ -153,7 +154,7 @@ class StudyConfig:
     vrft_step: float = 60.0 * _DEG
     vrft_order: int = 2
     vrft_mode: str = "feedback"
-    reference_time_constant: float = 0.5
+    reference_time_constant: float = 0.6
     stability: float | None = 0.8
     vrft_iv: bool = True
     vrft_max_gain: float | None = 1.0
@@ -211,7 +212,7 @@ class StudyConfig:
             cv_folds=3,
             vrft_duration=25.0,
             # two of the four steps, with the full protocol's timing: the steady window must
-            # lie as far past the step as in the study (a 0.5 s reference model needs it)
+            # lie as far past the step as in the study (a 0.6 s reference model needs it)
             step_pairs=((0.0, 90.0 * _DEG), (90.0 * _DEG, -45.0 * _DEG)),
             line_length=200e-6,
         )

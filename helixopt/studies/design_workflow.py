@@ -397,6 +397,16 @@ def _unwrapped_map(inverse_map: Any) -> Callable[[np.ndarray], np.ndarray]:
     return f
 
 
+def _on_branch_of(angle: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``angle`` (unwrapped) shifted by the whole turns that put it on ``reference``'s branch.
+
+    The logged desired heading and the measured heading are unwrapped separately, so they can
+    start a turn apart (a heading schedule near ±π); VRFT's input and output must not.
+    """
+    turns = np.round(np.median(np.asarray(reference) - np.asarray(angle)) / (2 * math.pi))
+    return np.asarray(angle, dtype=float) + 2 * math.pi * turns
+
+
 def tune_feedback(
     data: Mapping[str, np.ndarray],
     inverse_map: Any,
@@ -449,7 +459,7 @@ def tune_feedback(
     # operating point); C_nl still sees absolute angles
     y0 = float(data["y"][0])
     if cfg.vrft_mode == "feedback":  # the plant behind the feedforward: r -> y
-        u, u_nl = data["r"], None
+        u, u_nl = _on_branch_of(data["r"], data["y"]), None
     else:  # eq. 25: the feedback explains what the feedforward leaves of u
         u, u_nl = data["u"], _unwrapped_map(inverse_map)
     return vrft(

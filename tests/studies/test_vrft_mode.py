@@ -73,7 +73,7 @@ def test_vrft_mode_is_validated_and_read_from_cards() -> None:
         StudyConfig(vrft_mode="both")
     card = ExperimentCard.from_card(load_card(REPO / "problems" / "ts_design_study.toml"))
     assert card.config.vrft_mode == "feedback"
-    assert card.config.reference_time_constant == pytest.approx(0.5)
+    assert card.config.reference_time_constant == pytest.approx(0.6)
 
 
 def test_an_uncertified_feedback_loop_falls_back_to_eq25_and_says_so(
@@ -111,3 +111,14 @@ def test_an_infeasible_eq25_design_is_not_hidden(monkeypatch: pytest.MonkeyPatch
         # the fallback's own failure is raised too, not swallowed
         with pytest.raises(InfeasibleError, match="d2oic"):
             dw.design(StudyConfig.fast(seed=0))
+
+
+def test_the_desired_heading_is_put_on_the_measured_headings_branch() -> None:
+    """Logged r and y are unwrapped separately and may start a turn apart: the fit is the same."""
+    data = _lag_data(0.2)
+    cfg = StudyConfig(vrft_order=1, reference_time_constant=0.5)
+    base = np.ravel(dw.tune_feedback(data, _Identity(), cfg).theta)
+    for turns in (-1, 1, 2):
+        shifted = dict(data, r=data["r"] + 2 * math.pi * turns)
+        theta = np.ravel(dw.tune_feedback(shifted, _Identity(), cfg).theta)
+        np.testing.assert_allclose(theta, base, rtol=1e-9, atol=1e-12)
