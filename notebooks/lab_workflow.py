@@ -122,7 +122,11 @@ for k, (schedule_file, log) in enumerate(
 print(read_table(OUT / "runs/vrft_log.csv").names)
 
 # %% [markdown]
-# ## 6. Stage 2: VRFT in D²-OIC mode with the stability constraint
+# ## 6. Stage 2: VRFT of the feedback loop with the stability constraint
+#
+# The logged desired heading and measured heading are the feedback loop's plant input and
+# output (the feedforward has linearised the robot); `vrft_mode = "d2oic"` in `[design]`
+# would tune the paper's eq. 25 instead.
 
 # %%
 helixopt(["-q", "design", str(card2), "--out", str(OUT / "d2"), "--no-figures"])
