@@ -86,6 +86,20 @@ def designed(seed: int) -> dw.Design:
     return _designs[seed]
 
 
+_feedbacks: dict[int, object] = {}
+
+
+def default_feedback(seed: int):
+    """The study's default feedback (VRFT of the feedback loop, section 6) on bench ``seed``,
+    from the same data as the eq. 25 design."""
+    if seed not in _feedbacks:
+        dsg, default = designed(seed), StudyConfig()
+        c = dsg.config.replace(vrft_mode=default.vrft_mode,
+                               reference_time_constant=default.reference_time_constant)  # fmt: skip
+        _feedbacks[seed] = dw.tune_feedback(dsg.vrft_data, dsg.inverse_map, c)
+    return _feedbacks[seed]
+
+
 _baselines: dict[int, dict[str, dict[str, float]]] = {}
 
 
@@ -207,7 +221,7 @@ for name in runs[0]:
 # 0.3–4 Hz. The OpenCV tracker's error lies mostly at the field's rotation frequency (the
 # rotating helix moves its barycentre). The step tests are run again through the rendered
 # microscope and the tracker, on a frame large enough to hold the whole run (1200 × 1200 px at
-# 0.75 µm/px), with the same designs.
+# 0.75 µm/px), with the same designs, and with the study's default feedback (section 6).
 
 
 # %%
@@ -219,8 +233,12 @@ def through_camera(seed: int) -> dict[str, dict[str, float]]:
         cfg.loop, vision=True, camera_width=1200, camera_height=1200, um_per_px=0.75
     )
     on_camera = dataclasses.replace(dsg, config=cfg.replace(loop=loop))
-    metrics = run_step_tests(on_camera)["metrics"]
-    return {k: metrics[k] for k in ("PID", "SVR", "D2-OIC")}
+    ctrls = {k: v for k, v in dsg.controllers().items() if k in ("PID", "SVR", "D2-OIC")}
+    ctrls["D2-OIC, feedback VRFT"] = D2OIC(
+        dsg.inverse_map, default_feedback(seed).controller, dt=1.0 / cfg.loop.control_rate,
+        feedback_limit=cfg.feedback_limit,
+    )  # fmt: skip
+    return run_step_tests(on_camera, controllers=ctrls)["metrics"]
 
 
 camera_runs = [through_camera(s) for s in SEEDS]

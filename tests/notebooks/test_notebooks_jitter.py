@@ -23,7 +23,7 @@ def test_heading_jitter_notebook(tmp_path: Path, run_notebook) -> None:
     for band in (2, 3):
         assert b["D2-OIC true heading"][band] > b["D2-OIC true heading (no camera noise)"][band]
     assert set(s["means"]) >= {"PID", "SVR", "D2-OIC", "D2-OIC, Kalman heading"}
-    assert set(s["camera_means"]) == {"PID", "SVR", "D2-OIC"}
+    assert set(s["camera_means"]) == {"PID", "SVR", "D2-OIC", "D2-OIC, feedback VRFT"}
     assert all(math.isfinite(v["jitter_deg"]) for v in s["means"].values())
     # the gain scan starts from the feedforward alone: g = 0 is the SVR controller, to the bit
     assert s["gain_scan"]["g = 0"] == s["means"]["SVR"]
