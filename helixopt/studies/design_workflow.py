@@ -433,7 +433,7 @@ def tune_feedback(
     data : Mapping
         ``u``, ``y``, ``r`` (and ``y_iv``) from :func:`collect_vrft_data`.
     inverse_map : object
-        The feedforward's inverse model (fed the virtual reference).
+        The feedforward's inverse model (fed the virtual reference; eq. 25 only).
     cfg : StudyConfig
         Order, reference model and δ_N.
     reference_model : control.TransferFunction, optional
@@ -459,6 +459,11 @@ def tune_feedback(
     # operating point); C_nl still sees absolute angles
     y0 = float(data["y"][0])
     if cfg.vrft_mode == "feedback":  # the plant behind the feedforward: r -> y
+        if data.get("r") is None:
+            raise ConfigError(
+                "vrft_mode 'feedback' needs the experiment's desired heading: give data['r'] "
+                "(rad, one per sample of y), or use vrft_mode='d2oic' (eq. 25, from u)"
+            )
         u, u_nl = _on_branch_of(data["r"], data["y"]), None
     else:  # eq. 25: the feedback explains what the feedforward leaves of u
         u, u_nl = data["u"], _unwrapped_map(inverse_map)

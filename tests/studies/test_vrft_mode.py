@@ -122,3 +122,10 @@ def test_the_desired_heading_is_put_on_the_measured_headings_branch() -> None:
         shifted = dict(data, r=data["r"] + 2 * math.pi * turns)
         theta = np.ravel(dw.tune_feedback(shifted, _Identity(), cfg).theta)
         np.testing.assert_allclose(theta, base, rtol=1e-9, atol=1e-12)
+
+
+def test_feedback_mode_without_the_desired_heading_says_what_it_needs() -> None:
+    data = _lag_data(0.2)
+    del data["r"]
+    with pytest.raises(ConfigError, match=r"data\['r'\].*d2oic"):
+        dw.tune_feedback(data, _Identity(), StudyConfig())
