@@ -37,6 +37,7 @@
 #    benches and on six benches no choice was made on.
 # 6. **The fix: VRFT of the feedback loop**, with a scan of the reference model's T, on the
 #    design benches and on the held-out ones.
+# 7. **Twelve further benches**, run once the default was chosen.
 #
 # Set `HELIXOPT_FAST=1` for one bench and a short steady run.
 
@@ -465,6 +466,33 @@ print("largest:", max(margins, key=margins.get), "(the study's default T is",
 for T, g in feedback_gains[SEEDS[0]].items():
     print(f"bench {SEEDS[0]}, {T}: ki {g['ki_per_s']:.2f} /s, kp {g['kp']:.3f}")
 
+# %% [markdown]
+# ## 7. Twelve further benches, run once the default was chosen
+#
+# Seeds 12–23 played no part in any choice above. Each bench: PID, the SVR alone, the eq. 25
+# design and the study's default feedback, all from that bench's own data.
+
+# %%
+FURTHER = [12] if FAST else list(range(12, 24))
+
+
+def further(seed: int) -> dict[str, dict[str, float]]:
+    """The baseline controllers and the default feedback on bench ``seed``."""
+    out = dict(baseline(seed))
+    out["D2-OIC, feedback VRFT"] = d2oic_with(designed(seed), default_feedback(seed).controller)
+    return out
+
+
+further_rows = [further(s) for s in FURTHER]
+further_means = mean_over(further_rows)
+jitter_diff = np.array([r["D2-OIC, feedback VRFT"]["jitter_deg"] - r["SVR"]["jitter_deg"]
+                        for r in further_rows])  # fmt: skip
+print(f"benches {FURTHER}")
+for name, m in further_means.items():
+    print("  " + name.ljust(26) + "".join(f"{m[k]:9.3f}" for k in METRICS))
+print(f"default's jitter below the SVR alone's on {int((jitter_diff < 0).sum())} of "
+      f"{jitter_diff.size}; mean paired difference {jitter_diff.mean():+.3f}°")  # fmt: skip
+
 # %%
 summary = {
     "fast": FAST,
@@ -480,6 +508,8 @@ summary = {
     "feedback_means": feedback_means,
     "feedback_gains": feedback_gains,
     "feedback_margins": margins,
+    "further_means": further_means,
+    "further_jitter_diff": jitter_diff.tolist(),
 }
 (OUT / "summary.json").write_text(json.dumps(summary, indent=2))
 print(f"wrote {OUT / 'summary.json'}")

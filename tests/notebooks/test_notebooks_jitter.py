@@ -46,3 +46,6 @@ def test_heading_jitter_notebook(tmp_path: Path, run_notebook) -> None:
     assert ki[0] > ki[1] > ki[2] > 0
     assert 0.5 < ki[1] * 0.5 < 1.5
     assert set(s["feedback_means"]) == {"design", "holdout"}
+    further = s["further_means"]
+    assert set(further) == {"PID", "SVR", "D2-OIC", "D2-OIC, feedback VRFT"}
+    assert len(s["further_jitter_diff"]) >= 1
