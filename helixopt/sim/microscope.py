@@ -28,7 +28,12 @@ from helixopt.core.checks import finite, fraction, positive
 from helixopt.core.exceptions import ConfigError
 from helixopt.sim.sensor_noise import rounded_gaussian_parts
 from helixopt.vision.blur import blur_reach, gaussian_blur_u8
-from helixopt.vision.helix import check_point, helix_axial_points, helix_geometry
+from helixopt.vision.helix import (
+    check_point,
+    helix_axial_points,
+    helix_body_points,
+    helix_geometry,
+)
 
 __all__ = ["MicroscopeRenderer", "SyntheticVideo", "synthetic_video"]
 
@@ -395,12 +400,9 @@ class MicroscopeRenderer:
         g = self._geometry
         # body frame -> world: rotate by the wobble cone about the lateral/depth axes, then
         # by the heading about z; keep x, y (orthographic projection along z).
-        s, ang = self._axial
-        ang = ang + phase
+        s, lat, dep = helix_body_points(g, phase, axial=self._axial)
         s = s - com_offset
-        lat = g["radius"] * np.cos(ang)
         if wobble != 0.0:
-            dep = g["radius"] * np.sin(ang)
             cw, sw = math.cos(wobble), math.sin(wobble)
             cp_, sp_ = math.cos(phase), math.sin(phase)
             # axis a' = (cw, sw cp, sw sp); e1' = (-sw cp, cw, 0)/|.|-ish Gram-Schmidt

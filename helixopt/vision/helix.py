@@ -97,10 +97,18 @@ def helix_axial_points(
 
 
 def helix_body_points(
-    geometry: dict, phase: float, n_per_turn: int = 48
+    geometry: dict,
+    phase: float,
+    n_per_turn: int = 48,
+    *,
+    axial: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Centre line of the helix wire in the body frame (m): axial s, lateral l, depth z."""
+    """Centre line of the helix wire in the body frame (m): axial s, lateral l, depth z.
+
+    ``axial`` is :func:`helix_axial_points` of ``geometry`` (and ``n_per_turn``), for a caller
+    that keeps it across calls; by default it is computed here.
+    """
     R = geometry["radius"]
-    s, ang = helix_axial_points(geometry, n_per_turn)
+    s, ang = helix_axial_points(geometry, n_per_turn) if axial is None else axial
     ang = ang + phase
     return s, R * np.cos(ang), R * np.sin(ang)
