@@ -202,7 +202,6 @@ _hypot = math.hypot
 _F64 = np.dtype(np.float64)
 _new_state = object.__new__
 _set_dict = object.__setattr__
-_PlantState = PlantState
 _EVENT_BITS = ((1, "stepped_out", "resynchronised"), (4, "stuck", "released"))
 
 
@@ -327,7 +326,7 @@ class Plant:
         # the kernels wrap the heading and compute the motion heading; math.hypot stays here
         # (numba's hypot is the C library's, which differs from CPython's in the last bit)
         t, x, y, head, mh, phase, vx, vy, so, ind, stuck_i = self._report.tolist()
-        st = _new_state(_PlantState)
+        st = _new_state(PlantState)
         # a frozen dataclass built without its __init__ (a fraction of the cost, same fields)
         _set_dict(
             st,

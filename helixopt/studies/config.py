@@ -48,6 +48,7 @@ SCALED_DISTURBANCES = (
 
 #: The weightings of the transfer study (``StudyConfig.transfer_balance``).
 TRANSFER_BALANCES = ("count", "literal")
+#: What the study's VRFT matches to M (``StudyConfig.vrft_mode``).
 VRFT_MODES = ("feedback", "d2oic")
 
 

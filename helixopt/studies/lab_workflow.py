@@ -67,6 +67,7 @@ from helixopt.sim.bench import film_schedule, run_bundle
 from helixopt.sim.loop import LoopConfig
 from helixopt.studies.config import TRIALS, VRFT_MODES, StudyConfig, bench_plant
 from helixopt.studies.design_workflow import (
+    PAPER_TIME_CONSTANT,
     certificate_dict,
     fit_inverse_map,
     tune_feedback,
@@ -453,7 +454,8 @@ def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[st
                 raise
             raise InfeasibleError(
                 f'{exc}\nOr design with the paper\'s eq. 25: vrft_mode = "d2oic" and '
-                'reference_time_constant = "0.1 s" in the card\'s [design] table.'
+                f'reference_time_constant = "{PAPER_TIME_CONSTANT} s" in the card\'s [design] '
+                "table."
             ) from exc
         fb = LinearController(result, dt=1.0 / rcfg.control_rate, limit=study.feedback_limit)
         vrft = {

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from helixopt.core.datafiles import read_table, write_table
-from helixopt.core.exceptions import ConfigError
+from helixopt.core.exceptions import ConfigError, InfeasibleError
 from helixopt.datadriven.acquisition import protocol_angles
 from helixopt.datadriven.logs import read_run_log, read_schedule
 from helixopt.hardware.coils import EightCoilSystem
@@ -259,3 +259,14 @@ def test_a_stand_in_rig_designed_from_its_own_logs_tracks_a_line(tmp_path):
     print("stand-in line:", m)
     assert m["mean_abs_distance_pct"] < 4.0, m
     assert m["final_progress"] > 0.95, m
+
+
+def test_an_uncertified_feedback_loop_names_eq25_in_the_error(bench, tmp_path, monkeypatch):
+    """The lab design does not fall back silently: the error says how to design with eq. 25."""
+
+    def infeasible(data, inverse_map, study, **kwargs):
+        raise InfeasibleError(f"VRFT ({study.vrft_mode}): no controller meets the constraints")
+
+    monkeypatch.setattr(lw, "tune_feedback", infeasible)
+    with pytest.raises(InfeasibleError, match=r'(?s)feedback.*vrft_mode = "d2oic".*"0\.1 s"'):
+        lw.design_from_card(bench["card2"], tmp_path / "d")
