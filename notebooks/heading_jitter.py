@@ -87,18 +87,26 @@ def designed(seed: int) -> dw.Design:
     return _designs[seed]
 
 
-_feedbacks: dict[int, object] = {}
+_feedbacks: dict[tuple[int, float], object] = {}
 
 
-def default_feedback(seed: int):
-    """The study's default feedback (VRFT of the feedback loop, section 6) on bench ``seed``,
-    from the same data as the eq. 25 design."""
-    if seed not in _feedbacks:
-        dsg, default = designed(seed), StudyConfig()
-        c = dsg.config.replace(vrft_mode=default.vrft_mode,
-                               reference_time_constant=default.reference_time_constant)  # fmt: skip
-        _feedbacks[seed] = dw.tune_feedback(dsg.vrft_data, dsg.inverse_map, c)
-    return _feedbacks[seed]
+def feedback_design(seed: int, T: float | None = None):
+    """VRFT of the feedback loop (section 6) on bench ``seed`` with reference model time constant
+    ``T`` (default: the study's), from the same data as the eq. 25 design; computed once."""
+    T = StudyConfig().reference_time_constant if T is None else T
+    if (seed, T) not in _feedbacks:
+        dsg = designed(seed)
+        c = dsg.config.replace(vrft_mode="feedback", reference_time_constant=T)
+        _feedbacks[seed, T] = dw.tune_feedback(dsg.vrft_data, dsg.inverse_map, c)
+    return _feedbacks[seed, T]
+
+
+def d2oic(dsg: dw.Design, feedback) -> D2OIC:
+    """The design's SVR feedforward with ``feedback`` (a transfer function or a
+    :class:`LinearController`) in D²-OIC's parallel structure."""
+    cfg = dsg.config
+    return D2OIC(dsg.inverse_map, feedback, dt=1.0 / cfg.loop.control_rate,
+                 feedback_limit=cfg.feedback_limit)  # fmt: skip
 
 
 _baselines: dict[int, dict[str, dict[str, float]]] = {}
@@ -200,7 +208,7 @@ def variants(seed: int) -> dict[str, dict[str, float]]:
         out[label] = run_step_tests(d2, controllers={"x": ctrl})["metrics"]["x"]
     z = control.tf([1.0, 0.0], [1.0], dt)
     pi = control.minreal(0.3 + 1.0 * dt * z / (z - 1), verbose=False)  # the grid's best PI
-    ctrl = D2OIC(dsg.inverse_map, pi, dt=dt, feedback_limit=cfg.feedback_limit)
+    ctrl = d2oic(dsg, pi)
     out["SVR + hand PI (0.3, 1.0)"] = run_step_tests(dsg, controllers={"x": ctrl})["metrics"]["x"]
     return out
 
@@ -235,10 +243,7 @@ def through_camera(seed: int) -> dict[str, dict[str, float]]:
     )
     on_camera = dataclasses.replace(dsg, config=cfg.replace(loop=loop))
     ctrls = {k: v for k, v in dsg.controllers().items() if k in ("PID", "SVR", "D2-OIC")}
-    ctrls["D2-OIC, feedback VRFT"] = D2OIC(
-        dsg.inverse_map, default_feedback(seed).controller, dt=1.0 / cfg.loop.control_rate,
-        feedback_limit=cfg.feedback_limit,
-    )  # fmt: skip
+    ctrls["D2-OIC, feedback VRFT"] = d2oic(dsg, feedback_design(seed).controller)
     return run_step_tests(on_camera, controllers=ctrls)["metrics"]
 
 
@@ -273,12 +278,8 @@ for name, m in camera_means.items():
 
 # %%
 def d2oic_with(dsg: dw.Design, feedback) -> dict[str, float]:
-    """Step-test means of the SVR feedforward with ``feedback`` (a transfer function or a
-    :class:`LinearController`) in D²-OIC's parallel structure."""
-    cfg = dsg.config
-    ctrl = D2OIC(dsg.inverse_map, feedback, dt=1.0 / cfg.loop.control_rate,
-                 feedback_limit=cfg.feedback_limit)  # fmt: skip
-    return run_step_tests(dsg, controllers={"x": ctrl})["metrics"]["x"]
+    """Step-test means of :func:`d2oic` with ``feedback`` on the design's bench."""
+    return run_step_tests(dsg, controllers={"x": d2oic(dsg, feedback)})["metrics"]["x"]
 
 
 def mean_over(rows: list[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
@@ -417,9 +418,8 @@ def feedback_loop(seed: int) -> dict[str, dict[str, float]]:
     dsg = designed(seed)
     out = dict(baseline(seed))
     for T in T_SCAN:
-        c = dsg.config.replace(vrft_mode="feedback", reference_time_constant=T)
         try:
-            res = dw.tune_feedback(dsg.vrft_data, dsg.inverse_map, c)
+            res = feedback_design(seed, T)
         except InfeasibleError:
             continue  # no certified feedback-loop PID on this bench at this T
         out[f"feedback VRFT, T = {T:g} s"] = d2oic_with(dsg, res.controller)
@@ -479,7 +479,7 @@ FURTHER = [12] if FAST else list(range(12, 24))
 def further(seed: int) -> dict[str, dict[str, float]]:
     """The baseline controllers and the default feedback on bench ``seed``."""
     out = dict(baseline(seed))
-    out["D2-OIC, feedback VRFT"] = d2oic_with(designed(seed), default_feedback(seed).controller)
+    out["D2-OIC, feedback VRFT"] = d2oic_with(designed(seed), feedback_design(seed).controller)
     return out
 
 
