@@ -41,7 +41,10 @@ def test_tables_follow_their_recipes() -> None:
         tab = read_table(ROOT / "problems" / "data" / name)
         assert tab.names == tuple(recipe)
         for col, values in recipe.items():
-            np.testing.assert_array_equal(tab.column(col), values, err_msg=f"{name} {col}")
+            # recomputed by numpy: equal to the stored file up to rounding (never bit for bit)
+            np.testing.assert_allclose(
+                tab.column(col), values, rtol=1e-12, atol=1e-14, err_msg=f"{name} {col}"
+            )
 
 
 @pytest.fixture(scope="module")

@@ -34,7 +34,11 @@ def test_data_files_follow_their_recipes() -> None:
     ):
         tab = read_table(ROOT / "problems" / "data" / name)
         for col, values in recipe().items():
-            np.testing.assert_array_equal(tab.column(col), values, err_msg=f"{name} {col}")
+            # recomputed by numpy/control: equal to the stored file up to rounding, which moves
+            # between library versions (control 0.10.2 / numpy 2.4: 8e-15); never bit for bit
+            np.testing.assert_allclose(
+                tab.column(col), values, rtol=1e-12, atol=1e-14, err_msg=f"{name} {col}"
+            )
 
 
 def test_pyvrft_card_recovers_theta_like_the_python_api(tmp_path: Path) -> None:
