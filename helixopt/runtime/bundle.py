@@ -82,6 +82,12 @@ _RUNTIME_KEYS = {
     "speed": "speed_m_per_s",
     "finish_tolerance": "finish_tolerance_m",
     "search_window": "search_window_m",
+    "stale_after_s": "stale_after_s",
+    "frozen_frames": "frozen_frames",
+    "gate_speed_factor": "gate_speed_factor",
+    "gate_position_noise": "gate_position_noise_m",
+    "gate_sigma": "gate_sigma",
+    "reacquire_frames": "reacquire_frames",
 }
 
 _ARRAY_SHAPES = {"ff_support_vectors": (-1, 2), "ff_dual_coef": (2, -1), "ff_intercept": (2,)}
