@@ -36,6 +36,7 @@ _EXPORTS: dict[str, str] = {
     "open_card": "helixopt.core.cards",
     "read_table": "helixopt.core.datafiles",
     "write_table": "helixopt.core.datafiles",
+    "ExcitationError": "helixopt.core.exceptions",
     "load_vrft_controller": "helixopt.studies.vrft_output",
     "load_svr_model": "helixopt.studies.svr_output",
     # coils and allocation

@@ -10,6 +10,7 @@ from __future__ import annotations
 __all__ = [
     "HelixoptError",
     "ConfigError",
+    "ExcitationError",
     "SolverError",
     "InfeasibleError",
     "OutOfReachError",
@@ -29,6 +30,15 @@ class ConfigError(HelixoptError, ValueError):
     """A problem card, keyword argument or input value is invalid.
 
     The message names the offending argument (or card key) and how to fix it.
+    """
+
+
+class ExcitationError(ConfigError):
+    """The data are not persistently exciting: they cannot determine the parameters asked for.
+
+    Raised, for example, by VRFT when the input is constant or the regressor matrix is
+    numerically rank deficient. The message names the test that failed and how to excite the
+    plant (a PRBS, noise or a multisine input).
     """
 
 

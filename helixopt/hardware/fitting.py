@@ -35,7 +35,7 @@ from scipy.optimize import least_squares
 from helixopt.core.checks import fraction, positive_int
 from helixopt.core.datafiles import DataTable, read_table
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.calibration import read_limits
+from helixopt.hardware.calibration import gather_limits
 from helixopt.hardware.mpem import MPEMSystem, multipole_field
 from helixopt.hardware.polynomial import PolynomialFieldSystem, features, monomials
 from helixopt.hardware.system import _HOOKS, CoilSystem
@@ -403,12 +403,12 @@ def _fit(
     holdout = fraction(holdout, "holdout")
     pts, cur, B = read_measurements(measurements)
     train, test = _split(len(pts), holdout, seed)
-    lim: dict[str, Any] = {}
-    if limits is not None:
-        lim.update(read_limits(limits))
-    lim.update(read_limits(keywords))
+    lim, sources = gather_limits(limits, keywords)
     box = np.stack([pts.min(axis=0), pts.max(axis=0)], axis=1)
     lim.setdefault("workspace_radius", None)
+    sources.setdefault("workspace_radius", "fit: the box of the measured points")
+    sources["workspace_box"] = "fit: the box of the measured points"
+    lim["limit_sources"] = sources
     if model == "matrix":
         kw = _fit_matrix(pts[train], cur[train], B[train], order, offset)
         system: CoilSystem = PolynomialFieldSystem(**kw, workspace_box=box, **lim)

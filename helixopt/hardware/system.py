@@ -27,7 +27,8 @@ from __future__ import annotations
 import importlib
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -36,7 +37,7 @@ from numpy.typing import ArrayLike
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
 
-__all__ = ["CoilSystem", "GRADIENT_ENTRIES", "GRADIENT_INDEX"]
+__all__ = ["CoilSystem", "GRADIENT_ENTRIES", "GRADIENT_INDEX", "LIMIT_NAMES"]
 
 #: Order of the five independent gradient entries returned by ``gradient_matrix``.
 GRADIENT_ENTRIES = ("dBx/dx", "dBx/dy", "dBx/dz", "dBy/dy", "dBy/dz")
@@ -48,6 +49,23 @@ GRADIENT_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2))
 PERTURB_GAIN_SIGMA = 0.05
 PERTURB_AXIS_SIGMA = math.pi / 180.0 * 3.0
 PERTURB_POSITION_SIGMA = 0.5e-3
+
+#: The limits whose provenance :attr:`CoilSystem.limit_sources` records.
+LIMIT_NAMES = (
+    "max_current",
+    "max_field",
+    "max_gradient",
+    "resistance",
+    "inductance",
+    "supply_voltage",
+    "max_power",
+    "workspace_radius",
+    "workspace_box",
+)
+#: Provenance of a limit left at the class default (the paper's eight-coil set-up).
+PAPER_PRESET = "paper preset"
+#: Provenance of the limits of a description written before provenance was recorded.
+NOT_RECORDED = "source not recorded: an older description"
 
 #: Relative slack on the workspace bounds (a point on the boundary is inside).
 _WORKSPACE_RTOL = 1e-9
@@ -179,6 +197,11 @@ class CoilSystem:
         sphere).
     workspace_box : array_like (3, 2) or None, optional
         Axis-aligned workspace bounds ``[[x_min, x_max], [y_min, y_max], [z_min, z_max]]`` in m.
+    limit_sources : Mapping of str to str, optional
+        Where each limit came from (a name of :data:`LIMIT_NAMES` -> text such as ``"limits
+        file octomag_limits.toml"`` or ``"keyword"``), as :meth:`from_file` records it. A limit
+        not named is ``"paper preset"`` if it equals the class default, else ``"keyword"``.
+        Read back as a read-only mapping over all of :data:`LIMIT_NAMES`.
     """
 
     kind: ClassVar[str] = ""
@@ -192,6 +215,7 @@ class CoilSystem:
     max_power: float | None = None
     workspace_radius: float | None = 15e-3
     workspace_box: Any = None
+    limit_sources: Any = field(default=None, repr=False)
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -279,6 +303,37 @@ class CoilSystem:
         mask[list(failed_t)] = False
         mask.setflags(write=False)
         s(self, "_healthy_mask", mask)
+        s(self, "limit_sources", self._provenance(self.limit_sources))
+
+    def _provenance(self, given: Any) -> Mapping[str, str]:
+        """All of :data:`LIMIT_NAMES` -> where it came from (see ``limit_sources``)."""
+        if given is None:
+            given = {}
+        if not isinstance(given, Mapping):
+            raise ConfigError(
+                f"limit_sources must be a mapping of limit names to text, got {given!r}"
+            )
+        unknown = set(given) - set(LIMIT_NAMES)
+        if unknown:
+            raise ConfigError(
+                f"limit_sources: unknown limit(s) {', '.join(sorted(map(str, unknown)))}; "
+                f"known: {', '.join(LIMIT_NAMES)}"
+            )
+        defaults = {f.name: f.default for f in fields(self) if f.name in LIMIT_NAMES}
+        out: dict[str, str] = {}
+        for name in LIMIT_NAMES:
+            if name in given:
+                if not isinstance(given[name], str) or not given[name]:
+                    raise ConfigError(f"limit_sources[{name!r}] must be a non-empty string")
+                out[name] = given[name]
+                continue
+            value, default = getattr(self, name), defaults[name]
+            if value is None or default is None:
+                same = value is None and default is None
+            else:
+                same = bool(np.all(np.asarray(value, dtype=float) == default))
+            out[name] = PAPER_PRESET if same else "keyword"
+        return MappingProxyType(out)
 
     # -- limits ---------------------------------------------------------------------------------
     @property
@@ -321,6 +376,10 @@ class CoilSystem:
                 f"{type(self).__name__} has no parameter(s) {', '.join(sorted(unknown))}; "
                 f"known: {', '.join(sorted(known))}"
             )
+        if "limit_sources" not in changes:
+            sources = dict(self.limit_sources)
+            sources.update({k: "keyword" for k in changes if k in LIMIT_NAMES})
+            changes = {**changes, "limit_sources": sources}
         return replace(self, **changes)
 
     def power(self, currents: ArrayLike) -> np.ndarray:
@@ -531,18 +590,36 @@ class CoilSystem:
         h = np.sum(np.abs(n @ gens), axis=1)
         return n, h
 
+    def _workspace_source(self) -> str:
+        """`` (provenance)`` of the workspace's sphere and box, as ``describe`` shows it."""
+        parts = {
+            k: self.limit_sources[k]
+            for k in ("workspace_radius", "workspace_box")
+            if getattr(self, k) is not None
+        }
+        if len(set(parts.values())) <= 1:
+            return f" ({next(iter(parts.values()))})" if parts else ""
+        return " (" + ", ".join(f"{k[10:]}: {v}" for k, v in parts.items()) + ")"
+
     def describe(self) -> str:
         """A short text summary of the system (limits in display units)."""
         G = self.field_matrix()
+        src = {k: f" ({v})" for k, v in self.limit_sources.items()}
         cap = "none" if self.max_power is None else f"{self.max_power:g} W (Σ R_k I_k²)"
+        cond = np.linalg.cond(G) if np.all(np.isfinite(G)) else float("nan")
         lines = [
             self.label,
-            f"  max current  {np.array2string(self.max_current, precision=3)} A",
-            f"  resistance   {np.array2string(self.resistance, precision=3)} Ω,  power cap {cap}",
-            f"  max field    {self.max_field * 1e3:g} mT,  max gradient {self.max_gradient:g} T/m",
+            f"  max current  {np.array2string(self.max_current, precision=3)} A"
+            f"{src['max_current']}",
+            f"  resistance   {np.array2string(self.resistance, precision=3)} Ω"
+            f"{src['resistance']},  power cap {cap}{src['max_power']}",
+            f"  inductance   {np.array2string(self.inductance * 1e3, precision=3)} mH"
+            f"{src['inductance']},  supply {self.supply_voltage:g} V{src['supply_voltage']}",
+            f"  max field    {self.max_field * 1e3:g} mT{src['max_field']},  max gradient "
+            f"{self.max_gradient:g} T/m{src['max_gradient']}",
             f"  failed coils {[k + 1 for k in self.failed] or 'none'} (1-based)",
-            f"  workspace    {self.workspace_text()}",
-            f"  G(0) [mT/A]  cond {np.linalg.cond(self.field_matrix()):.4g}",
+            f"  workspace    {self.workspace_text()}{self._workspace_source()}",
+            f"  G(0) [mT/A]  cond {cond:.4g}",
         ]
         for axis, row in zip("xyz", G * 1e3, strict=True):
             lines.append(f"    {axis}: " + " ".join(f"{v:6.3f}" for v in row))
@@ -576,7 +653,12 @@ class CoilSystem:
 
         :meth:`from_dict` rebuilds an equal system with numpy/scipy only.
         """
-        return {"kind": self.kind, "limits": self.limits_dict(), "model": self._model_dict()}
+        return {
+            "kind": self.kind,
+            "limits": self.limits_dict(),
+            "limit_sources": dict(self.limit_sources),
+            "model": self._model_dict(),
+        }
 
     @staticmethod
     def from_dict(data: Mapping[str, Any]) -> CoilSystem:
@@ -614,7 +696,9 @@ class CoilSystem:
             raise ConfigError(f"coil-system limits: unknown key(s) {', '.join(sorted(unknown))}")
         kwargs = {keys[k]: v for k, v in lim.items()}
         kwargs.update(cls._from_model_dict(data.get("model") or {}))
-        return cls(**kwargs)
+        # a description written before provenance was recorded has no "limit_sources"
+        sources = data.get("limit_sources", dict.fromkeys(LIMIT_NAMES, NOT_RECORDED))
+        return cls(**kwargs, limit_sources=sources)
 
     @staticmethod
     def from_file(path: Any, **limits: Any) -> CoilSystem:

@@ -64,7 +64,9 @@ def _systems() -> dict[str, CoilSystem]:
         "octomag": CoilSystem.from_file("octomag", max_field="60 mT"),  # reach: the currents
         "octomag_capped_failed": CoilSystem.from_file("octomag", max_power=150.0, failed=[4]),
         "navion": CoilSystem.from_file("navion"),
-        "synthetic_offset": CoilSystem.from_file(SYNTHETIC, max_power=250.0, max_field="40 mT"),
+        "synthetic_offset": CoilSystem.from_file(
+            SYNTHETIC, max_current="8 A", max_power=250.0, max_field="40 mT"
+        ),
     }
 
 

@@ -23,11 +23,13 @@ FILES = {
     "Navion_2-1_Calibration_25-05-2022.yaml": DATA_DIR / "Navion_2-1_Calibration_25-05-2022.yaml",
     "synthetic_order3_offset.yaml": DATA / "synthetic_order3_offset.yaml",
 }
+#: A calibration file carries no limits: the tests give them (the paper's values).
+LIMITS = {"max_current": "8 A", "max_field": "30 mT"}
 
 
 @pytest.mark.parametrize("name", sorted(KNOWN))
 def test_matrices_equal_mag_manip_known_answers(name: str) -> None:
-    system = CoilSystem.from_file(FILES[name])
+    system = CoilSystem.from_file(FILES[name], **LIMITS)
     assert isinstance(system, MPEMSystem) and system.n_coils == KNOWN[name]["n_coils"]
     points = np.array([pt["point_m"] for pt in KNOWN[name]["points"]])
     batch = np.concatenate(
@@ -51,7 +53,7 @@ def test_matrices_equal_mag_manip_known_answers(name: str) -> None:
 
 @pytest.mark.parametrize("name", sorted(KNOWN))
 def test_mpem_field_is_divergence_and_curl_free(name: str) -> None:
-    system = CoilSystem.from_file(FILES[name])
+    system = CoilSystem.from_file(FILES[name], **LIMITS)
     rng = np.random.default_rng(3)
     h = 1e-6
     for p in rng.uniform(-8e-3, 8e-3, (4, 3)):
@@ -163,8 +165,8 @@ def test_keys_in_any_order_and_offset_optional(tmp_path: Path) -> None:
     del shuffled["Offset"]
     path = tmp_path / "no_offset.yaml"
     path.write_text(yaml.safe_dump(shuffled, sort_keys=False))
-    a = CoilSystem.from_file(FILES["synthetic_order3_offset.yaml"])
-    b = CoilSystem.from_file(path)
+    a = CoilSystem.from_file(FILES["synthetic_order3_offset.yaml"], **LIMITS)
+    b = CoilSystem.from_file(path, **LIMITS)
     assert a.has_offset and not b.has_offset
     np.testing.assert_array_equal(a.field_matrix([1e-3, 0, 2e-3]), b.field_matrix([1e-3, 0, 2e-3]))
     cur = np.linspace(-2, 2, 8)
@@ -179,7 +181,7 @@ def test_to_dict_round_trip_is_json_and_exact(maker: str, tmp_path: Path) -> Non
     if maker == "octomag":
         s: CoilSystem = CoilSystem.from_file("octomag", failed=[1], max_power=300.0)
     elif maker == "synthetic":
-        s = CoilSystem.from_file(FILES["synthetic_order3_offset.yaml"])
+        s = CoilSystem.from_file(FILES["synthetic_order3_offset.yaml"], **LIMITS)
     elif maker == "eight":
         s = EightCoilSystem(max_current=7.0).perturbed(3)
     else:
@@ -211,7 +213,7 @@ def _table_system(tmp_path: Path, *, gradients: bool = False, suffix: str = ".cs
 
     path = tmp_path / f"table{suffix}"
     write_table(path, cols)
-    return CoilSystem.from_file(path, max_current=8.0)
+    return CoilSystem.from_file(path, max_current=8.0, max_field="30 mT")
 
 
 @pytest.mark.parametrize(("gradients", "suffix"), [(False, ".csv"), (True, ".npz")])

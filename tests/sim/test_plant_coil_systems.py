@@ -27,7 +27,10 @@ def _rotating(n: int, magnitude: float) -> np.ndarray:
 
 @pytest.mark.parametrize("source", ["octomag", "navion", "synthetic"])
 def test_plant_runs_on_a_calibrated_system(source: str) -> None:
-    model = CoilSystem.from_file(SYNTHETIC if source == "synthetic" else source)
+    if source == "synthetic":  # a calibration file carries no limits: give them
+        model = CoilSystem.from_file(SYNTHETIC, max_current="8 A", max_field="30 mT")
+    else:
+        model = CoilSystem.from_file(source)
     plant = Plant("TS", "bench", seed=3, coils=model)
     assert plant.coils is model
     true = plant._true_coils  # bench check only: the hidden true coils are a perturbed copy

@@ -24,7 +24,7 @@ def test_moving_point_equals_the_allocator_at_each_point(name: str) -> None:
         "eight": EightCoilSystem(),
         "octomag": CoilSystem.from_file("octomag"),
         "navion": CoilSystem.from_file("navion", max_power=700.0),
-        "synthetic": CoilSystem.from_file(SYNTHETIC, max_field="40 mT"),
+        "synthetic": CoilSystem.from_file(SYNTHETIC, max_current="8 A", max_field="40 mT"),
     }[name]
     rng = np.random.default_rng(1)
     n = 40
