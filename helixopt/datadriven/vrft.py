@@ -88,6 +88,8 @@ from helixopt.datadriven.vrft_result import VRFTCertificate, VRFTResult
 from helixopt.datadriven.vrft_signals import (
     Filters,
     arx_simulate,
+    check_excitation,
+    check_regressor_rank,
     discrete_model,
     filters,
     lfilter,
@@ -206,6 +208,7 @@ def prepare(
         )
     basis = as_basis(controller)
     p = basis.n_params
+    u_raw = u
     M, dt = discrete_model(reference_model, dt)
     basis.check_dt(dt)
     y_iv, instrument, iv = _instrument_signal(iv, u.size)
@@ -217,6 +220,7 @@ def prepare(
     n = u.size
     if n < max(10 * p, 20):
         raise ConfigError(f"too few samples for VRFT: N = {n}, need at least {max(10 * p, 20)}")
+    check_excitation(u_raw, u, p)
     if isinstance(iv, ARXInstrument):
         y_iv = arx_simulate(u, y, iv)
         instrument = f"arx({iv.na}, {iv.nb}, {iv.nk})"
@@ -230,7 +234,7 @@ def prepare(
         fz = lfilter(filt.f_num, filt.f_den, y_iv)
         Z = np.column_stack([lfilter(nb_, db_, fz) for nb_, db_ in polys])
     R, c, r2 = compress_least_squares(Phi, b, instruments=Z)
-    _check_rank(R, Z)
+    check_regressor_rank(R, Z)
     return VRFTData(
         u=u,
         y=y,
@@ -699,9 +703,13 @@ def vrft(
 
     Raises
     ------
+    ExcitationError
+        The input is not persistently exciting (a subclass of ConfigError): it is constant,
+        its length-p windows span fewer than p directions, or the regressor matrix is
+        rank deficient (:func:`~helixopt.datadriven.vrft_signals.check_excitation`).
     ConfigError
-        NaN/Inf or mismatched data, too little excitation (rank-deficient regressors),
-        δ_N outside (0, 1), an unstable reference model, invalid bounds.
+        NaN/Inf or mismatched data, δ_N outside (0, 1), an unstable reference model, invalid
+        bounds.
     TimebaseError
         Reference model, basis or prefilter at another sampling time.
     InfeasibleError
@@ -761,17 +769,6 @@ def _bound_vector(v: Any, p: int, name: str, default: float) -> np.ndarray:
     if np.any(np.isnan(arr)):
         raise ConfigError(f"bounds.{name} contains NaN; use ±inf for 'no bound'")
     return arr
-
-
-def _check_rank(R: np.ndarray, Z: np.ndarray | None) -> None:
-    s = np.linalg.svd(R, compute_uv=False)
-    if s[0] == 0 or s[-1] / s[0] < DEFAULTS.rank_tol:
-        which = "Zᵀ Φ (instruments × regressors)" if Z is not None else "the regressor matrix Φ"
-        raise ConfigError(
-            f"VRFT: {which} is rank deficient (singular values {s[0]:.3e} … {s[-1]:.3e}): "
-            "too little excitation in the data for this controller class. Excite the plant "
-            "with a richer input (e.g. a PRBS or noise) or use fewer parameters"
-        )
 
 
 def _binding(prob: VRFTProblem, stab: Stability | None) -> tuple[str, ...]:

@@ -44,7 +44,12 @@ class VRFTDefaults:
     arx_order : tuple of int
         (na, nb, nk) of the ARX model for ``iv="arx"``.
     rank_tol : float
-        Relative singular-value threshold for rank-deficient regressors.
+        Relative singular-value threshold for rank-deficient regressors: σ_min/σ_max of Φ
+        below it is an :class:`~helixopt.core.exceptions.ExcitationError`.
+    excitation_tol : float
+        Relative threshold of the input's excitation tests: a spread below it times max |u|
+        is a constant input, and σ_min/σ_max below it of the matrix of the input's length-p
+        windows (p parameters) is an input not persistently exciting of order p.
     binding_tol : float
         Relative slack below which a constraint counts as binding.
     """
@@ -56,6 +61,7 @@ class VRFTDefaults:
     ar_order: int = 8
     arx_order: tuple[int, int, int] = (2, 2, 1)
     rank_tol: float = 1e-10
+    excitation_tol: float = 1e-10
     binding_tol: float = 1e-6
 
 

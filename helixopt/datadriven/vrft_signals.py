@@ -1,5 +1,10 @@
 """Signal plumbing of VRFT: polynomials in z, data checks, the reference model, the filters.
 
+The excitation checks (:func:`check_excitation`, :func:`check_regressor_rank`) refuse data that
+cannot determine the controller's parameters with an
+:class:`~helixopt.core.exceptions.ExcitationError`, instead of certifying a controller fitted to
+a constant input.
+
 Polynomials are numpy arrays of coefficients in powers of z, highest first. Every filter runs
 causally from rest (:func:`lfilter`). :func:`filters` forms the target filter L and the
 regressor filter F = L (1 − M)/M with M's denominator cancelled exactly (see
@@ -19,7 +24,7 @@ import scipy.signal
 from numpy.typing import ArrayLike
 
 from helixopt.core.checks import positive, positive_int
-from helixopt.core.exceptions import ConfigError, TimebaseError
+from helixopt.core.exceptions import ConfigError, ExcitationError, TimebaseError
 from helixopt.datadriven.vrft_config import DEFAULTS, ARXInstrument, AutoPrefilter
 
 __all__ = ["virtual_reference"]
@@ -98,6 +103,79 @@ def signal(x: Any, name: str) -> np.ndarray:
             "remove or interpolate them before tuning"
         )
     return arr
+
+
+def check_excitation(u_raw: np.ndarray, u: np.ndarray, n_params: int) -> None:
+    """Refuse an input that is not persistently exciting for ``n_params`` parameters.
+
+    Two tests, both scale-invariant:
+
+    - the logged input ``u_raw`` is constant (its spread ``max - min`` is at most
+      ``DEFAULTS.excitation_tol`` times its largest magnitude, or it is all zero);
+    - the input ``u`` the fit uses (equilibrium removed) is not persistently exciting of order
+      ``p = n_params``: the ``(N - p + 1, p)`` matrix of its windows ``u[k : k + p]`` has
+      ``σ_min / σ_max < DEFAULTS.excitation_tol`` (a constant has rank 1, one sinusoid rank 2).
+
+    Parameters
+    ----------
+    u_raw : numpy.ndarray (N,)
+        The input as logged.
+    u : numpy.ndarray (N,)
+        The input of the fit (deviation variables).
+    n_params : int
+        Number of controller parameters p.
+
+    Raises
+    ------
+    ExcitationError
+        Either test fails; the message names the test, the numbers and the remedy.
+    """
+    tol = DEFAULTS.excitation_tol
+    hint = (
+        "; excite the plant with a richer input (a PRBS, white noise or a multisine with at "
+        f"least {math.ceil(n_params / 2)} frequencies) before tuning"
+    )
+    scale = float(np.max(np.abs(u_raw))) if u_raw.size else 0.0
+    spread = float(np.ptp(u_raw)) if u_raw.size else 0.0
+    if scale == 0.0 or spread <= tol * scale:
+        raise ExcitationError(
+            f"the input is not persistently exciting: u is constant (u = {u_raw[0]:.6g} at all "
+            f"{u_raw.size} samples, spread {spread:.3g}), so the data cannot determine the "
+            f"{n_params} controller parameter(s){hint}"
+        )
+    p = min(n_params, u.size)
+    windows = np.lib.stride_tricks.sliding_window_view(u, p)
+    sv = np.linalg.svd(windows, compute_uv=False)
+    if sv[0] == 0.0 or sv[-1] / sv[0] < tol:
+        ratio = 0.0 if sv[0] == 0.0 else sv[-1] / sv[0]
+        raise ExcitationError(
+            f"the input is not persistently exciting of order {p} (the {p} controller "
+            f"parameters): the matrix of its length-{p} windows has σ_min/σ_max = {ratio:.2e} "
+            f"< {tol:g}, so u spans fewer than {p} independent directions (a constant spans 1, "
+            f"a sinusoid 2){hint}"
+        )
+
+
+def check_regressor_rank(R: np.ndarray, Z: np.ndarray | None) -> None:
+    """Refuse a regressor matrix of numerically deficient rank.
+
+    ``R`` is the triangular factor of Φ (or of Zᵀ Φ with instruments), so it has Φ's singular
+    values; the test is scale-invariant: ``σ_min / σ_max < DEFAULTS.rank_tol``.
+
+    Raises
+    ------
+    ExcitationError
+        The regressor is rank deficient; the message gives its singular values.
+    """
+    s = np.linalg.svd(R, compute_uv=False)
+    if s[0] == 0 or s[-1] / s[0] < DEFAULTS.rank_tol:
+        which = "Zᵀ Φ (instruments × regressors)" if Z is not None else "the regressor matrix Φ"
+        raise ExcitationError(
+            f"the input is not persistently exciting: VRFT's {which} is rank deficient "
+            f"(singular values {s[0]:.3e} … {s[-1]:.3e}, ratio below {DEFAULTS.rank_tol:g}): "
+            "too little excitation in the data for this controller class. Excite the plant "
+            "with a richer input (e.g. a PRBS or noise) or use fewer parameters"
+        )
 
 
 def discrete_model(

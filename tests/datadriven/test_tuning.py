@@ -10,7 +10,12 @@ import pytest
 import scipy.optimize
 from scipy import signal
 
-from helixopt.core.exceptions import ConfigError, InfeasibleError, TimebaseError
+from helixopt.core.exceptions import (
+    ConfigError,
+    ExcitationError,
+    InfeasibleError,
+    TimebaseError,
+)
 from helixopt.datadriven.vrft import (
     DEFAULTS,
     ARXInstrument,
@@ -325,9 +330,9 @@ def test_bad_inputs_raise_typed_errors(rng: np.random.Generator) -> None:
         vrft(bad, y, M, pid)
     with pytest.raises(ConfigError, match="same length"):
         vrft(u, y[:-1], M, pid)
-    with pytest.raises(ConfigError, match="rank deficient"):
+    with pytest.raises(ExcitationError, match="not persistently exciting: u is constant"):
         vrft(np.zeros(500), np.zeros(500), M, pid)
-    with pytest.raises(ConfigError, match="rank deficient"):
+    with pytest.raises(ExcitationError, match="rank deficient"):
         vrft(u, y, M, [pid.elements(1.0)[0], pid.elements(1.0)[0]])
     for dn in (1.0, 1.5, 0.0, -0.2):
         with pytest.raises(ConfigError, match=r"\(0, 1\)"):
