@@ -42,7 +42,7 @@ def bundle(inverse_map, feedback_tf) -> Bundle:
         config=RuntimeConfig(speed=38.5e-6),
         feedforward=KernelDirectionMap.from_model(inverse_map),
         feedback=LinearController(feedback_tf, dt=DT, limit=1.2),
-        vrft={"theta": [0.8, -0.98, 0.22], "basis": "ExtendedPID(order=2)"},
+        vrft={"theta": [0.8, -0.98, 0.22], "basis": {"class": "extended_pid", "order": 2}},
         certificate={"delta_hinf": 0.8, "small_gain": True},
         provenance={
             "card": "[design]\n",

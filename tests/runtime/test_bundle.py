@@ -139,12 +139,13 @@ def _edit_manifest(folder, change):
 @pytest.mark.parametrize(
     ("change", "match"),
     [
-        (lambda m: m.update(format_version=2), "newer than this helixopt reads"),
+        (lambda m: m.update(format_version=3), "newer than this helixopt reads"),
+        (lambda m: m.update(format_version=1), "re-run `helixopt design"),
         (lambda m: m.update(format="something else"), "format is"),
         (lambda m: m.pop("runtime"), "lacks the key 'runtime'"),
         (lambda m: m["feedforward"].update(gamma="1"), "feedforward.gamma must be"),
         (lambda m: m["feedforward"].update(n_support=3), "ff_support_vectors is float64"),
-        (lambda m: m["limits"]["max_current_A"].pop(), "max_current_A has 7 entries"),
+        (lambda m: m["coil_system"]["limits"]["max_current_A"].pop(), "max_current"),
         (lambda m: m["runtime"].update(field_rate_Hz=150.0), "integer multiple"),
         (lambda m: m["coil_system"].update(kind="Magic"), "unknown coil-system kind"),
     ],
@@ -159,7 +160,9 @@ def test_pickled_arrays_are_never_loaded(bundle, tmp_path):
     import hashlib
 
     folder = bundle.write(tmp_path / "b")
-    np.savez(folder / "arrays.npz", ff_support_vectors=np.array([{"x": 1}], dtype=object))
+    good = dict(np.load(folder / "arrays.npz"))
+    good["ff_intercept"] = np.array([{"x": 1}, {"y": 2}], dtype=object)
+    np.savez(folder / "arrays.npz", **good)
     digest = hashlib.sha256((folder / "arrays.npz").read_bytes()).hexdigest()
     _edit_manifest(folder, lambda m: m.update(arrays_sha256=digest))
     with pytest.raises(ConfigError, match="without pickles"):
