@@ -47,10 +47,26 @@ __all__ = [
     "fit_direction",
     "protocol_angles",
     "CSV_COLUMNS",
+    "STATUS_TRACKER_FROZEN",
 ]
 
 #: Column names of the CSV format, units in the names.
-CSV_COLUMNS = ("set", "t_s", "command_angle_rad", "x_um", "y_um", "stepped_out", "in_dish", "stuck")
+CSV_COLUMNS = (
+    "set",
+    "t_s",
+    "command_angle_rad",
+    "x_um",
+    "y_um",
+    "stepped_out",
+    "in_dish",
+    "stuck",
+    "tracker_frozen",
+)
+#: The columns of files written before ``tracker_frozen`` (read as ``tracker_frozen = 0``).
+_CSV_COLUMNS_V1 = CSV_COLUMNS[:-1]
+
+#: Status bit of a set whose points a frozen tracker left too few of (the set is not valid).
+STATUS_TRACKER_FROZEN = 8
 _CSV_MAGIC = "# helixopt acquisition dataset v1"
 _NPZ_KEYS = (
     "set_command_angle_rad",
@@ -140,7 +156,8 @@ class Dataset:
     t, x, y : ndarray (n_points,)
         Sample time (s) and measured barycentre (m).
     status : ndarray of int8 (n_points,)
-        Bits: 1 stepped out, 2 in dish, 4 stuck.
+        Bits: 1 stepped out, 2 in dish, 4 stuck, 8 the tracker was frozen over the set
+        (:data:`STATUS_TRACKER_FROZEN`).
     meta : dict
         ``robot, dt_s, frequency_hz, magnitude_t, disturbances, seed, settle_s``.
     """
@@ -191,8 +208,8 @@ class Dataset:
                 raise ConfigError("set_index must hold integers")
         idx = idx.astype(np.int64)
         st = np.full(n, 2, np.int8) if status is None else np.asarray(status)
-        if st.shape != (n,) or np.any((st < 0) | (st > 7)):
-            raise ConfigError("status must be one integer 0..7 per point")
+        if st.shape != (n,) or np.any((st < 0) | (st > 15)):
+            raise ConfigError("status must be one integer 0..15 per point (bits 1, 2, 4, 8)")
         st = st.astype(np.int8)
         for name, arr in (("command angles", cmd), ("t", tt), ("x", xx), ("y", yy)):
             if not np.all(np.isfinite(arr)):
@@ -330,6 +347,7 @@ class Dataset:
                         st[i] & 1,
                         (st[i] >> 1) & 1,
                         (st[i] >> 2) & 1,
+                        (st[i] >> 3) & 1,
                     ]
                 )
         return path
@@ -355,7 +373,8 @@ class Dataset:
         meta = _parse_meta(lines[1][len("# meta: ") :], str(path))
         reader = csv.reader(io.StringIO("\n".join(lines[2:])))
         header = next(reader)
-        if tuple(h.strip() for h in header) != CSV_COLUMNS:
+        names = tuple(h.strip() for h in header)
+        if names not in (CSV_COLUMNS, _CSV_COLUMNS_V1):
             raise ConfigError(f"{path}: columns must be {','.join(CSV_COLUMNS)}, got {header}")
         rows = [r for r in reader if r]
         if not rows:
@@ -364,8 +383,10 @@ class Dataset:
             arr = np.array([[float(c) for c in r] for r in rows])
         except ValueError as exc:
             raise ConfigError(f"{path}: non-numeric cell: {exc}") from exc
-        if arr.shape[1] != len(CSV_COLUMNS):
-            raise ConfigError(f"{path}: every row needs {len(CSV_COLUMNS)} cells")
+        if arr.shape[1] != len(names):
+            raise ConfigError(f"{path}: every row needs {len(names)} cells")
+        if len(names) == len(_CSV_COLUMNS_V1):
+            arr = np.column_stack([arr, np.zeros(arr.shape[0])])
         idx = arr[:, 0]
         if np.any(idx != np.round(idx)) or np.any(idx < 0):
             raise ConfigError(f"{path}: 'set' must hold non-negative integers")
@@ -379,10 +400,10 @@ class Dataset:
             if np.any(vals != vals[0]):
                 raise ConfigError(f"{path}: set {s} has more than one command_angle_rad")
             cmd[s] = vals[0]
-        flags = arr[:, 5:8]
+        flags = arr[:, 5:9]
         if np.any((flags != 0) & (flags != 1)):
             raise ConfigError(f"{path}: status columns must be 0 or 1")
-        status = (flags[:, 0] + 2 * flags[:, 1] + 4 * flags[:, 2]).astype(np.int8)
+        status = (flags @ np.array([1.0, 2.0, 4.0, 8.0])).astype(np.int8)
         return cls.from_points(
             cmd, idx, arr[:, 1], arr[:, 3] * 1e-6, arr[:, 4] * 1e-6, status, meta
         )
@@ -522,11 +543,17 @@ def dataset_from_schedule(
     *,
     where: str = "trajectory",
     meta: dict[str, Any] | None = None,
+    exclude: ArrayLike | None = None,
 ) -> Dataset:
     """The acquisition :class:`Dataset` from a played schedule and the film's trajectory.
 
     Each trajectory point (``t`` in s on the schedule's clock, ``x``, ``y`` in m) belongs to the
     set whose ``record`` interval contains it; points in settling intervals are dropped.
+
+    ``exclude`` (bool per trajectory point, e.g. a frozen tracker's copies from
+    :func:`helixopt.datadriven.data_checks.find_frozen`) takes points out of their set's
+    direction fit. A set left with fewer than two points keeps them all but is marked
+    :data:`STATUS_TRACKER_FROZEN`, so it is not a valid set (:attr:`Dataset.valid_sets`).
 
     Raises
     ------
@@ -548,7 +575,16 @@ def dataset_from_schedule(
     rec = np.asarray(schedule["record"], dtype=np.int64) == 1
     angles = np.asarray(schedule["axis_angle_rad"], dtype=float)
     n_sets = int(sets.max()) + 1
-    idx, keep = [], []
+    if exclude is None:
+        drop = np.zeros(tt.size, dtype=bool)
+    else:
+        drop = np.asarray(exclude, dtype=bool)
+        if drop.shape != tt.shape:
+            raise ConfigError(
+                f"{where}: exclude must hold one bool per trajectory point ({tt.size}), "
+                f"got shape {drop.shape}"
+            )
+    idx, keep, status = [], [], []
     cmd = np.empty(n_sets)
     for k in range(n_sets):
         rows = np.flatnonzero((sets == k) & rec)
@@ -562,7 +598,14 @@ def dataset_from_schedule(
                 "points; a direction fit needs two; check the trajectory's clock (t_s)"
             )
         cmd[k] = angles[rows[0]]
+        good = sel[~drop[sel]]
+        lost = good.size < 2
+        if not lost:
+            sel = good
         idx.append(np.full(sel.size, k, dtype=np.int64))
         keep.append(sel)
+        status.append(np.full(sel.size, 2 | (STATUS_TRACKER_FROZEN if lost else 0), np.int8))
     sel = np.concatenate(keep)
-    return Dataset.from_points(cmd, np.concatenate(idx), tt[sel], xx[sel], yy[sel], None, meta)
+    return Dataset.from_points(
+        cmd, np.concatenate(idx), tt[sel], xx[sel], yy[sel], np.concatenate(status), meta
+    )

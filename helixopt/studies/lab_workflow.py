@@ -41,14 +41,16 @@ from helixopt.control.controllers import LinearController
 from helixopt.control.paths import ReferencePath
 from helixopt.core.cards import Card, CardReader, load_card
 from helixopt.core.checks import wrap_angle
-from helixopt.core.datafiles import write_table
+from helixopt.core.datafiles import sha256_file, write_table
 from helixopt.core.exceptions import ConfigError, InfeasibleError
 from helixopt.datadriven.acquisition import (
+    STATUS_TRACKER_FROZEN,
     AcquisitionProtocol,
     acquisition_schedule,
     dataset_from_schedule,
 )
 from helixopt.datadriven.acquisition import protocol_angles as lab_angles
+from helixopt.datadriven.data_checks import check_schedule_manifest, find_frozen
 from helixopt.datadriven.logs import (
     RunLog,
     read_path,
@@ -161,7 +163,7 @@ class LabCard:
         study = replace(study, loop=loop, robot=robot.name)
         d = r.table("data", None)
         data = {}
-        for key in ("schedule", "trajectory", "vrft_log", "vrft_iv_log"):
+        for key in ("schedule", "schedule_manifest", "trajectory", "vrft_log", "vrft_iv_log"):
             value = d.raw(key, None)
             if value is not None:
                 if not isinstance(value, str):
@@ -297,7 +299,7 @@ def protocol_acquisition(card: LabCard | str | Path, out_dir: str | Path) -> Pat
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sched = acquisition_schedule(lab.coils, lab.protocol)
-    atomic_table(out / "schedule.csv", sched)
+    written = atomic_table(out / "schedule.csv", sched)
     p = lab.protocol
     atomic_json(
         out / "manifest.json",
@@ -313,6 +315,8 @@ def protocol_acquisition(card: LabCard | str | Path, out_dir: str | Path) -> Pat
             "settle_s": p.settle,
             "field_rate_Hz": p.field_rate,
             "duration_s": float(len(sched["t_s"]) / p.field_rate),
+            "rows": len(sched["t_s"]),
+            "schedule_sha256": sha256_file(written),
             "robot": lab.robot.name,
             "columns": list(sched),
             "film": "film the whole schedule; track it into t_s, x_um, y_um on this clock",
@@ -396,6 +400,21 @@ def _speed(lab: LabCard, ds: Any) -> float:
     return float(np.median(ds.speed[ok])) * lab.study.loop.field_frequency / lab.protocol.frequency
 
 
+def _schedule_manifest(lab: LabCard) -> Path:
+    """The acquisition manifest of the card's schedule: ``[data] schedule_manifest``, or the
+    ``manifest.json`` beside the schedule (``helixopt protocol acquisition`` writes both)."""
+    if "schedule_manifest" in lab.data:
+        return lab.need("schedule_manifest")
+    beside = lab.need("schedule").parent / "manifest.json"
+    if not beside.is_file():
+        raise ConfigError(
+            f"{lab.card.path}: no acquisition manifest beside [data] schedule ({beside}); keep "
+            "the manifest.json that helixopt protocol acquisition wrote with the schedule, or "
+            'name it: [data] schedule_manifest = "path/manifest.json"'
+        )
+    return beside
+
+
 def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[str, Any]:
     """Design from the card's ``[data]`` files; write ``bundle/``, ``report.md``, ``design.json``.
 
@@ -413,8 +432,12 @@ def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[st
     out.mkdir(parents=True, exist_ok=True)
     n = lab.coils.n_coils
     sched, stab = read_schedule(lab.need("schedule"), n_coils=n, where="[data] schedule")
+    checked = check_schedule_manifest(
+        sched, stab.sha256, _schedule_manifest(lab), where=f"[data] schedule {stab.path}"
+    )
     t, x, y, ttab, dropped = read_trajectory(lab.need("trajectory"), where="[data] trajectory")
-    ds = dataset_from_schedule(sched, t, x, y, where=str(ttab.path))
+    copies, frozen = find_frozen(t, x, y, where=f"[data] trajectory {ttab.path}")
+    ds = dataset_from_schedule(sched, t, x, y, where=str(ttab.path), exclude=copies)
     motion, command = valid_pairs(ds)
     scores: dict[str, Any] = {}
     models: dict[str, Any] = {}
@@ -432,6 +455,12 @@ def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[st
         "sets": ds.n_sets,
         "valid_sets": int(np.sum(ds.valid_sets)),
         "trajectory_rows_dropped": dropped,
+        "trajectory_frozen_rows_excluded": int(np.count_nonzero(copies)),
+        "sets_lost_to_frozen_tracker": np.unique(
+            ds.set_index[(ds.status & STATUS_TRACKER_FROZEN) != 0]
+        ).tolist(),
+        "trajectory_frozen_spans_s": [[f.start_s, f.end_s] for f in frozen],
+        "schedule_checked": checked,
         "kernels": scores,
         "speed_m_per_s": rcfg.speed,
     }

@@ -7,6 +7,7 @@ simulated bench, and a plain-numpy stand-in with its own kinematics, miss and no
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 from pathlib import Path
@@ -17,6 +18,7 @@ import pytest
 from helixopt.core.datafiles import read_table, write_table
 from helixopt.core.exceptions import ConfigError, InfeasibleError
 from helixopt.datadriven.acquisition import protocol_angles
+from helixopt.datadriven.data_checks import FrozenTrackerWarning
 from helixopt.datadriven.logs import read_run_log, read_schedule
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.runtime import Runtime
@@ -134,6 +136,45 @@ def test_nan_rows_name_the_file_column_and_row(bench, tmp_path):
     write_table(tmp_path / "acq/trajectory.csv", cols)
     with pytest.raises(ConfigError, match=r"trajectory\.csv.*'y_um'.*row 8"):
         lw.design_from_card(_card(tmp_path, "nan", 'preset = "TS"'), tmp_path / "out")
+
+
+def test_a_frozen_tracker_is_excluded_and_named_not_fitted(bench, tmp_path):
+    shutil.copytree(bench["dir"] / "acq", tmp_path / "acq")
+    traj = read_table(tmp_path / "acq/trajectory.csv")
+    cols = {n: traj.column(n) for n in traj.names}
+    t = cols["t_s"]
+    frozen = np.flatnonzero((t >= 20.0) & (t < 25.0))  # a 5 s freeze: one position repeated
+    for name in ("x_um", "y_um"):
+        cols[name][frozen] = cols[name][frozen[0]]
+    write_table(tmp_path / "acq/trajectory.csv", cols)
+    card = _card(tmp_path, "frozen", 'preset = "TS"')
+    with pytest.warns(FrozenTrackerWarning, match=r"trajectory\.csv: the tracker was frozen"):
+        summary = lw.design_from_card(card, tmp_path / "out")
+    assert summary["trajectory_frozen_rows_excluded"] == frozen.size - 1
+    (span,) = summary["trajectory_frozen_spans_s"]
+    assert span[0] == pytest.approx(t[frozen[0]]) and span[1] == pytest.approx(t[frozen[-1]])
+    clean = json.loads((bench["dir"] / "d1/design.json").read_text())
+    got, ref = (d["kernels"][d["kernels"]["selected"]]["cv_rmse_deg"] for d in (summary, clean))
+    assert got < 1.5 * ref + 0.5, (got, ref)  # today's main: 2.9 deg -> 50 deg, no warning
+
+
+def test_a_schedule_that_disagrees_with_its_manifest_is_refused(bench, tmp_path):
+    shutil.copytree(bench["dir"] / "acq", tmp_path / "acq")
+    sched = read_table(tmp_path / "acq/schedule.csv")
+    cols = {n: sched.column(n) for n in sched.names}
+    half = cols["set"] < 12
+    write_table(tmp_path / "acq/schedule.csv", {n: v[half] for n, v in cols.items()})
+    card = _card(tmp_path, "cut", 'preset = "TS"')
+    with pytest.raises(ConfigError, match=r"has 12 sets but its acquisition manifest .* says 24"):
+        lw.design_from_card(card, tmp_path / "out")
+    cols["i0_A"][5] += 1e-3  # every set and row there, one current changed after the protocol
+    write_table(tmp_path / "acq/schedule.csv", cols)
+    with pytest.raises(ConfigError, match="SHA-256 .* acquisition manifest"):
+        lw.design_from_card(card, tmp_path / "out")
+    (tmp_path / "acq/manifest.json").unlink()
+    with pytest.raises(ConfigError, match=r"no acquisition manifest beside \[data\] schedule"):
+        lw.design_from_card(card, tmp_path / "out")
+    assert not (tmp_path / "out" / "bundle").exists()
 
 
 def test_a_log_missing_columns_is_refused(bench, tmp_path):
