@@ -62,6 +62,7 @@ __all__ = [
     "write_text_atomic",
     "replace_folder",
     "swap_folder",
+    "check_replaceable",
     "exchange_supported",
 ]
 
@@ -238,7 +239,25 @@ def _check_owned(target: Path, owned: Collection[str] | None, shown: str) -> Non
         )
 
 
-def swap_folder(new: str | Path, target: str | Path, *, owned: Collection[str] | None = None) -> Path:
+def check_replaceable(path: str | Path, *, owned: Collection[str] | None = None) -> Path:
+    """Refuse now a folder that :func:`replace_folder` would refuse; return it resolved.
+
+    For callers that compute long before they write: a foreign file in ``path``, ``path``
+    being the working directory (or a parent of it) or a file are found before the work.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`replace_folder`.
+    """
+    target = _resolve_target(path)
+    _check_owned(target, owned, str(path))
+    return target
+
+
+def swap_folder(
+    new: str | Path, target: str | Path, *, owned: Collection[str] | None = None
+) -> Path:
     """Make the complete folder ``new`` the folder ``target``; delete the old one afterwards.
 
     Parameters

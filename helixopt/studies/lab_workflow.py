@@ -22,15 +22,14 @@ A lab card (``kind = "lab"``) has the tables ``[robot]`` (``preset`` or ``name``
 ``length``), ``[coils]`` (``preset = "eight"``, a calibration ``file`` or a bundled name such as
 ``file = "octomag"``), ``[acquisition]``,
 ``[design]`` (``preset = "default"`` or ``"fast"`` and overrides), ``[runtime]`` and ``[data]``.
-Every file is written under a temporary name and renamed when complete.
+Every file is written atomically (:mod:`helixopt.core.atomic`), JSON strictly (no ``NaN``);
+``helixopt design`` replaces its ``--out`` folder whole (:func:`write_design_outputs`).
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -39,10 +38,12 @@ import numpy as np
 
 from helixopt.control.controllers import LinearController
 from helixopt.control.paths import ReferencePath
+from helixopt.core.atomic import atomic_path, check_replaceable, replace_folder, write_text_atomic
 from helixopt.core.cards import Card, CardReader, load_card
 from helixopt.core.checks import wrap_angle
 from helixopt.core.datafiles import sha256_file, write_table
 from helixopt.core.exceptions import ConfigError, InfeasibleError
+from helixopt.core.jsonio import dumps, jsonable
 from helixopt.datadriven.acquisition import (
     STATUS_TRACKER_FROZEN,
     AcquisitionProtocol,
@@ -75,7 +76,6 @@ from helixopt.studies.design_workflow import (
     tune_feedback,
     valid_pairs,
 )
-from helixopt.studies.results import jsonable
 
 __all__ = [
     "LAB_FORMAT_VERSION",
@@ -86,6 +86,8 @@ __all__ = [
     "evaluate_log",
     "vrft_data_from_logs",
     "atomic_table",
+    "DESIGN_OUTPUTS",
+    "write_design_outputs",
     "bench_workflow",
 ]
 
@@ -96,35 +98,33 @@ _ROBOTS = {"TS": TS, "HS": HS}
 # ------------------------------------------------------------------------------------------------
 # Files written whole or not at all
 # ------------------------------------------------------------------------------------------------
-def _partial(path: Path) -> Path:
-    return path.with_name(f".{path.name}.partial{path.suffix}")
-
-
 def atomic_table(path: str | Path, columns: Mapping[str, Any], *, comments: tuple = ()) -> Path:
-    """Write a CSV/NPZ table under a temporary name and rename it when complete."""
-    path = Path(path)
-    tmp = _partial(path)
-    write_table(tmp, columns, comments=comments)
-    os.replace(tmp, path)
-    return path
+    """Write a CSV/NPZ table under a unique temporary name and rename it when complete."""
+    with atomic_path(path) as tmp:
+        write_table(tmp, columns, comments=comments)
+    return Path(path)
 
 
 def atomic_json(path: str | Path, data: Mapping[str, Any]) -> Path:
-    """Write JSON (sorted keys, no NaN) under a temporary name and rename it."""
-    path = Path(path)
-    tmp = _partial(path)
-    tmp.write_text(json.dumps(jsonable(data), indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    """Write strict JSON (sorted keys, ``null`` for NaN) atomically."""
+    return write_text_atomic(path, dumps(data, indent=2, sort_keys=True) + "\n")
 
 
-def atomic_text(path: str | Path, text: str) -> Path:
-    """Write text under a temporary name and rename it."""
-    path = Path(path)
-    tmp = _partial(path)
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+#: What ``helixopt design`` writes into its ``--out`` folder (and all it may hold).
+DESIGN_OUTPUTS = ("bundle", "design.json", "report.md", "fig08_inverse_model.png")
+
+
+def write_design_outputs(out: Path, bundle: Bundle, summary: dict, report: str, extra: Any) -> None:
+    """Write ``bundle/``, ``design.json``, ``report.md`` (and ``extra(folder)``'s figure) into
+    a new folder that replaces ``out`` whole in one atomic swap (:mod:`helixopt.core.atomic`):
+    a killed run leaves the whole old design or the whole new one; of
+    concurrent designs the last wins; foreign files in ``out`` are refused."""
+    with replace_folder(out, owned=DESIGN_OUTPUTS) as tmp:
+        bundle.write_into(tmp / "bundle")
+        (tmp / "design.json").write_text(dumps(summary, indent=2, sort_keys=True) + "\n")
+        (tmp / "report.md").write_text(report, encoding="utf-8")
+        if extra is not None:
+            extra(tmp)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -415,8 +415,12 @@ def _schedule_manifest(lab: LabCard) -> Path:
     return beside
 
 
-def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[str, Any]:
+def design_from_card(
+    card: LabCard | str | Path, out_dir: str | Path, *, extra: Callable[[Path], Any] | None = None
+) -> dict[str, Any]:
     """Design from the card's ``[data]`` files; write ``bundle/``, ``report.md``, ``design.json``.
+
+    The outputs replace ``out_dir`` whole (:func:`write_design_outputs`, ``extra`` too).
 
     Stage 1 (``schedule`` and ``trajectory``): the SVR feedforward. Stage 2 (also ``vrft_log``,
     optionally ``vrft_iv_log``): plus VRFT of the feedback (the study's ``vrft_mode``) with
@@ -428,8 +432,7 @@ def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[st
         The design's figures (also in ``design.json``).
     """
     lab = _lab(card)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_replaceable(out_dir, owned=DESIGN_OUTPUTS)  # refused now, not after the design
     n = lab.coils.n_coils
     sched, stab = read_schedule(lab.need("schedule"), n_coils=n, where="[data] schedule")
     checked = check_schedule_manifest(
@@ -489,7 +492,7 @@ def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[st
         fb = LinearController(result, dt=1.0 / rcfg.control_rate, limit=study.feedback_limit)
         vrft = {
             "theta": [float(v) for v in np.ravel(result.theta)],
-            "basis": ", ".join(result.names),
+            "basis": {"class": "extended_pid", "order": study.vrft_order},  # tune_feedback's
         }
         cert = jsonable(certificate_dict(result.certificate))
         summary.update(
@@ -510,9 +513,7 @@ def design_from_card(card: LabCard | str | Path, out_dir: str | Path) -> dict[st
         provenance={"card": lab.text, "data_files": files},
         experiment=_experiment(study),
     )
-    bundle.write(out / "bundle")
-    atomic_json(out / "design.json", summary)
-    atomic_text(out / "report.md", _report(lab, ds, summary, bundle))
+    write_design_outputs(out, bundle, summary, _report(lab, ds, summary, bundle), extra)
     return summary
 
 
@@ -753,8 +754,8 @@ def bench_workflow(
         f'[design]\npreset = "{preset}"\nseed = {cfg.seed}\n\n'
         '[data]\nschedule = "acq/schedule.csv"\ntrajectory = "acq/trajectory.csv"\n'
     )
-    card1 = atomic_text(out / "lab.toml", text)
-    card2 = atomic_text(
+    card1 = write_text_atomic(out / "lab.toml", text)
+    card2 = write_text_atomic(
         out / "lab_stage2.toml",
         text + 'vrft_log = "runs/vrft_log.csv"\nvrft_iv_log = "runs/vrft_iv_log.csv"\n',
     )

@@ -6,26 +6,9 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
+from helixopt.core.jsonio import jsonable  # the one JSON-safe conversion (re-exported)
 
 __all__ = ["flatten_metrics", "jsonable"]
-
-
-def jsonable(obj: Any) -> Any:
-    """``obj`` with NumPy values as Python ones and NaN → ``None``, ±inf → ``"inf"``/``"-inf"``."""
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
-    if isinstance(obj, bool | int | float | str) or obj is None:
-        return obj
-    return repr(obj)
 
 
 def flatten_metrics(metrics: Mapping[str, Any], prefix: str = "") -> dict[str, float]:

@@ -15,7 +15,6 @@ Each command imports what it needs only when it runs.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +22,12 @@ __all__ = ["add_lab_commands", "inspect_bundle"]
 
 
 def inspect_bundle(folder: str | Path) -> str:
-    """The text ``helixopt inspect BUNDLE`` prints."""
+    """The text ``helixopt inspect BUNDLE`` prints.
+
+    The bundle is read by :func:`helixopt.runtime.bundle.load_bundle`, the one validation
+    :meth:`helixopt.runtime.Runtime.load` runs too: ``inspect`` accepts exactly the bundles the
+    runtime runs, and prints the limits of the coil system the runtime allocates with.
+    """
     from helixopt.runtime.bundle import load_bundle
 
     return load_bundle(folder).describe()
@@ -44,10 +48,11 @@ def _cmd_protocol(args: argparse.Namespace) -> int:
 def _cmd_design(args: argparse.Namespace) -> int:
     from helixopt.studies.lab_workflow import design_from_card
 
-    summary = design_from_card(args.card, args.out)
+    def figure(folder: Path) -> None:  # drawn into the new output, swapped in with it
+        _figure(args.card, folder)
+
+    summary = design_from_card(args.card, args.out, extra=None if args.no_figures else figure)
     out = Path(args.out)
-    if not args.no_figures:
-        _figure(args.card, out)
     print(f"stage {summary['stage']}: wrote {out / 'bundle'}, {out / 'report.md'}")
     return 0
 
@@ -86,7 +91,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from helixopt.studies.lab_workflow import evaluate_log
 
     metrics = evaluate_log(args.log, path=args.path, body_length=args.body_length)
-    print(json.dumps(metrics, indent=2))
+    from helixopt.core.jsonio import dumps
+
+    print(dumps(metrics, indent=2))
     return 0
 
 
@@ -94,7 +101,9 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
     from helixopt.studio.export_c import export_c
 
     report = export_c(args.bundle, args.out, build=not args.no_build)
-    print(json.dumps(report, indent=2))
+    from helixopt.core.jsonio import dumps
+
+    print(dumps(report, indent=2))
     return 0
 
 
