@@ -531,7 +531,8 @@ def _check_finite(system: CoilSystem, path: Path) -> None:
     if system.workspace_box is not None and not system.contains(centre):
         centre = np.asarray(system.workspace_box, dtype=float).mean(axis=1)
     try:
-        G = system.field_matrix(centre)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            G = system.field_matrix(centre)
     except ConfigError:
         return  # the workspace check speaks for itself when the system is used
     if not np.all(np.isfinite(G)):

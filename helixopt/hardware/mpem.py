@@ -220,6 +220,9 @@ class MPEMSystem(CoilSystem):
     def __post_init__(self) -> None:
         s = object.__setattr__
         names = tuple(str(c) for c in self.coil_names)
+        twice = sorted({c for c in names if names.count(c) > 1})
+        if twice:
+            raise ConfigError(f"coil_names: {', '.join(twice)} named twice; each coil once")
         s(self, "coil_names", names)
         coil = np.asarray(self.source_coil if self.source_coil is not None else [], dtype=int)
         K = len(coil)
