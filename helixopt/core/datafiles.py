@@ -4,8 +4,9 @@ Every table helixopt reads from a user — a VRFT experiment, an SVR training ta
 acquisition schedule, a trajectory, a run log — goes through :func:`read_table`, so every such
 file follows the same rules and fails with the same kind of message:
 
-- **Formats.** CSV (one header row of column names; lines starting with ``#`` are comments) or
-  NPZ (1-D arrays of equal length, read with ``allow_pickle=False``).
+- **Formats.** CSV (one header row of column names; lines starting with ``#`` are comments;
+  columns separated by commas, semicolons or tabs, whichever the header line uses) or NPZ (1-D
+  arrays of equal length, read with ``allow_pickle=False``).
 - **Units in column names.** A column's unit is the last token of its name: ``t_s`` (s),
   ``x_um`` (µm), ``i0_A`` (A), ``heading_rad``, ``frequency_Hz``, ``omega_rad_per_s`` (rad/s).
   :func:`split_unit` reads it; :meth:`DataTable.column` with a ``dimension`` returns SI values
@@ -414,13 +415,27 @@ class DataTable:
             raise ConfigError(f"{self._prefix(key)}column {name!r} of {self.path} must increase")
         dev = np.abs(steps - dt)
         worst = int(np.argmax(dev))
+        mean = float((t[-1] - t[0]) / (t.size - 1))
         if dev[worst] > SAMPLING_RTOL * dt:
             raise ConfigError(
                 f"{self._prefix(key)}column {name!r} of {self.path} is not uniformly sampled: "
                 f"step {steps[worst]:.9g} s before {self._row_label(worst + 1)} vs the median "
-                f"{dt:.9g} s (dropped or repeated samples?)"
+                f"{dt:.9g} s (relative spread {dev[worst] / dt:.2g} > {SAMPLING_RTOL:g}: dropped "
+                "or repeated samples, or jitter in the time stamps). If the samples were taken "
+                "at a fixed rate and only the stamps jitter, give the card's step instead of "
+                f'the time column: dt = "{_step_text(mean)}" in the card, in place of '
+                f'{key or "time"} = "{name}" (the mean step of the log); otherwise resample the '
+                "log onto a uniform grid"
             )
         return float(np.round(dt, 12)) if dt > 1e-9 else dt
+
+
+def _step_text(dt: float) -> str:
+    """A time step as a card quantity string (``"10 ms"``, ``"2.5 us"``, ``"1 s"``)."""
+    for unit, scale in (("s", 1.0), ("ms", 1e-3), ("us", 1e-6)):
+        if dt >= scale:
+            return f"{dt / scale:.4g} {unit}"
+    return f"{dt / 1e-9:.4g} ns"
 
 
 def read_table(path: str | Path, *, where: str = "", required: Sequence[str] = ()) -> DataTable:
@@ -484,9 +499,10 @@ def _read_csv(path: Path, head: str) -> tuple[list[str], dict[str, list[str]], n
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{head}cannot read {path}: {exc}") from exc
+    delimiter = _sniff_delimiter(text, path, head)
     rows: list[list[str]] = []
     lines: list[int] = []
-    for lineno, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+    for lineno, row in enumerate(csv.reader(io.StringIO(text), delimiter=delimiter), start=1):
         if not row or (row[0].lstrip().startswith("#")) or not any(c.strip() for c in row):
             continue
         rows.append([c.strip() for c in row])
@@ -504,6 +520,32 @@ def _read_csv(path: Path, head: str) -> tuple[list[str], dict[str, list[str]], n
             )
     cells = {name: [row[j] for row in body] for j, name in enumerate(names)}
     return names, cells, np.asarray(lines[1:], dtype=int)
+
+
+#: Column delimiters a CSV header may use (the one it holds is used for the whole file).
+CSV_DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab"}
+
+
+def _sniff_delimiter(text: str, path: Path, head: str) -> str:
+    """The delimiter of the header line (the first line not blank and not a ``#`` comment).
+
+    The header (column names such as ``t_s``) holds one of comma, semicolon and tab; a header
+    that holds none is one column (comma). A header with several of them is refused: which one
+    separates the columns would be a guess.
+    """
+    for line in text.splitlines():
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        found = [d for d in CSV_DELIMITERS if d in line]
+        if len(found) > 1:
+            names = " and ".join(CSV_DELIMITERS[d] for d in found)
+            raise ConfigError(
+                f"{head}{path}: the header line {line.strip()[:60]!r} holds both {names}; "
+                "separate the columns with one delimiter (comma, semicolon or tab) and keep "
+                "it out of the column names"
+            )
+        return found[0] if found else ","
+    return ","
 
 
 def _read_npz(path: Path, head: str) -> tuple[list[str], dict[str, np.ndarray]]:

@@ -168,3 +168,33 @@ def test_card_reader_data_file_relative_to_the_card(tmp_path: Path) -> None:
         resolve_data_path(3, tmp_path, where="w", key="file")
     with pytest.raises(ConfigError, match="missing required key 'file'"):
         CardReader({}, where="t").data_file("file")
+
+
+def test_jittered_time_stamps_name_the_dt_option(tmp_path: Path, rng: np.random.Generator) -> None:
+    # a 100 Hz log whose camera stamps jitter by ~0.1 ms: the message says how to give dt instead
+    t = np.arange(200) * 0.01 + rng.uniform(-1e-4, 1e-4, 200)
+    tab = read_table(write_table(tmp_path / "j.csv", {"t_s": t}))
+    with pytest.raises(ConfigError, match=r'jitter.*dt = "10 ms" in the card, in place of time'):
+        tab.sampling_step("t_s", key="time")
+
+
+@pytest.mark.parametrize(("sep", "name"), [(";", "semicolon"), ("\t", "tab"), (",", "comma")])
+def test_semicolon_and_tab_delimited_files_are_read(tmp_path: Path, sep: str, name: str) -> None:
+    p = tmp_path / f"{name}.csv"
+    p.write_text(
+        f"# exported by a lab tool\nt_s{sep}u{sep}y\n0{sep}1.5{sep}2\n0.1{sep}-3{sep}4e-3\n"
+    )
+    tab = read_table(p)
+    assert tab.names == ("t_s", "u", "y")
+    np.testing.assert_allclose(tab.column("u"), [1.5, -3.0])
+    np.testing.assert_allclose(tab.column("y"), [2.0, 4e-3])
+    assert tab.sampling_step("t_s") == pytest.approx(0.1)
+
+
+def test_a_header_with_two_delimiters_is_refused(tmp_path: Path) -> None:
+    p = tmp_path / "mixed.csv"
+    p.write_text("t_s;u,y\n0;1,2\n")
+    with pytest.raises(
+        ConfigError, match=r"mixed.csv: the header line .* holds both comma and semicolon"
+    ):
+        read_table(p)
