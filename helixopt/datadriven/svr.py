@@ -100,7 +100,7 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
     support_vectors_ : ndarray of shape (m, n_features)
         Points of the kernel expansion (support vectors, or landmarks of a low-rank factor).
     dual_coef_ : ndarray of shape (n_outputs, m)
-        Expansion coefficients: prediction = K(X, support_vectors_) @ dual_coef_.T + intercept_.
+        Expansion coefficients: ``prediction = K(X, support_vectors_) @ dual_coef_.T + intercept_``.
     intercept_ : ndarray of shape (n_outputs,)
         Bias per output (libsvm's KKT rule).
     rff_omega_, rff_phase_, coef_ : ndarray or None

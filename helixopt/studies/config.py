@@ -91,10 +91,10 @@ class StudyConfig:
     vrft_iv : bool
         Use the repeated experiment as instrumental variable (removes the noise bias).
     vrft_max_gain : float or None
-        Bound |C(e^{jω})| ≤ this (rad/rad) at 2, 5, 10, 20 and 50 Hz, so the feedback does not
+        Bound ``|C(e^{jω})|`` ≤ this (rad/rad) at 2, 5, 10, 20 and 50 Hz, so the feedback does not
         amplify the camera's heading noise into jitter (``None``: no bound).
     vrft_zero_radius : float or None
-        Keep the controller's zeros in |z| ≤ this (minimum phase, positive integral gain).
+        Keep the controller's zeros in ``|z|`` ≤ this (minimum phase, positive integral gain).
     feedback_limit : float
         Authority of the linear feedback, rad: its output (and the integrator's memory) stays
         within ± this. The feedforward makes the large moves; the feedback removes residual
