@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jsonio import dumps
 from helixopt.hardware.coils import in_plane_axis, rotating_field
 from helixopt.solvers.allocator import allocate
 
@@ -289,7 +290,7 @@ class Dataset:
             x_m=self.x,
             y_m=self.y,
             status=self.status,
-            meta_json=np.array(json.dumps(self.meta, sort_keys=True)),
+            meta_json=np.array(dumps(self.meta, sort_keys=True)),
         )
         return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
 
@@ -332,7 +333,7 @@ class Dataset:
         st = self.status.astype(int)
         with path.open("w", newline="") as fh:
             fh.write(_CSV_MAGIC + "\n")
-            fh.write("# meta: " + json.dumps(self.meta, sort_keys=True) + "\n")
+            fh.write("# meta: " + dumps(self.meta, sort_keys=True) + "\n")
             w = csv.writer(fh)
             w.writerow(CSV_COLUMNS)
             for i in range(self.n_points):

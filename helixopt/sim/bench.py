@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from helixopt.control.paths import ReferencePath
+from helixopt.core.atomic import atomic_path
 from helixopt.core.datafiles import write_table
 from helixopt.core.exceptions import ConfigError
 from helixopt.datadriven.logs import read_heading_schedule, read_path, read_schedule
@@ -49,9 +50,8 @@ def film_schedule(
         seed=seed,
     )
     out = Path(trajectory)
-    tmp = out.with_name(f".{out.name}.partial{out.suffix}")
-    write_table(tmp, traj)
-    tmp.replace(out)
+    with atomic_path(out) as tmp:
+        write_table(tmp, traj)
     return out
 
 

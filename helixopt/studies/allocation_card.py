@@ -9,7 +9,6 @@ cross-checks samples against the cvxpy problem and writes ``currents.csv`` and `
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -20,7 +19,9 @@ import numpy as np
 from helixopt.convex.allocation import CoilAllocation
 from helixopt.convex.limits import LABEL_UNITS, check_gradient, check_policy
 from helixopt.convex.reach import isotropic_reach, rotating_reach
+from helixopt.core.atomic import write_text_atomic
 from helixopt.core.exceptions import ConfigError, OutOfReachError
+from helixopt.core.jsonio import dumps
 from helixopt.core.units import show_quantity
 from helixopt.hardware.calibration import BUNDLED
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
@@ -379,7 +380,7 @@ class AllocationCard:
                     header=header + ",scale",
                     comments="",
                 )
-        (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2), encoding="utf-8")
+        write_text_atomic(out_dir / "metrics.json", dumps(metrics, indent=2) + "\n")
         return metrics
 
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ from helixopt.convex.svr import WeightedSVRDual, WeightedSVRPrimal
 from helixopt.core.cards import Card, CardReader
 from helixopt.core.datafiles import DataTable, column_unit
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jsonio import jsonable
 from helixopt.datadriven.svr import WeightedSVR
 from helixopt.datadriven.transfer import transfer_weights
 from helixopt.solvers.kernels import KERNELS, Kernel
@@ -465,16 +465,13 @@ def _dual_bounds(rep: SolveReport, C: np.ndarray) -> dict[str, Any]:
 
 
 def _report_dict(rep: SolveReport) -> dict[str, Any]:
-    return json.loads(
-        json.dumps(
-            {
-                "problem": rep.problem,
-                "status": rep.status,
-                "solver": rep.solver,
-                "objective": rep.objective,
-                "iterations": rep.iterations,
-                "max_residual": rep.max_residual,
-            },
-            default=float,
-        )
+    return jsonable(
+        {
+            "problem": rep.problem,
+            "status": rep.status,
+            "solver": rep.solver,
+            "objective": rep.objective,
+            "iterations": rep.iterations,
+            "max_residual": rep.max_residual,
+        }
     )

@@ -11,7 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from helixopt.core.atomic import atomic_path, write_text_atomic
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jsonio import dumps
 from helixopt.solvers.kernels import KERNELS, Kernel
 from helixopt.studies.card_common import FigureCallback
 
@@ -61,15 +63,16 @@ def write_svr_model(out_dir: Path, fit: Mapping[str, Any], meta: Mapping[str, An
         "arrays": "model.npz",
         **meta,
     }
-    (out_dir / "model.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
-    np.savez(
-        out_dir / "model.npz",
-        support_vectors=np.asarray(model.support_vectors_, dtype=float),
-        dual_coef=np.asarray(model.dual_coef_, dtype=float),
-        intercept=np.asarray(model.intercept_, dtype=float),
-        feature_mean=np.asarray(fit["mean"], dtype=float),
-        feature_scale=np.asarray(fit["scale"], dtype=float),
-    )
+    with atomic_path(out_dir / "model.npz") as tmp:  # the arrays first, then the file naming them
+        np.savez(
+            tmp,
+            support_vectors=np.asarray(model.support_vectors_, dtype=float),
+            dual_coef=np.asarray(model.dual_coef_, dtype=float),
+            intercept=np.asarray(model.intercept_, dtype=float),
+            feature_mean=np.asarray(fit["mean"], dtype=float),
+            feature_scale=np.asarray(fit["scale"], dtype=float),
+        )
+    write_text_atomic(out_dir / "model.json", dumps(doc, indent=2) + "\n")  # strict JSON
     return ["model.json", "model.npz"]
 
 

@@ -27,12 +27,14 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from helixopt.core.atomic import write_text_atomic
 from helixopt.core.cards import Card, load_card
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError, HelixoptError
+from helixopt.core.jsonio import dumps, jsonable
 from helixopt.studies.config import StudyConfig
 from helixopt.studies.experiment_cards import ExperimentCard
-from helixopt.studies.results import flatten_metrics, jsonable
+from helixopt.studies.results import flatten_metrics
 from helixopt.studies.study import run_study
 
 __all__ = [
@@ -393,7 +395,7 @@ def sweep(
         kept[0] += 1
         if runs_path is not None:
             with runs_path.open("a", encoding="utf-8") as f:
-                f.write(json.dumps({"card": fingerprint, **jsonable(row)}) + "\n")
+                f.write(dumps({"card": fingerprint, **row}) + "\n")
 
     try:
         result = run_sweep(
@@ -413,5 +415,5 @@ def sweep(
         raise SweepError(f"{exc}; {kept[0]} of {total} runs {where}") from None
     result = jsonable(result)
     if out_dir is not None:
-        (Path(out_dir) / "sweep.json").write_text(json.dumps(result, indent=2) + "\n")
+        write_text_atomic(Path(out_dir) / "sweep.json", dumps(result, indent=2) + "\n")
     return {"by_level": result["by_level"], "backend": result["backend"], "runs": runs}

@@ -31,7 +31,6 @@ say (``u_A`` over ``y_rad``: A/rad) or "as written" when the names carry no unit
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -42,9 +41,11 @@ import control
 import numpy as np
 
 from helixopt.convex.vrft import VRFTProblem
+from helixopt.core.atomic import write_text_atomic
 from helixopt.core.cards import Card, CardReader
 from helixopt.core.datafiles import DataTable, column_unit, split_unit
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jsonio import dumps
 from helixopt.datadriven.vrft import (
     DEFAULTS,
     ExtendedPID,
@@ -622,7 +623,7 @@ class VRFTCard:
         out_dir.mkdir(parents=True, exist_ok=True)
         doc = self.controller_json()
         path = out_dir / "controller.json"
-        path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        write_text_atomic(path, dumps(doc, indent=2) + "\n")  # strict JSON: NaN as null
         report = write_report(self, self.solve(), out_dir, figures)
         if progress:
             print(f"wrote {path}\nwrote {report}")

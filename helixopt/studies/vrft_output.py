@@ -13,6 +13,7 @@ import control
 import numpy as np
 
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jsonio import float_or_nan
 from helixopt.datadriven.vrft import (
     ExtendedPID,
     LinearBasis,
@@ -234,6 +235,10 @@ class VRFTController:
     document: Mapping[str, Any]
 
 
+#: The ``solve`` figures of ``controller.json`` read back as floats (``null`` → NaN).
+_SOLVE_FLOATS = ("objective", "max_residual")
+
+
 def _numbers(doc: Mapping[str, Any], key: str, where: str) -> np.ndarray:
     value = doc.get(key)
     if (
@@ -310,6 +315,14 @@ def load_vrft_controller(path: str | Path) -> VRFTController:
     if not np.allclose(C(np.exp(1j * w)), rebuilt(np.exp(1j * w)), rtol=1e-9, atol=1e-12):
         raise ConfigError(f"{where}: num/den do not match the basis and theta (edited by hand?)")
     names = doc.get("names") or list(basis.names)
+    solve = doc.get("solve")
+    if isinstance(solve, dict):  # strict JSON wrote the solver's NaN figures as null
+        floats = {
+            k: float_or_nan(solve[k], where=f"{where}: solve.{k}")
+            for k in _SOLVE_FLOATS
+            if k in solve
+        }
+        doc["solve"] = {**solve, **floats}
     return VRFTController(
         controller=C,
         theta=theta,

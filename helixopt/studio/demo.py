@@ -10,15 +10,15 @@ the report).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from helixopt.core.atomic import write_text_atomic
+from helixopt.core.jsonio import dumps, jsonable
 from helixopt.studies.config import StudyConfig
 from helixopt.studies.experiment_cards import ExperimentCard
 from helixopt.studies.lab_workflow import bench_workflow
-from helixopt.studies.results import jsonable
 from helixopt.studies.study import progress_printer, run_study
 from helixopt.studio.report import format_cell, study_report
 
@@ -50,7 +50,7 @@ def write_outputs(result: Mapping[str, Any], out_dir: str | Path, *, title: str)
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "metrics.json").write_text(json.dumps(result["metrics"], indent=2) + "\n")
+    write_text_atomic(out_dir / "metrics.json", dumps(result["metrics"], indent=2) + "\n")
     traj = out_dir / "trajectories"
     traj.mkdir(exist_ok=True)
     for name, rec in result["records"].items():

@@ -18,7 +18,6 @@ its solve time is reported beside the Python path's. Fields beyond reach are the
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
 import shutil
 import sys
@@ -28,7 +27,9 @@ from typing import Any
 
 import numpy as np
 
+from helixopt.core.atomic import write_text_atomic
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jsonio import dumps
 from helixopt.runtime.bundle import load_bundle
 from helixopt.runtime.runtime import in_plane_field
 from helixopt.solvers.allocator import Allocator
@@ -133,7 +134,7 @@ def export_c(bundle: str | Path, out_dir: str | Path, *, build: bool = True) -> 
     }
     if build:
         report.update(_check(code, prob, field_mT, limit, current, coils))
-    (out / "export_c.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_text_atomic(out / "export_c.json", dumps(report, indent=2) + "\n")
     return report
 
 
