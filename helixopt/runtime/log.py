@@ -23,15 +23,15 @@ exactly. The file is written under a temporary name and renamed when complete.
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from helixopt.core.atomic import write_text_atomic
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jsonio import dumps
 from helixopt.datadriven.logs import RUN_LOG_REQUIRED
 
 __all__ = [
@@ -95,9 +95,7 @@ def write_csv(
         for a in arrays.values()
     ]
     lines.extend(",".join(r) for r in zip(*cols, strict=True))
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path
 
 
@@ -106,4 +104,4 @@ def write_log(path: str | Path, columns: Mapping[str, np.ndarray], meta: Mapping
     if not columns or len(columns["t_s"]) == 0:
         raise ConfigError(f"{path}: the run has no ticks to log; call step() first")
     head = {"format": LOG_FORMAT, "format_version": LOG_FORMAT_VERSION, **meta}
-    return write_csv(path, columns, comments=[f"{LOG_FORMAT} {json.dumps(head, sort_keys=True)}"])
+    return write_csv(path, columns, comments=[f"{LOG_FORMAT} {dumps(head, sort_keys=True)}"])

@@ -21,7 +21,6 @@ The result is a :class:`TrajectoryRecord` at the control rate, saved as NPZ (no 
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -35,6 +34,7 @@ from helixopt.control.metrics import StepMetrics, step_metrics
 from helixopt.control.paths import ReferencePath
 from helixopt.core.checks import positive, wrap_angle
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jsonio import dumps
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.runtime.heading import ESTIMATORS, motion_headings
 from helixopt.runtime.runtime import Runtime, RuntimeConfig, StepOutput
@@ -508,7 +508,7 @@ class _Rig:
             **arrays,
             path=path.points if path is not None else np.zeros((0, 2)),
             body_length=float(robot.length),
-            meta=json.dumps(meta, default=_json_default),
+            meta=dumps(meta),  # strict JSON (helixopt.core.jsonio)
         )
 
 
@@ -571,14 +571,6 @@ class _Columns:
         arrays["currents"] = self.currents[:n]
         arrays["meas_status"] = rows[:, -1].astype(np.int8)
         return data, arrays
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 def track_path(
