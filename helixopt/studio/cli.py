@@ -168,6 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``helixopt`` command.
 
+    A user's mistake is one line on stderr, ``helixopt <command>: <ErrorType>: <message>``,
+    never a traceback: every :class:`~helixopt.core.exceptions.HelixoptError` (a bad card or
+    file, an infeasible problem, ...) and ``numpy.linalg.LinAlgError`` (a degenerate
+    calibration or data set) exit with status 2, and Ctrl-C exits with 130. Any other exception
+    is a bug in helixopt and keeps its traceback.
+
     Parameters
     ----------
     argv : sequence of str, optional
@@ -176,14 +182,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit status: 0 on success, 2 on a helixopt error (bad card, infeasible problem, ...).
+        Exit status: 0 on success, 2 on a helixopt error (bad card, infeasible problem, ...),
+        130 when interrupted.
     """
+    import numpy as np
+
     args = build_parser().parse_args(argv)
+    where = f"helixopt {args.command}"
     try:
         return int(args.func(args))
     except HelixoptError as exc:
-        print(f"helixopt {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"{where}: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except np.linalg.LinAlgError as exc:
+        print(
+            f"{where}: LinAlgError: {_one_line(exc)} (a degenerate calibration or data set: "
+            "check that the coils span 3 field directions and that the data vary)",
+            file=sys.stderr,
+        )
+        return 2
+    except KeyboardInterrupt:
+        print(f"{where}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _one_line(exc: BaseException) -> str:
+    """The exception's message on one line (line breaks become ``; ``)."""
+    text = str(exc).strip() or type(exc).__name__
+    return "; ".join(part.strip() for part in text.splitlines() if part.strip())
 
 
 if __name__ == "__main__":  # pragma: no cover
