@@ -221,6 +221,24 @@ def test_loader_refuses_newer_and_edited_files(tmp_path: Path) -> None:
         load_vrft_controller(path)
 
 
+def _refuse_constant(token: str) -> None:
+    raise ValueError(f"non-JSON token {token}")
+
+
+def test_controller_json_is_strict_json_and_reads_null_back_as_nan(tmp_path: Path) -> None:
+    # the solver reports no residual (NaN) for this card: it used to be written as a bare NaN
+    handler = open_card(PYVRFT)
+    assert np.isnan(handler.solve().solve_report.max_residual)
+    handler.run(tmp_path, progress=False)
+    text = (tmp_path / "controller.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    doc = json.loads(text, parse_constant=_refuse_constant)  # what strict parsers do
+    assert doc["solve"]["max_residual"] is None
+    back = load_vrft_controller(tmp_path / "controller.json")
+    assert np.isnan(back.document["solve"]["max_residual"])
+    assert back.document["solve"]["objective"] == pytest.approx(doc["solve"]["objective"])
+
+
 def test_basis_class_instrument_file_dt_key_and_reference_forms(tmp_path: Path) -> None:
     data = vrft_data.pyvrft_example()
     write_table(tmp_path / "exp.npz", {"u": data["u"], "y": data["y"]})
