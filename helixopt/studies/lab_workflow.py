@@ -20,7 +20,7 @@ name says otherwise, ``format_version`` in every manifest):
 
 A lab card (``kind = "lab"``) has the tables ``[robot]`` (``preset`` or ``name`` and
 ``length``), ``[coils]`` (``preset = "eight"``, a calibration ``file`` or a bundled name such as
-``file = "octomag"``), ``[acquisition]``,
+``file = "octomag"``; a calibration file needs ``limits = "limits.toml"``), ``[acquisition]``,
 ``[design]`` (``preset = "default"`` or ``"fast"`` and overrides), ``[runtime]`` and ``[data]``.
 Every file is written atomically (:mod:`helixopt.core.atomic`), JSON strictly (no ``NaN``);
 ``helixopt design`` replaces its ``--out`` folder whole (:func:`write_design_outputs`).
@@ -223,12 +223,16 @@ def _robot(r: CardReader) -> Robot:
 def _coils(r: CardReader) -> CoilSystem:
     preset = r.string("preset", None, choices=["eight"])
     file = r.raw("file", None)
+    limits = r.string("limits", None)  # a limits file: a calibration file carries none
     r.finish()
+    base = r.base or Path.cwd()
+    lim = None if limits is None else base / limits
     if file is not None:
         if str(file).lower() in BUNDLED:  # a calibration shipped with helixopt ("octomag")
-            return CoilSystem.from_file(str(file))
-        base = r.base or Path.cwd()
-        return CoilSystem.from_file(base / str(file))
+            return CoilSystem.from_file(str(file), limits=lim)
+        return CoilSystem.from_file(base / str(file), limits=lim)
+    if lim is not None:
+        raise ConfigError(f"{r.where}: limits applies to a calibration file = ...; give one")
     del preset
     return EightCoilSystem()
 

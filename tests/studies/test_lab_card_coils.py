@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 
 import numpy as np
+import pytest
 
 from helixopt.hardware.system import CoilSystem
 from helixopt.studio.cli import main
@@ -42,3 +43,22 @@ def test_protocol_on_the_bundled_navion(tmp_path):
     # the played currents make the commanded field magnitude on the Navion's own model
     b = navion.field(currents)  # (m, 3) T at the workspace centre
     np.testing.assert_allclose(np.linalg.norm(b, axis=1), field, rtol=1e-6)
+
+
+def test_a_lab_card_calibration_file_needs_limits(tmp_path):
+    from helixopt.core.exceptions import ConfigError
+    from helixopt.hardware.calibration import DATA_DIR
+    from helixopt.studies.lab_workflow import LabCard
+
+    (tmp_path / "nav.yaml").write_text(
+        (DATA_DIR / "Navion_2-1_Calibration_25-05-2022.yaml").read_text()
+    )
+    card = tmp_path / "lab.toml"
+    card.write_text(CARD.replace('file = "navion"', 'file = "nav.yaml"'))
+    with pytest.raises(ConfigError, match="no max_current and no max_field given"):
+        LabCard.load(card)
+    (tmp_path / "lim.toml").write_text('max_current = "20 A"\nmax_field = "15 mT"\n')
+    card.write_text(CARD.replace('file = "navion"', 'file = "nav.yaml"\nlimits = "lim.toml"'))
+    coils = LabCard.load(card).coils
+    np.testing.assert_allclose(coils.max_current, 20.0)
+    assert coils.limit_sources["max_field"] == "limits file lim.toml"
