@@ -103,8 +103,9 @@ BUNDLE_FILES = (MANIFEST, ARRAYS)
 MAX_ARRAYS_BYTES = 64 * 2**20
 #: Largest ``manifest.json``, bytes (it holds the card's text and the calibration).
 MAX_MANIFEST_BYTES = 16 * 2**20
-#: Pause before the one re-read of a bundle that was being rewritten while read, s.
-_REREAD_PAUSE_S = 0.05
+#: Pauses before re-reading a bundle that was being replaced while read (a missing file or an
+#: ``arrays_sha256`` mismatch), s: a swap takes microseconds, a whole rewrite milliseconds.
+_REREAD_PAUSES_S = (0.02, 0.05, 0.1)
 
 #: A fixed time stamp for the members of ``arrays.npz``, so equal arrays give equal bytes.
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -399,14 +400,14 @@ def load_bundle(folder: str | Path) -> Bundle:
         or not the ones the manifest's checksum names.
     """
     folder = Path(folder)
-    try:
-        manifest, raw = _read_files(folder)
-    except _Reread:  # the bundle was being replaced while read: read the new one once more
-        time.sleep(_REREAD_PAUSE_S)
+    for pause in (*_REREAD_PAUSES_S, None):
         try:
             manifest, raw = _read_files(folder)
-        except _Reread as exc:
-            raise ConfigError(str(exc)) from None
+            break
+        except _Reread as exc:  # maybe replaced while read: read the new bundle again
+            if pause is None:
+                raise ConfigError(str(exc)) from None
+            time.sleep(pause)
     arrays = _read_arrays(raw, folder / ARRAYS)
     try:
         return Bundle(manifest, arrays)
@@ -420,10 +421,28 @@ class _Reread(Exception):
 
 def _read_files(folder: Path) -> tuple[dict[str, Any], bytes]:
     """The manifest (parsed, format checked) and the arrays' bytes (checksum verified)."""
+    missing = _Reread(f"{folder}: no such bundle folder (expected {MANIFEST} and {ARRAYS})")
     if not folder.is_dir():
-        raise _Reread(f"{folder}: no such bundle folder (expected {MANIFEST} and {ARRAYS})")
+        raise missing
+    dfd = None
+    if _DIR_FD:  # both files through one open folder: of one generation of a rewritten bundle
+        try:
+            dfd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+        except FileNotFoundError:
+            raise missing from None
+    try:
+        return _read_pair(folder, dfd)
+    finally:
+        if dfd is not None:
+            os.close(dfd)
+
+
+_DIR_FD = os.open in os.supports_dir_fd and hasattr(os, "O_DIRECTORY")
+
+
+def _read_pair(folder: Path, dfd: int | None) -> tuple[dict[str, Any], bytes]:
     mpath, apath = folder / MANIFEST, folder / ARRAYS
-    text = _read_bounded(mpath, MAX_MANIFEST_BYTES, folder)
+    text = _read_bounded(folder, MANIFEST, MAX_MANIFEST_BYTES, dfd)
     try:
         manifest = json.loads(text.decode("utf-8"), parse_constant=_no_constant)
     except (UnicodeDecodeError, ValueError) as exc:
@@ -431,7 +450,7 @@ def _read_files(folder: Path) -> tuple[dict[str, Any], bytes]:
     if not isinstance(manifest, dict):
         raise ConfigError(f"{mpath}: the manifest must be a JSON object")
     check_format(manifest, str(mpath))
-    raw = _read_bounded(apath, MAX_ARRAYS_BYTES, folder)
+    raw = _read_bounded(folder, ARRAYS, MAX_ARRAYS_BYTES, dfd)
     digest = hashlib.sha256(raw).hexdigest()
     if manifest.get("arrays_sha256") != digest:
         raise _Reread(
@@ -442,9 +461,11 @@ def _read_files(folder: Path) -> tuple[dict[str, Any], bytes]:
     return manifest, raw
 
 
-def _read_bounded(path: Path, limit: int, folder: Path) -> bytes:
+def _read_bounded(folder: Path, name: str, limit: int, dfd: int | None) -> bytes:
+    path = folder / name
     try:
-        with open(path, "rb") as fh:
+        fd = os.open(path if dfd is None else name, os.O_RDONLY, dir_fd=dfd)
+        with os.fdopen(fd, "rb") as fh:
             size = os.fstat(fh.fileno()).st_size
             if size > limit:
                 raise ConfigError(f"{path}: {size} bytes, more than a bundle holds ({limit})")

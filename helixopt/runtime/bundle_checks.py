@@ -367,7 +367,7 @@ def _check_feedback(fb: Mapping[str, Any], config: RuntimeConfig, where: str) ->
         raise ConfigError(
             f"{where}.theta has {theta.size} entries but the basis has {len(polys)} elements"
         )
-    num, den = _basisbuild_controller(polys, theta)
+    num, den = _basis_controller(polys, theta)
     z = np.exp(1j * _CHECK_W)
     if a[0] == 0 or np.any(np.polyval(a, z) == 0):
         raise ConfigError(f"{where}.a is not a usable denominator: {fb['a']}")
@@ -410,7 +410,7 @@ def _basis_polys(doc: Mapping[str, Any], where: str) -> list[tuple[np.ndarray, n
     raise ConfigError(f"{where}.class must be 'extended_pid' or 'basis', got {cls!r}")
 
 
-def _basisbuild_controller(
+def _basis_controller(
     polys: Sequence[tuple[np.ndarray, np.ndarray]], theta: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """C(z, θ) = Σ θ_i β_i(z) over the distinct denominators (as ``Basis.controller``)."""
