@@ -33,6 +33,7 @@ from helixopt.core.exceptions import ConfigError
 
 __all__ = [
     "RUN_LOG_REQUIRED",
+    "RUN_LOG_STATUS",
     "TRACK_FOUND",
     "RunLog",
     "coil_columns",
@@ -56,6 +57,10 @@ RUN_LOG_REQUIRED = (
     "u_lin_rad",
     "distance_m",
 )
+#: Optional text columns of a run log (format version 2): the fault policy's per-tick verdict.
+RUN_LOG_STATUS = ("status", "reason")
+#: Columns that are NaN on a stale tick (no field: no command).
+_STALE_NAN = ("command_angle_rad", "u_nl_rad", "u_lin_rad")
 #: Tracker statuses whose position is a detection (``helixopt track``'s ``status`` column).
 TRACK_FOUND = ("ok", "occluded", "edge")
 #: Length units a trajectory or path column may carry, in the order they are looked for.
@@ -169,8 +174,20 @@ class RunLog:
 
     @property
     def frames(self) -> np.ndarray:
-        """numpy.ndarray of bool: ticks with a camera position."""
+        """numpy.ndarray of bool: ticks with an accepted camera position."""
         return self.columns["frame"] == 1
+
+    @property
+    def status(self) -> np.ndarray:
+        """numpy.ndarray of str: each tick's status (``"ok"`` throughout a version-1 log)."""
+        if "status" in self.table:
+            return self.table.strings("status")
+        return np.full(self.table.n_rows, "ok")
+
+    @property
+    def stale(self) -> np.ndarray:
+        """numpy.ndarray of bool: ticks the runtime played zero currents on (status stale)."""
+        return self.status == "stale"
 
 
 def _header(path: Path) -> dict[str, Any]:
@@ -190,14 +207,29 @@ def read_run_log(path: str | Path, *, n_coils: int | None = None, where: str = "
     """A run log written by :meth:`helixopt.runtime.Runtime.write_log` (or by a lab's rig).
 
     NaN is allowed where the format says so (positions before the first frame, headings until
-    two frames, ``distance_m`` off a path); anywhere else it is an error naming the column.
+    two frames, ``distance_m`` off a path, the command on a ``stale`` tick); anywhere else it
+    is an error naming the column. The ``status`` and ``reason`` columns (format version 2)
+    are optional (:attr:`RunLog.status`).
     """
     tab = read_table(path, where=where, required=RUN_LOG_REQUIRED)
     cur = _check_coils(tab, n_coils)
     may_be_nan = {"x_m", "y_m", "heading_rad", "distance_m"}
+    stale = np.zeros(tab.n_rows, dtype=bool)
+    if "status" in tab:
+        status = tab.strings("status")
+        bad = np.flatnonzero(~np.isin(status, ("ok", "no_frame", "rejected", "stale")))
+        if bad.size:
+            raise ConfigError(
+                f"{tab.path}: column 'status' holds {status[bad[0]]!r} at data row "
+                f"{int(bad[0]) + 1}; expected ok, no_frame, rejected or stale"
+            )
+        stale = status == "stale"
     cols = {}
     for name in RUN_LOG_REQUIRED:
-        cols[name] = tab.column(name, nan="keep" if name in may_be_nan else "raise")
+        if name in _STALE_NAN and stale.any():
+            cols[name] = _nan_on(tab, name, stale)
+        else:
+            cols[name] = tab.column(name, nan="keep" if name in may_be_nan else "raise")
     frames = cols["frame"]
     if not np.all(np.isin(frames, (0.0, 1.0))):
         raise ConfigError(f"{tab.path}: column 'frame' must hold 0 or 1")
@@ -210,6 +242,17 @@ def read_run_log(path: str | Path, *, n_coils: int | None = None, where: str = "
     _increasing(cols["t_s"], tab)
     currents = np.column_stack([tab.column(c) for c in cur])
     return RunLog(cols, currents, _header(Path(path)), tab)
+
+
+def _nan_on(tab: DataTable, name: str, allowed: np.ndarray) -> np.ndarray:
+    """A column that may be NaN only on the ``allowed`` rows."""
+    v = tab.column(name, nan="keep")
+    bad = np.flatnonzero(~allowed & ~np.isfinite(v))
+    if bad.size:
+        raise ConfigError(
+            f"{tab.path}: column {name!r} is NaN at data row {int(bad[0]) + 1}, not a stale tick"
+        )
+    return v
 
 
 def read_path(path: str | Path, *, where: str = "") -> np.ndarray:

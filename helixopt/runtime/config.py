@@ -11,7 +11,7 @@ from helixopt.core.exceptions import ConfigError
 from helixopt.runtime.heading import ESTIMATORS
 from helixopt.solvers.allocator import POLICIES
 
-__all__ = ["RuntimeConfig", "SEARCH_HORIZON_S", "SEARCH_BODY_LENGTHS"]
+__all__ = ["RuntimeConfig", "SEARCH_HORIZON_S", "SEARCH_BODY_LENGTHS", "PARTIAL_DEFAULTS"]
 
 
 #: Time horizon of the guidance's nearest-segment search, s: around the last projection the
@@ -58,6 +58,25 @@ class RuntimeConfig:
         The path is finished once the projection is this close (m of arclength) to its end.
     search_window : float or None
         Half-width of the guidance's nearest-segment search, m (``None``: the whole path).
+    stale_after_s : float
+        The run is *stale* (currents zero) once no position was accepted for longer than this,
+        s (default 0.5 s; see the fault policy of :class:`helixopt.runtime.runtime.Runtime`).
+    frozen_frames : int
+        A tracker that reports the exact same position on this many frames in a row is frozen:
+        stale until a new position comes (default 8, ≈ 0.27 s at 30 fps; ≥ 2).
+    gate_speed_factor : float
+        The outlier gate's speed bound, a multiple of ``speed`` (default 2: the robot moves at
+        most ``2 v_f`` between two frames).
+    gate_position_noise : float
+        ``σ`` of a camera position per axis, m, for the outlier gate (default 1.5 µm, the
+        tracker's barycentre error at 1 µm/px).
+    gate_sigma : float
+        ``k`` of the gate: a frame farther than ``gate_speed_factor · speed · Δt + k σ`` from
+        the last accepted position (``Δt`` since it) is rejected (default 6).
+    reacquire_frames : int
+        After this many gate-rejected frames in a row that agree with each other (each within
+        the gate of the one before), the last of them is accepted and the estimate restarts
+        there (default 5; ≥ 2), so a wrong fix is never held forever.
     """
 
     control_rate: float = 100.0
@@ -74,6 +93,12 @@ class RuntimeConfig:
     speed: float = 38.5e-6
     finish_tolerance: float = 1e-6
     search_window: float | None = None
+    stale_after_s: float = 0.5
+    frozen_frames: int = 8
+    gate_speed_factor: float = 2.0
+    gate_position_noise: float = 1.5e-6
+    gate_sigma: float = 6.0
+    reacquire_frames: int = 5
 
     def __post_init__(self) -> None:
         for name in ("control_rate", "field_rate", "field_frequency", "field_magnitude"):
@@ -84,6 +109,17 @@ class RuntimeConfig:
         positive(self.finish_tolerance, "finish_tolerance", allow_zero=True)
         if self.search_window is not None:
             positive(self.search_window, "search_window")
+        for name in ("stale_after_s", "gate_speed_factor", "gate_position_noise", "gate_sigma"):
+            positive(getattr(self, name), name)
+        if self.gate_speed_factor < 1.0:
+            raise ConfigError(
+                "gate_speed_factor must be >= 1 (a multiple of speed), "
+                f"got {self.gate_speed_factor}"
+            )
+        for name in ("frozen_frames", "reacquire_frames"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 2:
+                raise ConfigError(f"{name} must be an integer >= 2 (frames), got {v!r}")
         ratio = self.field_rate / self.control_rate
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(
@@ -123,9 +159,38 @@ class RuntimeConfig:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], *, where: str = "runtime") -> RuntimeConfig:
-        """Build from a mapping; unknown or missing keys raise :class:`ConfigError`."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(f"{where}: unknown keys {unknown}; known: {sorted(known)}")
+        """Build from a complete mapping (a bundle's ``runtime`` table, :meth:`to_dict`).
+
+        Every field is required: a missing key raises :class:`ConfigError` naming it (a
+        deleted key must not silently take a default, e.g. a designed ``speed``), and so does
+        an unknown key.
+        """
+        known = [f.name for f in fields(cls)]
+        _check_keys(values, where)
+        missing = [k for k in known if k not in values]
+        if missing:
+            raise ConfigError(
+                f"{where}: missing keys {missing}; every runtime setting must be given "
+                "(write it with RuntimeConfig.to_dict, or read a user card with from_partial)"
+            )
         return cls(**dict(values))
+
+    @classmethod
+    def from_partial(cls, values: Mapping[str, Any], *, where: str = "runtime") -> RuntimeConfig:
+        """Build from a partial mapping (a user's card): missing keys take the documented
+        defaults (:data:`PARTIAL_DEFAULTS`, the class defaults); unknown keys raise."""
+        _check_keys(values, where)
+        return cls(**dict(values))
+
+
+def _check_keys(values: Mapping[str, Any], where: str) -> None:
+    if not isinstance(values, Mapping):
+        raise ConfigError(f"{where}: expected a table of settings, got {type(values).__name__}")
+    known = {f.name for f in fields(RuntimeConfig)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {unknown}; known: {sorted(known)}")
+
+
+#: The defaults :meth:`RuntimeConfig.from_partial` fills in (the class defaults).
+PARTIAL_DEFAULTS: dict[str, Any] = RuntimeConfig().to_dict()

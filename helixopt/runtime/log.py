@@ -1,23 +1,29 @@
 """The run log: one CSV row per control tick, written by :meth:`Runtime.write_log`.
 
-Format (``format_version`` 1), SI values, units in the column names:
+Format (``format_version`` 2), SI values, units in the column names:
 
 =======================  ==========================================================
 ``t_s``                  tick time, s
-``frame``                1 when a camera position came on this tick, else 0
-``x_m``, ``y_m``         the last measured position, m (``nan`` before the first frame)
+``frame``                1 when a camera position was accepted on this tick, else 0
+``x_m``, ``y_m``         the last accepted position, m (``nan`` before the first frame)
 ``heading_rad``          measured motion direction fed back, rad (``nan`` until two frames)
 ``desired_heading_rad``  ``θ_r``, rad
-``command_angle_rad``    field rotation-axis angle ``u``, rad
-``u_nl_rad``             feedforward part of ``u``, rad
-``u_lin_rad``            feedback part of ``u``, rad
+``command_angle_rad``    field rotation-axis angle ``u``, rad (``nan`` on a stale tick)
+``u_nl_rad``             feedforward part of ``u``, rad (``nan`` on a stale tick)
+``u_lin_rad``            feedback part of ``u``, rad (``nan`` on a stale tick)
 ``distance_m``           signed distance error the guidance saw, m (``nan`` off a path)
 ``i0_A`` … ``i{N−1}_A``  coil currents of the period's first field sample, A
 ``current_peak_A``       largest ``|I|`` over the coils and samples of the period, A
+``status``               ``ok``, ``no_frame``, ``rejected`` or ``stale`` (the fault policy
+                         of :class:`helixopt.runtime.Runtime`)
+``reason``               why, in words (empty for a plain ``ok``/``no_frame``; no commas)
 =======================  ==========================================================
 
 The first line is a comment ``# helixopt run log {json}`` with the format version, the rates,
-the coil count and what the runtime was built from. Floats are written so that they read back
+the coil count, what the runtime was built from, the ticks per status (``status_counts``) and
+the coil trips (``coil_trips``: the last tick's time and the coils, per
+:meth:`~helixopt.runtime.Runtime.set_failed_coils` call). Version 1 (no ``status``,
+``reason``) is still read. Floats are written so that they read back
 exactly. The file is written under a temporary name and renamed when complete.
 """
 
@@ -45,7 +51,7 @@ __all__ = [
 ]
 
 LOG_FORMAT = "helixopt run log"
-LOG_FORMAT_VERSION = 1
+LOG_FORMAT_VERSION = 2
 
 #: The run log's columns before the per-coil currents, in file order: the columns that
 #: :func:`helixopt.datadriven.logs.read_run_log` requires (one definition for both sides).
@@ -58,9 +64,13 @@ def current_columns(n_coils: int) -> list[str]:
 
 
 def log_columns(
-    rows: Sequence[tuple[float, ...]], currents: Sequence[np.ndarray], n_coils: int
+    rows: Sequence[tuple[float, ...]],
+    currents: Sequence[np.ndarray],
+    n_coils: int,
+    status: Sequence[tuple[str, str]] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Named columns of a run from the runtime's per-tick rows and first-sample currents."""
+    """Named columns of a run from the runtime's per-tick rows, first-sample currents and
+    (status, reason) pairs (all ``"ok"`` if not given)."""
     n = len(rows)
     table = np.array(rows, dtype=float).reshape(n, len(LOG_COLUMNS) + 1)
     out = {name: table[:, j] for j, name in enumerate(LOG_COLUMNS)}
@@ -69,6 +79,11 @@ def log_columns(
     for k, name in enumerate(current_columns(n_coils)):
         out[name] = cur[:, k]
     out["current_peak_A"] = table[:, -1]
+    pairs = list(status) if status is not None else [("ok", "")] * n
+    if len(pairs) != n:
+        raise ConfigError(f"log_columns: {len(pairs)} statuses for {n} ticks")
+    out["status"] = np.array([p[0] for p in pairs], dtype=object)
+    out["reason"] = np.array([p[1] for p in pairs], dtype=object)
     return out
 
 
@@ -94,6 +109,9 @@ def write_csv(
         [_cell(v) for v in a.tolist()] if a.dtype.kind == "f" else [str(v) for v in a.tolist()]
         for a in arrays.values()
     ]
+    for name, a, cells in zip(arrays, arrays.values(), cols, strict=True):
+        if a.dtype.kind in "OUS" and any(("," in c or "\n" in c or '"' in c) for c in cells):
+            raise ConfigError(f"{path}: a cell of text column {name!r} holds a comma or newline")
     lines.extend(",".join(r) for r in zip(*cols, strict=True))
     write_text_atomic(path, "\n".join(lines) + "\n")
     return path

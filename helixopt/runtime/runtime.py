@@ -13,8 +13,10 @@ One call of :meth:`Runtime.step` is one control period (``1/control_rate``, 10 m
    over the period at absolute times (phase-continuous across axis changes), allocated in one
    call (:class:`~helixopt.solvers.allocator.Allocator`, limits respected).
 
-The rig plays :attr:`StepOutput.currents` (``field_rate/control_rate`` rows, one per field
-sample) and films; the simulated bench (:mod:`helixopt.sim.loop`) is one such rig.
+Every tick also says what it made of its camera position (:attr:`StepOutput.status`, see the
+fault policy in :class:`Runtime`). The rig plays :attr:`StepOutput.currents`
+(``field_rate/control_rate`` rows, one per field sample) and films; the simulated bench
+(:mod:`helixopt.sim.loop`) is one such rig.
 :meth:`Runtime.write_log` writes the run log that ``helixopt design`` (VRFT) and ``helixopt
 evaluate`` read (:mod:`helixopt.runtime.log`).
 """
@@ -38,13 +40,22 @@ from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import in_plane_axis, rotating_field
 from helixopt.runtime.bundle import load_bundle
 from helixopt.runtime.config import SEARCH_BODY_LENGTHS, SEARCH_HORIZON_S, RuntimeConfig
-from helixopt.runtime.heading import MotionEstimator
+from helixopt.runtime.heading import STATUSES, MotionEstimator, PositionGate
 from helixopt.runtime.log import log_columns, write_log
 from helixopt.solvers.allocator import Allocator
 
-__all__ = ["RuntimeConfig", "StepOutput", "Runtime", "in_plane_field"]
+__all__ = ["DEAD_RECKONING_AFTER_S", "RuntimeConfig", "StepOutput", "Runtime", "in_plane_field"]
 
 _TWO_PI = 2.0 * math.pi
+
+#: Dead reckoning, s: once no position was accepted for longer than this (three frame periods
+#: at 30 fps; a healthy camera's frames are at most 40 ms apart), the guidance runs every tick
+#: on the position predicted from the last accepted one (``speed`` along the commanded heading
+#: ``θ_r`` of each tick since), so a path's curve is followed through a dropout. A predicted
+#: position never finishes the path. The controller is then fed the predicted motion direction
+#: (``θ_r`` itself: zero error), so its feedback relaxes to its integral part instead of holding
+#: the last, noise-driven correction for the whole dropout.
+DEAD_RECKONING_AFTER_S = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +80,11 @@ class StepOutput:
         The path's end is reached.
     current_peak : float
         Largest ``|I|`` over the coils and samples of the period, A.
+    status : str
+        What the tick made of its position: ``"ok"`` (accepted), ``"no_frame"``,
+        ``"rejected"`` or ``"stale"`` (currents zero); see the fault policy of :class:`Runtime`.
+    reason : str
+        Why, in words (empty for a plain ``"ok"``/``"no_frame"``); a coil trip adds to it.
     """
 
     currents: np.ndarray
@@ -80,6 +96,8 @@ class StepOutput:
     distance: float
     finished: bool
     current_peak: float
+    status: str = "ok"
+    reason: str = ""
 
 
 def in_plane_field(angle: float, freq: float, mag: float, t: np.ndarray) -> np.ndarray:
@@ -114,6 +132,38 @@ class Runtime:
         equivalent inlined :func:`in_plane_field` (tested equal to 1e-15 T).
     info : mapping, optional
         What the runtime was built from (a bundle's manifest), written into the run log.
+
+    Notes
+    -----
+    **Fault policy.** Whatever comes in, the currents are finite and within every limit on
+    every tick; each tick's :attr:`StepOutput.status` and ``reason`` go to the run log, and
+    the log's header counts them (``status_counts``).
+
+    ===========  ==========================================  ==================================
+    status       when                                        the currents
+    ===========  ==========================================  ==================================
+    ``ok``       a position was accepted                     guidance, controller, allocation
+    ``no_frame`` no position came (``None``)                 the last guidance held (as before)
+    ``rejected`` NaN/infinite; outside the coils' workspace  as ``no_frame``: the position is
+                 (µm given as m); the previous frame's       never used (a path finishes only
+                 exact repeat; farther than                  on accepted positions)
+                 ``gate_speed_factor·speed·Δt +
+                 gate_sigma·gate_position_noise`` from the
+                 last accepted position (``Δt`` since it)
+    ``stale``    no accepted position for more than          **zero**; the first accepted
+                 ``stale_after_s``; a clock gap longer than  position after it restarts the
+                 that; one position on ``frozen_frames``     heading estimate and resets the
+                 frames in a row (a frozen tracker)          controller (no kick)
+    ===========  ==========================================  ==================================
+
+    After ``reacquire_frames`` gate-rejected frames in a row that agree with each other the
+    last is accepted and the estimate restarts there, so a wrong first fix is not held forever
+    (:class:`~helixopt.runtime.heading.PositionGate`). A wrong shape or type of
+    ``position_m``, and a non-finite or decreasing ``t_s``, raise :class:`ConfigError` before
+    any state changes; the next good tick goes on as if the bad call never happened. A coil
+    trip (:meth:`set_failed_coils`) re-plans the allocation on the healthy coils: the tripped
+    coils carry exactly 0 A, a request beyond the remaining reach is scaled down (policy
+    ``"scale"``), and ``reason`` says so (e.g. ``"coils [2] tripped; field scaled to 83 %"``).
 
     Examples
     --------
@@ -162,6 +212,18 @@ class Runtime:
             position_noise=cfg.heading_position_noise,
             accel_psd=cfg.heading_accel_psd,
         )
+        self._gate = PositionGate(
+            speed_bound=cfg.gate_speed_factor * cfg.speed,
+            k_sigma=cfg.gate_sigma * cfg.gate_position_noise,
+            stale_after=cfg.stale_after_s,
+            frozen_frames=cfg.frozen_frames,
+            reacquire_frames=cfg.reacquire_frames,
+            contains=self._in_workspace,
+            workspace=coils.workspace_text() if hasattr(coils, "workspace_text") else "",
+        )
+        self._tripped: tuple[int, ...] = ()
+        self._trip_allocator: Allocator | None = None
+        self._trips: list[dict[str, Any]] = []
         self._follower: PathFollower | None = None
         self._path: ReferencePath | None = None
         self._schedule: Callable[[float], float] | None = None
@@ -242,9 +304,14 @@ class Runtime:
     def _reset_run(self) -> None:
         self.controller.reset()
         self._estimator.reset()
+        self._gate.reset()
         if self._follower is not None:
             self._follower.reset()
         self._t0: float | None = None
+        self._t_last: float | None = None
+        self._t_fix: float | None = None
+        self._predicted = (math.nan, math.nan, math.nan)
+        self._status: list[tuple[str, str]] = []
         self._x = math.nan
         self._y = math.nan
         self._e_meas = math.nan
@@ -269,6 +336,77 @@ class Runtime:
         """bool: the tracked path's end is reached."""
         return self._finished
 
+    @property
+    def failed_coils(self) -> tuple[int, ...]:
+        """tuple of int: the coils tripped at run time (:meth:`set_failed_coils`)."""
+        return self._tripped
+
+    def set_failed_coils(self, indices: ArrayLike) -> None:
+        """Tell the runtime that coils tripped (open circuit); ``[]`` clears the trip.
+
+        From the next :meth:`step` on, the currents are allocated on the healthy coils (the
+        coil system's ``with_failed``): the tripped coils carry exactly 0 A, and a request
+        beyond the remaining reach is scaled down (policy ``"scale"``), which ``reason`` says.
+
+        Parameters
+        ----------
+        indices : sequence of int
+            Coil indices, 0 … N−1 (in addition to the coil system's own failed coils).
+
+        Raises
+        ------
+        ConfigError
+            An index that is not a coil, or healthy coils that span fewer than three field
+            directions (no rotating field is possible: stop the rig); nothing changes then.
+        """
+        try:
+            arr = np.asarray(indices)
+            ok = arr.ndim == 1 and (arr.size == 0 or arr.dtype.kind in "iu")
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ConfigError(
+                f"set_failed_coils takes a sequence of coil indices (int), got {indices!r}"
+            )
+        idx = tuple(sorted({int(k) for k in arr.tolist()}))
+        bad = [k for k in idx if not 0 <= k < self.n_coils]
+        if bad:
+            raise ConfigError(f"coil indices must be in 0..{self.n_coils - 1}, got {bad}")
+        if not idx:
+            self._tripped, self._trip_allocator = (), None
+        else:
+            alloc = Allocator(self.coils.with_failed(idx), policy="scale")
+            self._tripped, self._trip_allocator = idx, alloc
+        self._trips.append({"t_s": self._t_last, "coils": list(idx)})
+
+    def _check_inputs(self, t_s: Any, position_m: Any) -> tuple[float, tuple[float, float] | None]:
+        """The tick's time and position, checked before any state changes."""
+        try:
+            t = float(t_s)
+        except (TypeError, ValueError):
+            raise ConfigError(f"t_s must be a number (s), got {t_s!r}") from None
+        if not math.isfinite(t):
+            raise ConfigError(f"t_s must be finite (s), got {t_s!r}; this tick is not run")
+        if self._t_last is not None and t < self._t_last:
+            raise ConfigError(
+                f"t_s = {t!r} s is before the last tick's {self._t_last!r} s; the clock must "
+                "not decrease (this tick is not run)"
+            )
+        if position_m is None:
+            return t, None
+        if isinstance(position_m, np.ndarray) and position_m.shape != (2,):
+            raise ConfigError(f"position_m must be (x, y) in m, got shape {position_m.shape}")
+        try:
+            x, y = position_m
+            return t, (float(x), float(y))
+        except (TypeError, ValueError):
+            raise ConfigError(
+                f"position_m must be (x, y) in m or None for no frame, got {position_m!r}"
+            ) from None
+
+    def _in_workspace(self, x: float, y: float) -> bool:
+        return bool(self.coils.contains(np.array([x, y, 0.0])))
+
     def step(self, t_s: float, position_m: ArrayLike | None = None) -> StepOutput:
         """One control period starting at ``t_s`` (s, not decreasing).
 
@@ -278,27 +416,34 @@ class Runtime:
             Time of this tick, s (the rig's clock; the schedule's clock starts at the first).
         position_m : (x, y) or None
             The robot's position in the camera frame that came since the last tick, m; ``None``
-            when no new frame (or no usable detection) came.
+            when no new frame (or no usable detection) came. NaN, infinite, out-of-workspace
+            and outlying positions are rejected (see the fault policy of :class:`Runtime`).
 
         Returns
         -------
         StepOutput
+
+        Raises
+        ------
+        ConfigError
+            No path or schedule to follow; ``t_s`` not finite or before the last tick;
+            ``position_m`` not an (x, y) pair of numbers. Nothing changes then.
         """
         follower = self._follower
         if follower is None and self._schedule is None:
             raise ConfigError("call follow_path() or follow_heading() before step()")
-        t = float(t_s)
+        t, pos = self._check_inputs(t_s, position_m)
+        self._t_last = t
         if self._t0 is None:
             self._t0 = t
-        frame = position_m is not None
-        if frame:
-            x, y = position_m  # type: ignore[misc]
-            x, y = float(x), float(y)
-            if not (math.isfinite(x) and math.isfinite(y)):
-                raise ConfigError(
-                    f"position_m must be finite (m) or None for no frame, got {position_m!r}"
-                )
-            self._x, self._y = x, y
+        verdict = self._gate.judge(t, pos)
+        accepted = verdict.position
+        if verdict.restart:  # resume from where the robot is: no heading from before the gap
+            self._estimator.reset()
+        if accepted is not None:
+            x, y = accepted
+            self._x, self._y, self._t_fix = x, y, t
+            self._predicted = (x, y, t)
             heading = self._estimator.update(t, x, y)
             if follower is not None:  # new guidance; between frames the last one is held
                 g = follower((x, y))
@@ -309,22 +454,68 @@ class Runtime:
                 )
         else:
             heading = self._estimator.heading
+            if follower is not None and verdict.status != "stale":
+                if self._dead_reckoning(follower, t):
+                    heading = self._theta_r  # the predicted motion: no error, no innovation
         if follower is None:
             self._theta_r = float(self._schedule(t - self._t0))  # type: ignore[misc]
         theta_r = self._theta_r
-        controller = self.controller
-        u = controller(t, theta_r, heading)
-        currents = np.asarray(self.allocator(self._field(u, t)))
-        last = controller.last
-        u_nl = last.get("u_nl", math.nan)
-        u_lin = last.get("u_lin", math.nan)
+        status, reason = verdict.status, verdict.reason
+        if status == "stale":
+            currents = np.zeros((self.config.samples_per_period, self.n_coils))
+            u = u_nl = u_lin = math.nan
+        else:
+            controller = self.controller
+            u = controller(t, theta_r, heading)
+            if self._trip_allocator is None:
+                currents = np.asarray(self.allocator(self._field(u, t)))
+            else:
+                currents, reason = self._allocate_tripped(u, t, reason)
+            last = controller.last
+            u_nl = last.get("u_nl", math.nan)
+            u_lin = last.get("u_lin", math.nan)
         peak = float(np.abs(currents).max())  # = max(max I, -min I)
         e_meas, finished = self._e_meas, self._finished
+        frame = 1.0 if accepted is not None else 0.0
         self._rows.append(
-            (t, float(frame), self._x, self._y, heading, theta_r, u, u_nl, u_lin, e_meas, peak)
+            (t, frame, self._x, self._y, heading, theta_r, u, u_nl, u_lin, e_meas, peak)
         )
+        self._status.append((status, reason))
         self._currents.append(currents[0].copy())
-        return StepOutput(currents, theta_r, u, u_nl, u_lin, heading, e_meas, finished, peak)
+        return StepOutput(
+            currents, theta_r, u, u_nl, u_lin, heading, e_meas, finished, peak, status, reason
+        )
+
+    def _dead_reckoning(self, follower: PathFollower, t: float) -> bool:
+        """Advance the predicted position to ``t`` (``speed`` along the last ``θ_r``) and, after
+        :data:`DEAD_RECKONING_AFTER_S` without a frame, run the guidance on it (a predicted
+        position never finishes the path); whether it did."""
+        t_fix = self._t_fix
+        if t_fix is None:
+            return False
+        px, py, tp = self._predicted
+        dt = t - tp
+        if dt > 0.0:
+            d = self.config.speed * dt
+            px += d * math.cos(self._theta_r)
+            py += d * math.sin(self._theta_r)
+            self._predicted = (px, py, t)
+        if t - t_fix > DEAD_RECKONING_AFTER_S:
+            g = follower((px, py))
+            self._theta_r, self._e_meas = g.desired_heading, g.distance
+            return True
+        return False
+
+    def _allocate_tripped(self, u: float, t: float, reason: str) -> tuple[np.ndarray, str]:
+        """The period's currents on the healthy coils, and the reason saying so."""
+        res = self._trip_allocator.solve(self._field(u, t))  # type: ignore[union-attr]
+        currents = res.currents
+        currents[:, list(self._tripped)] = 0.0  # exactly (the allocator leaves them at 0)
+        scale = float(np.min(res.scale))
+        note = f"coils {list(self._tripped)} tripped"
+        if scale < 1.0 - 1e-6:
+            note += f"; field scaled to {100.0 * scale:.0f} % (coil trip)"
+        return currents, f"{reason}; {note}" if reason else note
 
     def _field(self, u: float, t: float) -> np.ndarray:
         if self.exact_field:
@@ -343,7 +534,14 @@ class Runtime:
     # -- the run log ---------------------------------------------------------------------------
     def log_columns(self) -> dict[str, np.ndarray]:
         """The run so far as named columns (see :data:`helixopt.runtime.log.LOG_COLUMNS`)."""
-        return log_columns(self._rows, self._currents, self.n_coils)
+        return log_columns(self._rows, self._currents, self.n_coils, self._status)
+
+    def status_counts(self) -> dict[str, int]:
+        """Ticks of the run so far per status (:data:`~helixopt.runtime.heading.STATUSES`)."""
+        counts = dict.fromkeys(STATUSES, 0)
+        for status, _ in self._status:
+            counts[status] += 1
+        return counts
 
     def write_log(self, path: str | Path) -> Path:
         """Write the run log (CSV, see :mod:`helixopt.runtime.log`) and return its path."""
@@ -354,6 +552,8 @@ class Runtime:
             "controller": type(self.controller).__name__,
             "mode": "path" if self._path is not None else "heading",
             "bundle": self.info,
+            "status_counts": self.status_counts(),
+            "coil_trips": list(self._trips),
         }
         return write_log(path, self.log_columns(), meta)
 

@@ -15,6 +15,14 @@ code that drives a lab's rig; the plant is the rig behind it. One control period
    guidance, heading controller, field samples and their currents (``field_rate``, 1 kHz).
 3. **Plant**: one ``plant.apply_currents(currents, dt_field)`` call integrates the period.
 
+``faults=`` (a :class:`helixopt.sim.faults.Faults`, e.g. a
+:class:`~helixopt.sim.faults.FaultPlan`) injects faults between the camera, the clock, the
+runtime and the coils: it maps each tick's position and time to what the runtime gets, opens
+coils (the plant's coil then carries no current) and tells the runtime
+(:meth:`Runtime.set_failed_coils`) when it chooses, and sees every :class:`StepOutput`. A tick
+whose faulted time or position the runtime refuses (:class:`ConfigError`) plays zero currents
+and the run goes on.
+
 The result is a :class:`TrajectoryRecord` at the control rate, saved as NPZ (no pickle).
 :func:`step_test` runs the heading-step experiment of Fig. 9 and :func:`step_metrics` scores it.
 """
@@ -344,6 +352,7 @@ def simulate(
     config: LoopConfig | None = None,
     coils: Any = None,
     progress: Callable[[float], None] | None = None,
+    faults: Any = None,
 ) -> TrajectoryRecord:
     """Run the closed loop for ``duration`` seconds (or until the path is finished).
 
@@ -373,6 +382,8 @@ def simulate(
         ``EightCoilSystem()`` (ignored when ``controller`` is a runtime: it has its own).
     progress : callable, optional
         Called with the fraction done (0..1) about every simulated second.
+    faults : helixopt.sim.faults.Faults, optional
+        Fault injection (see the module notes); ``None``: a healthy rig.
 
     Returns
     -------
@@ -395,7 +406,7 @@ def simulate(
         rt.follow_path(path, robot_length=length)
     else:
         rt.follow_heading(heading)  # type: ignore[arg-type]
-    rig = _Rig(plant, rt, cfg, path)
+    rig = _Rig(plant, rt, cfg, path, faults)
     rig.run(duration, progress)
     return rig.record()
 
@@ -429,9 +440,18 @@ class _Rig:
     """The simulated bench behind the runtime: camera frames out, currents in, a record kept."""
 
     def __init__(
-        self, plant: Any, rt: Runtime, cfg: LoopConfig, path: ReferencePath | None
+        self,
+        plant: Any,
+        rt: Runtime,
+        cfg: LoopConfig,
+        path: ReferencePath | None,
+        faults: Any = None,
     ) -> None:
         self.plant, self.rt, self.cfg, self.path = plant, rt, cfg, path
+        self.faults = faults
+        self._open: list[int] = []  # coils open on the plant (faults)
+        self._told: tuple[int, ...] = ()  # coils the runtime was told about
+        self.refused = 0  # ticks the runtime refused (faulted clock or position)
         state = plant.state
         if cfg.camera_center is not None:
             center = np.asarray(cfg.camera_center, dtype=float)
@@ -455,13 +475,19 @@ class _Rig:
         state = self.plant.state
         t0 = float(state.t)
         held = MEAS_STATUS["held"]
+        faults = self.faults
+        if faults is not None:
+            faults.reset(rt)
         wall0 = time.perf_counter()
         next_progress = 1.0
         for i in range(n_max):
             t = t0 + i * t_ctrl
             t_rel = i * t_ctrl
             code, pos = camera.capture(t_rel, t, state) if camera.due(t_rel) else (held, None)
-            out = rt.step(t, pos)
+            if faults is None:
+                out = rt.step(t, pos)
+            else:
+                out = self._faulted_step(i, t, t_rel, pos)
             self.columns.put(i, t, state, out, rt, code)
             if not bool(state.in_dish):
                 self.termination = "left_dish"
@@ -469,11 +495,37 @@ class _Rig:
             if out.finished and cfg.stop_when_finished:
                 self.termination = "finished"
                 break
-            state = self.plant.apply_currents(out.currents, dt_field)
+            currents = out.currents
+            if self._open:  # an open coil carries no current, whatever is commanded
+                currents = currents.copy()
+                currents[:, self._open] = 0.0
+            state = self.plant.apply_currents(currents, dt_field)
             if progress is not None and (i + 1) * t_ctrl >= next_progress:
                 progress(min((i + 1) / n_max, 1.0))
                 next_progress += 1.0
         self.wall = time.perf_counter() - wall0
+
+    def _faulted_step(
+        self, i: int, t: float, t_rel: float, pos: tuple[float, float] | None
+    ) -> StepOutput:
+        """One tick through the fault hook: coils, clock and position, then the runtime."""
+        faults, rt = self.faults, self.rt
+        self._open = sorted(int(k) for k in faults.failed_coils(t_rel))
+        told = tuple(sorted(int(k) for k in faults.reported_coils(t_rel)))
+        if told != self._told:
+            rt.set_failed_coils(list(told))
+            self._told = told
+        t_rt = faults.clock(i, t)
+        seen = faults.frame(i, t_rel, pos)
+        try:
+            out = rt.step(t_rt, seen)
+        except ConfigError as exc:
+            if t_rt is t and seen is pos:  # not a fault this hook made: a real error
+                raise
+            self.refused += 1
+            out = _refused(rt, str(exc))
+        faults.observe(i, t_rel, out)
+        return out
 
     def record(self) -> TrajectoryRecord:
         """The run as a :class:`TrajectoryRecord`, with the true errors computed after it."""
@@ -503,6 +555,10 @@ class _Rig:
             "speed_used_m_per_s": rt.config.speed,
             "path_length_m": path.length if path is not None else None,
         }
+        if self.faults is not None:
+            meta["faults"] = self.faults.describe()
+            meta["ticks_refused"] = self.refused
+            meta["status_counts"] = rt.status_counts()
         return TrajectoryRecord(
             **data,
             **arrays,
@@ -510,6 +566,13 @@ class _Rig:
             body_length=float(robot.length),
             meta=dumps(meta),  # strict JSON (helixopt.core.jsonio)
         )
+
+
+def _refused(rt: Runtime, why: str) -> StepOutput:
+    """What the rig plays on a tick the runtime refused: zero currents (reason ``why``)."""
+    zeros = np.zeros((rt.config.samples_per_period, rt.n_coils))
+    nan = math.nan
+    return StepOutput(zeros, nan, nan, nan, nan, nan, nan, False, 0.0, "stale", f"refused: {why}")
 
 
 def _check_view(
@@ -582,6 +645,7 @@ def track_path(
     config: LoopConfig | None = None,
     coils: Any = None,
     progress: Callable[[float], None] | None = None,
+    faults: Any = None,
 ) -> TrajectoryRecord:
     """Track ``path`` until its end (or ``duration``; default 3× the nominal travel time).
 
@@ -596,7 +660,14 @@ def track_path(
         )
         duration = 3.0 * path.length / speed + 1.0
     return simulate(
-        plant, controller, duration, path=path, config=cfg, coils=coils, progress=progress
+        plant,
+        controller,
+        duration,
+        path=path,
+        config=cfg,
+        coils=coils,
+        progress=progress,
+        faults=faults,
     )
 
 

@@ -49,3 +49,31 @@ def bundle(inverse_map, feedback_tf) -> Bundle:
             "data_files": {"schedule": {"path": "s.csv", "sha256": "0" * 64}},
         },
     )
+
+
+@pytest.fixture(scope="session")
+def designed_bench():
+    """A D²-OIC designed on the fast study's TS bench (seed 0, ~3 s), with plant and runtime
+    factories for the fault-injection tests: ``(make_plant, make_runtime, design)``."""
+    import warnings
+
+    from helixopt.runtime.runtime import Runtime
+    from helixopt.studies.config import StudyConfig, bench_plant
+    from helixopt.studies.design_workflow import design
+
+    cfg = StudyConfig.fast(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the sigmoid kernel's indefinite-matrix notice
+        dsg = design(cfg)
+    probe = bench_plant(cfg, "TS")
+
+    def make_plant(start):
+        return bench_plant(cfg, "TS", start=start)
+
+    def make_runtime(**changes):
+        rc = cfg.loop.runtime_config(probe.robot)
+        if changes:
+            rc = RuntimeConfig(**{**rc.to_dict(), **changes})
+        return Runtime(probe.coils, dsg.controllers()["D2-OIC"], rc)
+
+    return make_plant, make_runtime, dsg
