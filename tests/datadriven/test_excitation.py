@@ -73,3 +73,29 @@ def test_the_regressor_rank_test_is_scale_invariant(rng: np.random.Generator) ->
         with pytest.raises(ExcitationError, match="rank deficient"):
             check_regressor_rank(scale * deficient, None)
     assert DEFAULTS.rank_tol > 0 and DEFAULTS.excitation_tol > 0
+
+
+# ---------------------------------------------------------------- degenerate heading windows
+@pytest.mark.parametrize(
+    ("ts", "xs", "ys"),
+    [
+        ([], [], []),
+        ([0.5], [1e-4], [2e-4]),
+        # nothing moved: the float means used to leave ~1e-20 residues, hence an angle
+        ([0.013 * k + 0.7 for k in range(8)], [3.661760038669141e-4] * 8, [-3.01802e-4] * 8),
+        # all times equal
+        ([45.679667089555906] * 6, [0.1, 0.4, 0.2, 0.9, 0.3, 0.5], [0.3, 0.1, 0.8, 0.2, 0.6, 0.4]),
+    ],
+)
+def test_ls_heading_is_nan_on_a_degenerate_window(ts: list, xs: list, ys: list) -> None:
+    from helixopt.runtime.heading import ls_heading
+
+    assert np.isnan(ls_heading(ts, xs, ys))
+
+
+def test_ls_heading_of_a_moving_window(rng: np.random.Generator) -> None:
+    from helixopt.runtime.heading import ls_heading
+
+    t = np.arange(10) * 0.02
+    h = ls_heading(t, 1e-3 + 5e-6 * t, 2e-3 - 5e-6 * t)
+    assert h == pytest.approx(-np.pi / 4, abs=1e-9)
