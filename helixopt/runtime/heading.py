@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,12 +29,15 @@ from helixopt.core.exceptions import ConfigError
 
 __all__ = [
     "ESTIMATORS",
+    "STATUSES",
+    "FrameVerdict",
     "KalmanHeading",
     "MotionEstimator",
     "cv_model",
     "identify_position_noise",
     "ls_heading",
     "motion_headings",
+    "PositionGate",
 ]
 
 #: The heading estimators: least-squares velocity, first-to-last sample of the window, or the
@@ -50,6 +54,10 @@ _MIN_DIFFS = 20
 #: Slack on the window's edge, s: a frame stamped exactly ``window`` seconds ago is still used
 #: (control ticks are sums of floats, so the edge is only known to ~1e-12 s).
 _EDGE_S = 1e-9
+
+
+#: What a control tick did with its camera position (:attr:`helixopt.runtime.StepOutput.status`).
+STATUSES = ("ok", "no_frame", "rejected", "stale")
 
 
 def _check_estimator(estimator: str) -> str:
@@ -409,3 +417,195 @@ def _uniform_ls(
     good = (s0 >= 2) & ((vx != 0) | (vy != 0))
     out[good] = np.arctan2(vy[good], vx[good])
     return out
+
+
+@dataclass(frozen=True, slots=True)
+class FrameVerdict:
+    """What :meth:`PositionGate.judge` made of one tick's camera position.
+
+    Attributes
+    ----------
+    status : str
+        One of :data:`STATUSES`.
+    reason : str
+        Why, in words (empty for a plain ``"ok"`` or ``"no_frame"``); never holds a comma.
+    position : (float, float) or None
+        The accepted position, m (``None`` when the tick accepted none).
+    restart : bool
+        The heading estimate (and the controller's state) must restart at ``position``: the
+        first accepted frame after a stale stretch, or a re-acquisition.
+    """
+
+    status: str
+    reason: str
+    position: tuple[float, float] | None
+    restart: bool
+
+
+_NO_FRAME = FrameVerdict("no_frame", "", None, False)
+
+
+def _um(v: float) -> str:
+    return f"{v * 1e6:.1f} um"
+
+
+class PositionGate:
+    """The runtime's fault policy for camera positions: accept, reject, or call the run stale.
+
+    A position is **rejected** when it is NaN or infinite, outside the coil system's workspace
+    (``contains``), the exact repeat of the previous frame, not later than the last accepted
+    frame, or farther from the last accepted position than the robot can move:
+    ``speed_bound · Δt + k_sigma`` (``Δt`` since that frame; the gate widens during a gap).
+    After ``reacquire_frames`` gate-rejected frames in a row that agree with each other (each
+    within the gate of the one before) the last of them is accepted with ``restart``: a wrong
+    fix is never held forever.
+
+    The run is **stale** while no position was accepted for longer than ``stale_after`` s
+    (counted from the first tick before the first frame), on a tick that comes more than
+    ``stale_after`` after the one before (a clock gap; a position on it is accepted to restart
+    from), and while the tracker repeats one position on ``frozen_frames`` frames or more. The
+    first accepted position after a stale stretch restarts the estimate.
+
+    Parameters
+    ----------
+    speed_bound : float
+        Fastest the robot can move, m/s.
+    k_sigma : float
+        Position-noise allowance of the gate, m (``k σ``).
+    stale_after : float
+        s.
+    frozen_frames, reacquire_frames : int
+        Frames.
+    contains : callable, optional
+        ``contains(x, y) -> bool``: the workspace (default: everywhere).
+    workspace : str, optional
+        The workspace in words, for the rejection reason.
+    """
+
+    def __init__(
+        self,
+        *,
+        speed_bound: float,
+        k_sigma: float,
+        stale_after: float,
+        frozen_frames: int,
+        reacquire_frames: int,
+        contains: Callable[[float, float], bool] | None = None,
+        workspace: str = "",
+    ) -> None:
+        self.speed_bound = positive(speed_bound, "speed_bound")
+        self.k_sigma = positive(k_sigma, "k_sigma")
+        self.stale_after = positive(stale_after, "stale_after")
+        self.frozen_frames = positive_int(frozen_frames, "frozen_frames")
+        self.reacquire_frames = positive_int(reacquire_frames, "reacquire_frames")
+        self.contains = contains
+        self.workspace = workspace
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every position and time (a new run)."""
+        self._t_tick: float | None = None  # the last tick
+        self._t_ref: float | None = None  # the last accepted frame, or the first tick
+        self._fix: tuple[float, float, float] | None = None  # (t, x, y) last accepted
+        self._raw: tuple[float, float] | None = None  # the last finite frame
+        self._repeats = 0
+        self._rejects: list[tuple[float, float, float]] = []
+        self.stale = False
+
+    def radius(self, dt: float) -> float:
+        """The gate's radius ``dt`` s after the last accepted frame, m."""
+        return self.speed_bound * dt + self.k_sigma
+
+    def judge(self, t: float, position: tuple[float, float] | None) -> FrameVerdict:
+        """The verdict on the position (m, or ``None``) of the tick at ``t`` (s, checked)."""
+        gap = None if self._t_tick is None else t - self._t_tick
+        self._t_tick = t
+        if self._t_ref is None:
+            self._t_ref = t
+        verdict = _NO_FRAME if position is None else self._frame(t, position)
+        if verdict.position is not None:
+            restart = verdict.restart or self.stale
+            self._accept(t, verdict.position)
+            if gap is not None and gap > self.stale_after + _EDGE_S:
+                return FrameVerdict(
+                    "stale",
+                    f"clock gap of {gap:.3g} s; restarting at this frame",
+                    verdict.position,
+                    True,
+                )
+            if restart and not verdict.restart:
+                verdict = FrameVerdict(
+                    "ok", "resumed after a stale stretch", verdict.position, True
+                )
+            return verdict
+        since = t - self._t_ref
+        if verdict.status == "stale":
+            pass
+        elif self._repeats >= self.frozen_frames:  # still frozen: no new position since
+            why = f"tracker frozen: the same position on {self._repeats} frames"
+            verdict = FrameVerdict("stale", why, None, False)
+        elif gap is not None and gap > self.stale_after + _EDGE_S:
+            verdict = FrameVerdict("stale", f"clock gap of {gap:.3g} s", None, False)
+        elif since > self.stale_after + _EDGE_S:
+            reason = f"no accepted position for {since:.3g} s"
+            if verdict.reason:
+                reason += f"; {verdict.reason}"
+            verdict = FrameVerdict("stale", reason, None, False)
+        self.stale = self.stale or verdict.status == "stale"
+        return verdict
+
+    def _accept(self, t: float, p: tuple[float, float]) -> None:
+        self._fix = (t, p[0], p[1])
+        self._t_ref = t
+        self._rejects.clear()
+        self.stale = False
+
+    def _frame(self, t: float, position: tuple[float, float]) -> FrameVerdict:
+        x, y = position
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return FrameVerdict("rejected", "position is NaN or infinite", None, False)
+        if self.contains is not None and not self.contains(x, y):
+            where = f" ({self.workspace})" if self.workspace else ""
+            return FrameVerdict(
+                "rejected",
+                f"position ({x:.4g}; {y:.4g}) m is outside the coil system's workspace{where}",
+                None,
+                False,
+            )
+        if self._raw == (x, y):
+            self._repeats += 1
+            n = self.frozen_frames
+            if self._repeats >= n:
+                why = f"tracker frozen: the same position on {self._repeats} frames (>= {n})"
+                return FrameVerdict("stale", why, None, False)
+            why = f"the tracker repeated its last position ({self._repeats} frames)"
+            return FrameVerdict("rejected", why, None, False)
+        self._raw = (x, y)
+        self._repeats = 1
+        fix = self._fix
+        if fix is None:
+            return FrameVerdict("ok", "", (x, y), False)
+        dt = t - fix[0]
+        if not dt > 0.0:
+            return FrameVerdict(
+                "rejected", f"frame at t = {t!r} s is not after the last accepted one", None, False
+            )
+        d = math.hypot(x - fix[1], y - fix[2])
+        r = self.radius(dt)
+        if d <= r:
+            return FrameVerdict("ok", "", (x, y), False)
+        return self._outlier(t, x, y, d, r)
+
+    def _outlier(self, t: float, x: float, y: float, d: float, r: float) -> FrameVerdict:
+        rej = self._rejects
+        if rej:
+            t1, x1, y1 = rej[-1]
+            if not math.hypot(x - x1, y - y1) <= self.radius(t - t1):
+                rej.clear()
+        rej.append((t, x, y))
+        m = self.reacquire_frames
+        if len(rej) >= m:
+            why = f"re-acquired: {m} frames agree {_um(d)} from the last accepted position"
+            return FrameVerdict("ok", why, (x, y), True)
+        why = f"{_um(d)} from the last accepted position (gate {_um(r)})"
+        return FrameVerdict("rejected", why, None, False)
