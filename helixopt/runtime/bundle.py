@@ -41,10 +41,12 @@ the runtime uses. Nothing in a bundle is executed. Errors are
 **Writing.** :meth:`Bundle.write` fills a new uniquely named folder beside the target and
 swaps it in whole (:func:`helixopt.core.atomic.replace_folder`: an atomic exchange on Linux),
 removing the old bundle only afterwards: a killed writer leaves the whole old bundle or the
-whole new one, concurrent writers never collide (the last to swap wins). A reader verifies
-``arrays_sha256`` and reads once more if the two files came from two generations of a bundle
-being rewritten. The manifest is strict JSON (:mod:`helixopt.core.jsonio`: no ``NaN``). A bundle
-written, loaded and written again is byte-identical apart from ``created_utc``.
+whole new one, concurrent writers never collide (the last to swap wins). A reader opens the
+folder once and reads both files through it (so both come from one generation of a bundle being
+replaced), verifies ``arrays_sha256``, and re-reads up to three times (0.02, 0.05, 0.1 s apart)
+if a file was missing or the checksum did not match. The manifest is strict JSON
+(:mod:`helixopt.core.jsonio`: no ``NaN``). A bundle written, loaded and written again is
+byte-identical apart from ``created_utc``.
 """
 
 from __future__ import annotations

@@ -96,6 +96,7 @@ class _Coefficients:
 
 
 def build_controller(m: Mapping[str, Any], parts: Parts) -> HeadingController:
+    """A new heading controller of a validated manifest: ``SVRFeedforward`` or ``D2OIC``."""
     dt = 1.0 / parts.config.control_rate
     table = m["feedforward"]["table_size"]
     fb = m["feedback"]
@@ -106,6 +107,7 @@ def build_controller(m: Mapping[str, Any], parts: Parts) -> HeadingController:
 
 
 def check_format(m: Mapping[str, Any], where: str) -> None:
+    """Refuse another format and any other ``format_version`` (an older one: re-run design)."""
     if m.get("format") != BUNDLE_FORMAT:
         raise ConfigError(f"{where}: format is {m.get('format')!r}, not {BUNDLE_FORMAT!r}")
     v = m.get("format_version")
@@ -211,6 +213,7 @@ def _numbers(v: Any, where: str) -> np.ndarray:
 
 
 def close(a: Any, b: Any) -> bool:
+    """Equal shapes and values to ``rtol`` 1e-9 (θ recorded twice is the same θ)."""
     try:
         x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     except (TypeError, ValueError):
@@ -219,7 +222,27 @@ def close(a: Any, b: Any) -> bool:
 
 
 def validate(m: Mapping[str, Any], arrays: Mapping[str, np.ndarray], where: str) -> Parts:
-    """Every key, type, shape and agreement of a bundle; build what it runs (once)."""
+    """Every key, type, shape and agreement of a bundle; build what it runs (once).
+
+    Parameters
+    ----------
+    m : mapping
+        The manifest (parsed JSON).
+    arrays : mapping of str -> numpy.ndarray
+        The arrays of ``arrays.npz``.
+    where : str
+        Names the manifest in the errors.
+
+    Returns
+    -------
+    Parts
+        The coil system, settings and feedforward the runtime runs.
+
+    Raises
+    ------
+    ConfigError
+        The first thing wrong, named by its key path.
+    """
     check_format(m, where)
     _keys(m, _SCHEMA, where)
     if m["stage"] not in STAGES:
