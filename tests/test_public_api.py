@@ -41,3 +41,10 @@ def test_module_docstring_and_public_functions_documented(module: str) -> None:
         obj = getattr(mod, name)
         if inspect.isfunction(obj) or inspect.isclass(obj):
             assert inspect.getdoc(obj), f"{module}.{name} has no docstring"
+
+
+def test_excitation_error_is_exported() -> None:
+    from helixopt.core.exceptions import ConfigError, ExcitationError
+
+    assert "ExcitationError" in helixopt.__all__
+    assert helixopt.ExcitationError is ExcitationError and issubclass(ExcitationError, ConfigError)
