@@ -371,3 +371,89 @@ def test_two_writer_processes_and_a_reader_thread_never_lose_a_bundle(bundle, tm
     assert seen <= shas and seen
     assert load_bundle(folder).manifest["arrays_sha256"] in shas
     assert sorted(p.name for p in tmp_path.iterdir()) == ["A", "B", "out"]
+
+
+# ------------------------------------------------------------------------------------------------
+# helixopt design's --out folder: bundle and report replaced together
+# ------------------------------------------------------------------------------------------------
+def _design_out(out: Path, b: Bundle, tag: str, extra=None) -> None:
+    from helixopt.studies.lab_workflow import write_design_outputs
+
+    write_design_outputs(out, b, {"tag": tag, "x": float("nan")}, f"report {tag}\n", extra)
+
+
+def _tags(out: Path) -> tuple[str, str, str]:
+    design = json.loads((out / "design.json").read_text())
+    return (
+        load_bundle(out / "bundle").manifest["arrays_sha256"],
+        design["tag"],
+        (out / "report.md").read_text(),
+    )
+
+
+def test_design_outputs_are_replaced_together_or_not_at_all(bundle, tmp_path):
+    out = tmp_path / "d1"
+    other = _other(bundle)
+
+    def figure(folder: Path) -> None:
+        (folder / "fig08_inverse_model.png").write_bytes(b"png A")
+
+    _design_out(out, bundle, "A", figure)
+    old = (bundle.manifest["arrays_sha256"], "A", "report A\n")
+    assert _tags(out) == old
+    assert json.loads((out / "design.json").read_text())["x"] is None  # strict JSON
+
+    def broken(folder: Path) -> None:
+        raise RuntimeError("the figure failed")
+
+    with pytest.raises(RuntimeError, match="figure failed"):
+        _design_out(out, other, "B", broken)
+    assert _tags(out) == old and (out / "fig08_inverse_model.png").read_bytes() == b"png A"
+    _design_out(out, other, "B")  # --no-figures: the old design's figure goes with it
+    assert _tags(out) == (other.manifest["arrays_sha256"], "B", "report B\n")
+    assert sorted(p.name for p in out.iterdir()) == ["bundle", "design.json", "report.md"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d1"]
+
+
+def test_a_design_folder_with_foreign_files_is_refused_before_the_design(bundle, tmp_path):
+    from helixopt.core.atomic import check_replaceable
+    from helixopt.studies.lab_workflow import DESIGN_OUTPUTS
+
+    out = tmp_path / "d1"
+    out.mkdir()
+    (out / "schedule.csv").write_text("t_s\n0\n")  # e.g. the acquisition the card reads
+    with pytest.raises(ConfigError, match=r"schedule\.csv.*did not write"):
+        check_replaceable(out, owned=DESIGN_OUTPUTS)
+    with pytest.raises(ConfigError, match=r"schedule\.csv"):
+        _design_out(out, bundle, "A")
+    assert (out / "schedule.csv").read_text() == "t_s\n0\n"
+
+
+_KILLED_DESIGN = textwrap.dedent(
+    """
+    import sys, time
+    from pathlib import Path
+    from helixopt.runtime.bundle import load_bundle
+    from helixopt.studies.lab_workflow import write_design_outputs
+    src, out, ready = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3])
+    def figure(folder):  # the bundle and report of B are written; killed while drawing
+        ready.write_text("halfway")
+        time.sleep(60)
+    write_design_outputs(out, load_bundle(src), {"tag": "B"}, "report B\\n", figure)
+    """
+)
+
+
+def test_a_killed_design_leaves_the_old_bundle_with_its_own_report(bundle, tmp_path):
+    out = tmp_path / "d1"
+    _design_out(out, bundle, "A")
+    src = _other(bundle).write(tmp_path / "src")
+    ready = tmp_path / "ready"
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_DESIGN, str(src), str(out), str(ready)])
+    deadline = time.monotonic() + 60
+    while not ready.exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert ready.exists(), "the design never got halfway"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert _tags(out) == (bundle.manifest["arrays_sha256"], "A", "report A\n")
