@@ -131,3 +131,39 @@ def test_run_every_card(card: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
         assert metrics["theta_unit"] and metrics["binding"] is not None
     if kind == "svr":
         assert 0 < metrics["sv_fraction"][0] <= 1
+
+
+def _small_bundle(tmp_path: Path) -> Path:
+    import numpy as np
+
+    from helixopt.datadriven.inverse_model import DirectionInverseMap
+    from helixopt.hardware.coils import EightCoilSystem
+    from helixopt.hardware.robot import TS
+    from helixopt.runtime.bundle import Bundle
+    from helixopt.runtime.feedforward import KernelDirectionMap
+    from helixopt.runtime.runtime import RuntimeConfig
+
+    m = np.random.default_rng(0).uniform(-np.pi, np.pi, 40)
+    imap = DirectionInverseMap(kernel="rbf", C=10.0, gamma=1.0, epsilon=0.01).fit(m, m)
+    return Bundle.from_design(
+        robot=TS,
+        coils=EightCoilSystem(max_current=3.1),
+        config=RuntimeConfig(speed=48.5e-6),
+        feedforward=KernelDirectionMap.from_model(imap),
+    ).write(tmp_path / "bundle")
+
+
+def test_inspect_bundle_prints_what_the_runtime_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = _small_bundle(tmp_path)
+    assert main(["inspect", str(folder)]) == 0
+    out = capsys.readouterr().out
+    assert "max current 3.1 A per coil" in out and "v_f = 48.5 um/s" in out
+    # a format-1 bundle (two limit tables) is refused with the way out, not a KeyError
+    m = json.loads((folder / "manifest.json").read_text())
+    m["format_version"] = 1
+    (folder / "manifest.json").write_text(json.dumps(m))
+    assert main(["inspect", str(folder)]) != 0
+    err = capsys.readouterr().err
+    assert "re-run `helixopt design" in err and "KeyError" not in err
