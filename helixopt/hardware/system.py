@@ -649,16 +649,18 @@ class CoilSystem:
         }
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-able description of the system (model, calibration and limits).
+        """A JSON-able description of the system (model, calibration, limits and provenance).
 
-        :meth:`from_dict` rebuilds an equal system with numpy/scipy only.
+        :meth:`from_dict` rebuilds an equal system with numpy/scipy only. ``limit_sources``
+        (where each limit came from) is omitted for a system read from a description that had
+        none (written before provenance was recorded), so that description round-trips as is.
         """
-        return {
-            "kind": self.kind,
-            "limits": self.limits_dict(),
-            "limit_sources": dict(self.limit_sources),
-            "model": self._model_dict(),
-        }
+        out = {"kind": self.kind, "limits": self.limits_dict()}
+        sources = dict(self.limit_sources)
+        if set(sources.values()) != {NOT_RECORDED}:  # an older description round-trips as it was
+            out["limit_sources"] = sources
+        out["model"] = self._model_dict()
+        return out
 
     @staticmethod
     def from_dict(data: Mapping[str, Any]) -> CoilSystem:

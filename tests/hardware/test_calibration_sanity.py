@@ -199,6 +199,8 @@ def test_a_description_without_provenance_still_loads() -> None:
     old = CoilSystem.from_dict(d)
     assert all("not recorded" in v for v in old.limit_sources.values())
     np.testing.assert_allclose(old.max_current, 8.0)
+    back = old.to_dict()  # it round-trips as it was (a bundle compares the two)
+    assert set(back) == set(d) and back["limits"] == d["limits"]
 
 
 def test_malformed_provenance_is_refused() -> None:
