@@ -53,7 +53,7 @@ def _bundle(folder: Path, coils: EightCoilSystem) -> Path:
         config=RuntimeConfig(allocation_policy="scale"),
         feedforward=KernelDirectionMap.from_model(imap),
         feedback=LinearController(tf, dt=0.01, limit=0.26),
-        vrft={"theta": [0.8, -0.98, 0.22], "basis": "ExtendedPID"},
+        vrft={"theta": [0.8, -0.98, 0.22], "basis": {"class": "extended_pid", "order": 2}},
     )
     return b.write(folder)
 
