@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
 import time
@@ -196,7 +197,7 @@ def test_a_killed_writer_leaves_the_old_folder_whole(tmp_path):
 
 
 @pytest.mark.skipif(
-    not sys.platform.startswith("linux") or not exchange_supported(Path.cwd()),
+    not sys.platform.startswith("linux") or not exchange_supported(tempfile.gettempdir()),
     reason="needs renameat2(RENAME_EXCHANGE)",
 )
 def test_two_writer_processes_and_a_reader_thread(tmp_path):

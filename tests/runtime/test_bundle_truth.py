@@ -8,6 +8,7 @@ import json
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
 import time
@@ -338,7 +339,7 @@ _WRITER = textwrap.dedent(
 
 
 @pytest.mark.skipif(
-    not sys.platform.startswith("linux") or not exchange_supported(Path.cwd()),
+    not sys.platform.startswith("linux") or not exchange_supported(tempfile.gettempdir()),
     reason="needs renameat2(RENAME_EXCHANGE)",
 )
 def test_two_writer_processes_and_a_reader_thread_never_lose_a_bundle(bundle, tmp_path):
