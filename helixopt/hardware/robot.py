@@ -413,7 +413,7 @@ class Robot:
         frequency : float
             Field rotation frequency, Hz (≥ 0).
         tilt : float
-            Moment tilt towards the axis, rad, |tilt| < π/2.
+            Moment tilt towards the axis, rad, ``|tilt|`` < π/2.
         field : float, optional
             Field magnitude, T.
         """
