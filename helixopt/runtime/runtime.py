@@ -48,6 +48,9 @@ __all__ = ["DEAD_RECKONING_AFTER_S", "RuntimeConfig", "StepOutput", "Runtime", "
 
 _TWO_PI = 2.0 * math.pi
 
+#: Relative slack on the workspace's sphere and box (that of the coil systems' ``contains``).
+_WORKSPACE_RTOL = 1e-9
+
 #: Dead reckoning, s: once no position was accepted for longer than this (three frame periods
 #: at 30 fps; a healthy camera's frames are at most 40 ms apart), the guidance runs every tick
 #: on the position predicted from the last accepted one (``speed`` along the commanded heading
@@ -219,7 +222,7 @@ class Runtime:
             frozen_frames=cfg.frozen_frames,
             reacquire_frames=cfg.reacquire_frames,
             contains=self._in_workspace,
-            workspace=coils.workspace_text() if hasattr(coils, "workspace_text") else "",
+            workspace=self._workspace_text(),
         )
         self._tripped: tuple[int, ...] = ()
         self._trip_allocator: Allocator | None = None
@@ -310,7 +313,7 @@ class Runtime:
         self._t0: float | None = None
         self._t_last: float | None = None
         self._t_fix: float | None = None
-        self._predicted = (math.nan, math.nan, math.nan)
+        self._predicted: tuple[float, float, float] | None = None
         self._status: list[tuple[str, str]] = []
         self._x = math.nan
         self._y = math.nan
@@ -404,8 +407,43 @@ class Runtime:
                 f"position_m must be (x, y) in m or None for no frame, got {position_m!r}"
             ) from None
 
+    def _workspace_bounds(self) -> None:
+        """The coil system's workspace sphere and box in the dish plane (z = 0), with the
+        coil systems' relative slack of 1e-9, for a per-frame test in plain floats."""
+        coils = self.coils
+        rad = getattr(coils, "workspace_radius", None)
+        box = getattr(coils, "workspace_box", None)
+        self._ws_r2 = None if rad is None else (float(rad) * (1 + _WORKSPACE_RTOL)) ** 2
+        if box is None:
+            self._ws_box = None
+        else:
+            b = np.asarray(box, dtype=float)
+            slack = _WORKSPACE_RTOL * float(np.max(np.abs(b)))
+            lo, hi = b[:, 0] - slack, b[:, 1] + slack
+            self._ws_box = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+            if not lo[2] <= 0.0 <= hi[2]:
+                raise ConfigError(
+                    f"the coil system's workspace box {b.tolist()} m does not hold the dish "
+                    "plane z = 0 the runtime's positions lie in"
+                )
+
+    def _workspace_text(self) -> str:
+        self._workspace_bounds()
+        parts = []
+        if self._ws_r2 is not None:
+            parts.append(f"radius {float(self.coils.workspace_radius) * 1e3:g} mm")
+        if self._ws_box is not None:
+            x0, x1, y0, y1 = (v * 1e3 for v in self._ws_box)
+            parts.append(f"x in [{x0:.4g}; {x1:.4g}] mm and y in [{y0:.4g}; {y1:.4g}] mm")
+        return " and ".join(parts)
+
     def _in_workspace(self, x: float, y: float) -> bool:
-        return bool(self.coils.contains(np.array([x, y, 0.0])))
+        """Whether ``(x, y, 0)`` (m) lies in the coil system's workspace sphere and box."""
+        r2 = self._ws_r2
+        if r2 is not None and x * x + y * y > r2:
+            return False
+        box = self._ws_box
+        return box is None or (box[0] <= x <= box[1] and box[2] <= y <= box[3])
 
     def step(self, t_s: float, position_m: ArrayLike | None = None) -> StepOutput:
         """One control period starting at ``t_s`` (s, not decreasing).
@@ -443,7 +481,7 @@ class Runtime:
         if accepted is not None:
             x, y = accepted
             self._x, self._y, self._t_fix = x, y, t
-            self._predicted = (x, y, t)
+            self._predicted = None
             heading = self._estimator.update(t, x, y)
             if follower is not None:  # new guidance; between frames the last one is held
                 g = follower((x, y))
@@ -487,24 +525,25 @@ class Runtime:
         )
 
     def _dead_reckoning(self, follower: PathFollower, t: float) -> bool:
-        """Advance the predicted position to ``t`` (``speed`` along the last ``θ_r``) and, after
-        :data:`DEAD_RECKONING_AFTER_S` without a frame, run the guidance on it (a predicted
-        position never finishes the path); whether it did."""
+        """After :data:`DEAD_RECKONING_AFTER_S` without a frame, advance the predicted position
+        to ``t`` (``speed`` along each tick's ``θ_r``; until then ``θ_r`` was held, so the
+        prediction starts on a straight line from the last fix) and run the guidance on it
+        (a predicted position never finishes the path). Whether it did."""
         t_fix = self._t_fix
-        if t_fix is None:
+        if t_fix is None or t - t_fix <= DEAD_RECKONING_AFTER_S:
             return False
-        px, py, tp = self._predicted
-        dt = t - tp
-        if dt > 0.0:
-            d = self.config.speed * dt
-            px += d * math.cos(self._theta_r)
-            py += d * math.sin(self._theta_r)
-            self._predicted = (px, py, t)
-        if t - t_fix > DEAD_RECKONING_AFTER_S:
-            g = follower((px, py))
-            self._theta_r, self._e_meas = g.desired_heading, g.distance
-            return True
-        return False
+        v, th = self.config.speed, self._theta_r
+        if self._predicted is None:
+            d = v * (t - t_fix)
+            px, py = self._x + d * math.cos(th), self._y + d * math.sin(th)
+        else:
+            px, py, tp = self._predicted
+            d = v * (t - tp)
+            px, py = px + d * math.cos(th), py + d * math.sin(th)
+        self._predicted = (px, py, t)
+        g = follower((px, py))
+        self._theta_r, self._e_meas = g.desired_heading, g.distance
+        return True
 
     def _allocate_tripped(self, u: float, t: float, reason: str) -> tuple[np.ndarray, str]:
         """The period's currents on the healthy coils, and the reason saying so."""

@@ -412,13 +412,19 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m helixopt.sim.faults BUNDLE [--vision]``: print the fault table."""
+    """``python -m helixopt.sim.faults BUNDLE [--vision] [--scenarios a,b]``: print the table."""
     ap = argparse.ArgumentParser(prog="python -m helixopt.sim.faults", description=__doc__)
     ap.add_argument("bundle", help="a controller bundle folder (Runtime.load)")
     ap.add_argument("--vision", action="store_true", help="also through the camera")
     ap.add_argument("--disturbances", default="bench", help="the plant's preset (bench)")
     ap.add_argument("--seed", type=int, default=0, help="bench and fault seed")
+    ap.add_argument(
+        "--scenarios", default=",".join(SCENARIOS), help="comma-separated (default: all)"
+    )
     args = ap.parse_args(argv)
+    names = [n for n in args.scenarios.split(",") if n]
+    for n in names:
+        scenario(n)  # an unknown name is a ConfigError naming the known ones
     from helixopt.runtime.bundle import load_bundle
     from helixopt.sim.plant import Plant
 
@@ -431,7 +437,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return Runtime.load(args.bundle)
 
     visions = (False, True) if args.vision else (False,)
-    rows = fault_table(make_plant, make_runtime, visions=visions, seed=args.seed)
+    rows = fault_table(make_plant, make_runtime, scenarios=names, visions=visions, seed=args.seed)
     print(format_table(rows))
     return 0
 

@@ -364,3 +364,17 @@ def test_dead_reckoning_turns_the_corner_of_a_path_during_a_dropout() -> None:
     gap = [rt.step(0.25 + k * DT, None) for k in range(40)]  # the prediction passes the corner
     assert max(o.desired_heading for o in gap) > 1.0  # turned towards +y without a frame
     assert all(o.status == "no_frame" for o in gap)
+
+
+def test_helixopt_evaluate_reads_a_faulted_log_and_skips_the_rejected_frames(tmp_path) -> None:
+    from helixopt.studies.lab_workflow import evaluate_log
+
+    rt = _line_runtime()
+    _drive(rt, 60, frames=lambda i, p: (p[0], 40 * UM) if i == 30 else p)  # one outlier
+    [rt.step(0.60 + k * DT, None) for k in range(60)]  # stale
+    log = rt.write_log(tmp_path / "run.csv")
+    path = tmp_path / "line.csv"
+    path.write_text("x_um,y_um\n0,0\n200,0\n")
+    res = evaluate_log(log, path=path, body_length=30 * UM)
+    assert res["ticks"] == 120 and res["frames"] == 19  # 20 frames, one rejected
+    assert res["max_abs_distance_um"] == pytest.approx(0.0, abs=1e-9)

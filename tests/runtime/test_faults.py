@@ -185,3 +185,15 @@ def main() -> None:  # pragma: no cover - prints the README's table
 
 if __name__ == "__main__":  # pragma: no cover
     main()
+
+
+def test_the_command_line_prints_the_table_for_a_bundle(bundle, tmp_path, capsys) -> None:
+    from helixopt.sim.faults import main as faults_main
+
+    folder = bundle.write(tmp_path / "bundle")
+    assert faults_main([str(folder), "--scenarios", "none,nan"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("| scenario | path | vision |")
+    assert [r.split("|")[1].strip() for r in out[2:]] == ["none", "nan", "none", "nan"]
+    with pytest.raises(ConfigError, match="unknown fault scenario"):
+        faults_main([str(folder), "--scenarios", "meteor"])
