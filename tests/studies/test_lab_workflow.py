@@ -179,7 +179,8 @@ def test_a_schedule_that_disagrees_with_its_manifest_is_refused(bench, tmp_path)
 
 def test_a_log_missing_columns_is_refused(bench, tmp_path):
     log = read_table(bench["dir"] / "runs/vrft_log0.csv")
-    cols = {n: log.column(n, nan="keep") for n in log.names if n != "heading_rad"}
+    text = ("heading_rad", "status", "reason")  # the dropped column, and the text columns
+    cols = {n: log.column(n, nan="keep") for n in log.names if n not in text}
     write_table(tmp_path / "log.csv", cols)
     with pytest.raises(ConfigError, match=r"log\.csv lacks the column\(s\) heading_rad"):
         read_run_log(tmp_path / "log.csv")
