@@ -176,6 +176,7 @@ def fit_inverse_map(
     kernel: str = "rbf",
     sample_weight: np.ndarray | None = None,
     test_mask: np.ndarray | None = None,
+    warn_indefinite: bool = True,
 ) -> tuple[Any, dict[str, Any]]:
     """Fit the SVR inverse map (motion direction → command) by grid search and k-fold CV.
 
@@ -191,13 +192,18 @@ def fit_inverse_map(
         Per-sample weights (C_i = w_i C, eqs. 26–27).
     test_mask : numpy.ndarray (n,) of bool, optional
         Samples held out for the test score; default: a seeded random ``test_fraction``.
+    warn_indefinite : bool, optional
+        Warn once (:class:`~helixopt.solvers.kernels.IndefiniteKernelWarning`) if a fit's kernel
+        matrix was indefinite and clipped; ``False`` for a caller that reports
+        ``scores["indefinite_fits"]`` itself (the design's kernel comparison does, in its report).
 
     Returns
     -------
     inverse_map : DirectionInverseMap
         Refitted on all training samples with the best grid point.
     scores : dict
-        ``params``, ``cv_rmse_deg``, ``test_rmse_deg``, ``n_train``, ``n_test``.
+        ``params``, ``cv_rmse_deg``, ``test_rmse_deg``, ``n_train``, ``n_test``,
+        ``indefinite_fits`` (the grid search's fits whose kernel matrix was clipped).
     """
 
     motion = np.asarray(motion, dtype=float)
@@ -218,7 +224,7 @@ def fit_inverse_map(
     for c in caught:  # every other warning is passed on as it came
         if not issubclass(c.category, IndefiniteKernelWarning):
             warnings.warn_explicit(c.message, c.category, c.filename, c.lineno)
-    if clipped:
+    if clipped and warn_indefinite:
         # one warning for the whole grid instead of one per fit (each says the same thing)
         warnings.warn(
             f"{kernel} inverse map: the kernel matrix was indefinite in {len(clipped)} of the "
@@ -513,7 +519,9 @@ def design(
     models: dict[str, Any] = {}
     for kernel in cfg.kernels:
         motion, command = valid_pairs(data)
-        models[kernel], scores[kernel] = fit_inverse_map(motion, command, cfg, kernel=kernel)
+        models[kernel], scores[kernel] = fit_inverse_map(
+            motion, command, cfg, kernel=kernel, warn_indefinite=False
+        )
     chosen = min(scores, key=lambda k: scores[k]["cv_rmse_deg"])
     scores["selected"] = chosen
     if cfg.loop.heading_estimator == "kalman" and (

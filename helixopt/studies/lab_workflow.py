@@ -76,6 +76,7 @@ from helixopt.studies.design_workflow import (
     tune_feedback,
     valid_pairs,
 )
+from helixopt.studies.lab_report import design_report
 
 __all__ = [
     "LAB_FORMAT_VERSION",
@@ -133,6 +134,10 @@ def write_design_outputs(out: Path, bundle: Bundle, summary: dict, report: str, 
 @dataclass(frozen=True)
 class LabCard:
     """A lab card, read and validated (see the module docstring for its tables)."""
+
+    #: ``helixopt run`` leaves the ``--out`` folder to :func:`design_from_card`, which
+    #: replaces it whole once the design is complete (nothing is created for a failed one).
+    replaces_out_folder = True
 
     card: Card
     robot: Robot
@@ -449,7 +454,9 @@ def design_from_card(
     scores: dict[str, Any] = {}
     models: dict[str, Any] = {}
     for kernel in lab.study.kernels:
-        models[kernel], scores[kernel] = fit_inverse_map(motion, command, lab.study, kernel=kernel)
+        models[kernel], scores[kernel] = fit_inverse_map(
+            motion, command, lab.study, kernel=kernel, warn_indefinite=False
+        )
     chosen = min(scores, key=lambda k: scores[k]["cv_rmse_deg"])
     scores["selected"] = chosen
     ff = KernelDirectionMap.from_model(models[chosen])
@@ -517,7 +524,7 @@ def design_from_card(
         provenance={"card": lab.text, "data_files": files},
         experiment=_experiment(study),
     )
-    write_design_outputs(out, bundle, summary, _report(lab, ds, summary, bundle), extra)
+    write_design_outputs(out, bundle, summary, design_report(lab, ds, summary, bundle), extra)
     return summary
 
 
@@ -541,53 +548,6 @@ def _experiment(study: StudyConfig) -> dict[str, Any]:
         "seed": study.seed + 1,
         "instruments": bool(study.vrft_iv),
     }
-
-
-def _report(lab: LabCard, ds: Any, summary: Mapping[str, Any], bundle: Bundle) -> str:
-    k = summary["kernels"]
-    lines = [
-        f"# Design from logs: {lab.card.name}",
-        "",
-        f"Stage: **{summary['stage']}**. Robot {lab.robot.name}, {lab.coils.n_coils} coils.",
-        "",
-        "## SVR inverse model (Fig. 8)",
-        "",
-        "| kernel | C | gamma | epsilon | CV RMSE (deg) | test RMSE (deg) |",
-        "|---|---|---|---|---|---|",
-    ]
-    for name in lab.study.kernels:
-        s = k[name]
-        p = s["params"]
-        lines.append(
-            f"| {name}{' (selected)' if name == k['selected'] else ''} | {p['C']:g} | "
-            f"{p['gamma']:g} | {p['epsilon']:g} | {s['cv_rmse_deg']:.3f} | "
-            f"{s['test_rmse_deg']:.3f} |"
-        )
-    ok = np.asarray(ds.valid_sets, dtype=bool)
-    motion = np.sort(np.asarray(ds.motion_angle)[ok])
-    gaps = np.diff(np.concatenate([motion, motion[:1] + 2 * math.pi]))
-    lines += [
-        "",
-        "## Data coverage and fit residuals",
-        "",
-        f"- {ds.n_sets} sets, {int(ok.sum())} valid; {ds.n_points} trajectory points "
-        f"({summary['trajectory_rows_dropped']} rows without a detection dropped)",
-        f"- largest gap between measured motion directions: {math.degrees(gaps.max()):.1f} deg",
-        f"- direction-fit residual per set: median {np.median(ds.residual) * 1e6:.2f} um, "
-        f"max {np.max(ds.residual) * 1e6:.2f} um",
-        f"- open-loop miss: mean |miss| {math.degrees(np.mean(np.abs(ds.miss[ok]))):.1f} deg, "
-        f"max {math.degrees(np.max(np.abs(ds.miss[ok]))):.1f} deg",
-        f"- guidance speed v_f: {summary['speed_m_per_s'] * 1e6:.2f} um/s",
-        "",
-        "## Bundle",
-        "",
-        "```",
-        bundle.describe(),
-        "```",
-    ]
-    if summary["stage"] == "feedforward":
-        lines += ["", "Next: `helixopt protocol vrft bundle --out vrft.csv`, run it, log it."]
-    return "\n".join(lines) + "\n"
 
 
 # ------------------------------------------------------------------------------------------------

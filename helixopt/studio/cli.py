@@ -41,8 +41,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from helixopt.core.cards import open_card
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    handler = open_card(args.card)
+    handler = open_card(args.card)  # a bad card is refused before anything is written
+    if not getattr(handler, "replaces_out_folder", False):  # a lab design swaps it in whole
+        out.mkdir(parents=True, exist_ok=True)
     kwargs = {}
     if getattr(handler, "draws_figures", False):  # vrft/svr cards describe figures as data
         from helixopt.studio.card_plots import draw_figure

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from helixopt.studies.lab_report import clipped_kernels_note
 from helixopt.studio.plotting import (
     plot_camera_frame,
     plot_distance_error,
@@ -149,6 +150,9 @@ def _design(rep: Report, metrics: Mapping, records: Mapping, extras: Mapping) ->
         [[k, v["cv_rmse_deg"], v["test_rmse_deg"], str(v["params"])] for k, v in kern.items()],
         ["kernel", "CV RMSE (deg)", "test RMSE (deg)", "grid point"],
     )
+    note = clipped_kernels_note(d["kernels"])
+    if note:
+        rep.text(note)
     cert = d.get("vrft_certificate", {})
     if cert:
         rep.text("VRFT certificate: " + ", ".join(f"{k} = {v}" for k, v in cert.items()))

@@ -10,6 +10,7 @@ import pytest
 from helixopt.solvers.kernels import IndefiniteKernelWarning
 from helixopt.studies.config import StudyConfig
 from helixopt.studies.design_workflow import fit_inverse_map
+from helixopt.studies.lab_report import clipped_kernels_note
 
 
 def _data():
@@ -31,3 +32,16 @@ def test_rbf_grid_search_raises_no_warning():
         warnings.simplefilter("error")
         _, scores = fit_inverse_map(*_data(), StudyConfig.fast(), kernel="rbf")
     assert scores["indefinite_fits"] == 0
+
+
+def test_a_caller_that_reports_the_clipping_can_silence_it():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, scores = fit_inverse_map(
+            *_data(), StudyConfig.fast(), kernel="sigmoid", warn_indefinite=False
+        )
+    assert scores["indefinite_fits"] >= 1
+    note = clipped_kernels_note({"sigmoid": scores, "rbf": {"indefinite_fits": 0}})
+    assert note is not None and f"sigmoid in {scores['indefinite_fits']} of" in note
+    assert "rbf" not in note
+    assert clipped_kernels_note({"rbf": {"indefinite_fits": 0}, "selected": "rbf"}) is None

@@ -116,6 +116,13 @@ def test_run_every_card(card: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
     kind = _kind(card)
     src = _fast_copy(card, tmp_path) if kind == "experiment" else card
     out_dir = tmp_path / "out"
+    if kind == "lab":  # a lab card designs from the lab's files: none beside it in problems/
+        assert main(["-q", "run", str(src), "--out", str(out_dir)]) == 2
+        assert re.search(
+            r"\[data\] schedule = .*acq/schedule\.csv.*: no such file", capsys.readouterr().err
+        )
+        assert not out_dir.exists()
+        return
     assert main(["-q", "run", str(src), "--out", str(out_dir)]) == 0
     metrics = json.loads(capsys.readouterr().out)
     expected = {
