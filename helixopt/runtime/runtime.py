@@ -408,24 +408,25 @@ class Runtime:
             ) from None
 
     def _workspace_bounds(self) -> None:
-        """The coil system's workspace sphere and box in the dish plane (z = 0), with the
-        coil systems' relative slack of 1e-9, for a per-frame test in plain floats."""
+        """The coil system's workspace sphere and box in the dish plane, in plain floats.
+
+        Positions are in the dish frame (its centre at the origin, where the currents are
+        allocated), so the sphere is taken at z = 0 and the box by its x and y ranges, each with
+        the coil systems' relative slack of 1e-9; a box whose x-y range does not hold the
+        origin is in another frame and is not used.
+        """
         coils = self.coils
         rad = getattr(coils, "workspace_radius", None)
         box = getattr(coils, "workspace_box", None)
         self._ws_r2 = None if rad is None else (float(rad) * (1 + _WORKSPACE_RTOL)) ** 2
-        if box is None:
-            self._ws_box = None
-        else:
+        self._ws_box: tuple[float, float, float, float] | None = None
+        if box is not None:
             b = np.asarray(box, dtype=float)
             slack = _WORKSPACE_RTOL * float(np.max(np.abs(b)))
-            lo, hi = b[:, 0] - slack, b[:, 1] + slack
-            self._ws_box = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
-            if not lo[2] <= 0.0 <= hi[2]:
-                raise ConfigError(
-                    f"the coil system's workspace box {b.tolist()} m does not hold the dish "
-                    "plane z = 0 the runtime's positions lie in"
-                )
+            x0, x1 = float(b[0, 0]) - slack, float(b[0, 1]) + slack
+            y0, y1 = float(b[1, 0]) - slack, float(b[1, 1]) + slack
+            if x0 <= 0.0 <= x1 and y0 <= 0.0 <= y1:
+                self._ws_box = (x0, x1, y0, y1)
 
     def _workspace_text(self) -> str:
         self._workspace_bounds()

@@ -378,3 +378,15 @@ def test_helixopt_evaluate_reads_a_faulted_log_and_skips_the_rejected_frames(tmp
     res = evaluate_log(log, path=path, body_length=30 * UM)
     assert res["ticks"] == 120 and res["frames"] == 19  # 20 frames, one rejected
     assert res["max_abs_distance_um"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_workspace_box_bounds_positions_in_the_dish_plane() -> None:
+    box = [[-2e-3, 2e-3], [-1e-3, 1e-3], [-1e-3, 1e-3]]
+    rt = _line_runtime(coils=EightCoilSystem(workspace_box=box))
+    assert rt.step(0.0, (0.0, 0.0)).status == "ok"
+    out = rt.step(0.01, (0.0, 1.5e-3))
+    assert out.status == "rejected" and "y in [-1; 1] mm" in out.reason
+    # a box in another frame (not holding the dish centre) bounds nothing
+    far = [[5e-3, 9e-3], [-1e-3, 1e-3], [-1e-3, 1e-3]]
+    rt = _line_runtime(coils=EightCoilSystem(workspace_box=far, workspace_radius=None))
+    assert rt.step(0.0, (0.0, 0.0)).status == "ok"
