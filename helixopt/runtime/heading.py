@@ -432,7 +432,7 @@ class FrameVerdict:
     position : (float, float) or None
         The accepted position, m (``None`` when the tick accepted none).
     restart : bool
-        The heading estimate (and the controller's state) must restart at ``position``: the
+        The heading estimate must restart at ``position`` (nothing from before it): the
         first accepted frame after a stale stretch, or a re-acquisition.
     """
 

@@ -146,7 +146,9 @@ class Runtime:
     status       when                                        the currents
     ===========  ==========================================  ==================================
     ``ok``       a position was accepted                     guidance, controller, allocation
-    ``no_frame`` no position came (``None``)                 the last guidance held (as before)
+    ``no_frame`` no position came (``None``)                 the last guidance held; after
+                                                             :data:`DEAD_RECKONING_AFTER_S`, on
+                                                             a predicted position
     ``rejected`` NaN/infinite; outside the coils' workspace  as ``no_frame``: the position is
                  (µm given as m); the previous frame's       never used (a path finishes only
                  exact repeat; farther than                  on accepted positions)
@@ -155,8 +157,10 @@ class Runtime:
                  last accepted position (``Δt`` since it)
     ``stale``    no accepted position for more than          **zero**; the first accepted
                  ``stale_after_s``; a clock gap longer than  position after it restarts the
-                 that; one position on ``frozen_frames``     heading estimate and resets the
-                 frames in a row (a frozen tracker)          controller (no kick)
+                 that; one position on ``frozen_frames``     heading estimate (no heading
+                 frames in a row (a frozen tracker)          from before the gap; the
+                                                             controller, not run while stale,
+                                                             keeps its state: no windup)
     ===========  ==========================================  ==================================
 
     After ``reacquire_frames`` gate-rejected frames in a row that agree with each other the
@@ -166,7 +170,9 @@ class Runtime:
     any state changes; the next good tick goes on as if the bad call never happened. A coil
     trip (:meth:`set_failed_coils`) re-plans the allocation on the healthy coils: the tripped
     coils carry exactly 0 A, a request beyond the remaining reach is scaled down (policy
-    ``"scale"``), and ``reason`` says so (e.g. ``"coils [2] tripped; field scaled to 83 %"``).
+    ``"scale"``), and ``reason`` says so (e.g. ``"coils [0, 1, 2] tripped; field scaled to 96 %
+    (coil trip)"``). A tracker that quantises positions to whole pixels, filming a robot that
+    does not move, would look frozen too: its repeats are rejected and the run goes stale.
 
     Examples
     --------
