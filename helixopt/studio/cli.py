@@ -16,12 +16,12 @@ Each sub-command imports what it needs only when it runs.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from helixopt.core.exceptions import HelixoptError
+from helixopt.core.jsonio import dumps
 from helixopt.studio.lab_commands import add_lab_commands, inspect_bundle
 
 __all__ = ["main", "build_parser"]
@@ -50,7 +50,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         kwargs["figures"] = draw_figure
     metrics = handler.run(out, progress=not args.quiet, **kwargs)
-    print(json.dumps(metrics, indent=2, default=float))
+    print(dumps(metrics, indent=2))
     return 0
 
 
@@ -59,7 +59,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     metrics = demo(Path(args.out), fast=args.fast, progress=not args.quiet)
     if args.json:
-        print(json.dumps(metrics, indent=2, default=float))
+        print(dumps(metrics, indent=2))
     else:
         print(headline_table(metrics))
         print(f"report: {Path(args.out) / 'report.md'}")
@@ -79,7 +79,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         resume=args.resume,
         connect_timeout=args.timeout,
     )
-    print(json.dumps(result, indent=2, default=float))
+    print(dumps(result, indent=2))
     return 0
 
 
@@ -93,7 +93,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
         out=Path(args.out),
         progress=not args.quiet,
     )
-    print(json.dumps(summary, indent=2, default=float))
+    print(dumps(summary, indent=2))
     return 0
 
 
