@@ -553,11 +553,22 @@ class Runtime:
         return True
 
     def _allocate_tripped(self, u: float, t: float, reason: str) -> tuple[np.ndarray, str]:
-        """The period's currents on the healthy coils, and the reason saying so."""
-        res = self._trip_allocator.solve(self._field(u, t))  # type: ignore[union-attr]
-        currents = res.currents
+        """The period's currents on the healthy coils, and the reason saying so.
+
+        The allocator's own fast path (policy ``"scale"``) gives the currents; the scale is
+        the field they make over the one requested (the coil system's background field, if
+        any, included), so a scaled-down request is reported.
+        """
+        alloc = self._trip_allocator
+        assert alloc is not None
+        B = self._field(u, t)
+        currents = np.array(alloc(B))
         currents[:, list(self._tripped)] = 0.0  # exactly (the allocator leaves them at 0)
-        scale = float(np.min(res.scale))
+        made = currents @ alloc.G.T
+        if alloc.system.has_offset:
+            made = made + alloc.system.offset_field(alloc.p)
+        asked = np.einsum("ij,ij->i", B, B)
+        scale = float(np.sqrt(np.min(np.einsum("ij,ij->i", made, made) / asked)))
         note = f"coils {list(self._tripped)} tripped"
         if scale < 1.0 - 1e-6:
             note += f"; field scaled to {100.0 * scale:.0f} % (coil trip)"

@@ -390,3 +390,30 @@ def test_the_workspace_box_bounds_positions_in_the_dish_plane() -> None:
     far = [[5e-3, 9e-3], [-1e-3, 1e-3], [-1e-3, 1e-3]]
     rt = _line_runtime(coils=EightCoilSystem(workspace_box=far, workspace_radius=None))
     assert rt.step(0.0, (0.0, 0.0)).status == "ok"
+
+
+def test_whatever_comes_in_the_currents_are_finite_and_within_limits() -> None:
+    rng = np.random.default_rng(7)
+    rt = _line_runtime()
+    t, outs, last = 0.0, [], (0.0, 0.0)
+    for i in range(600):
+        t += float(rng.choice([DT, DT, DT, 0.0, 0.7]))  # repeated ticks and clock gaps
+        kind = rng.integers(8)
+        pos = [
+            None,
+            (SPEED * t, 0.0),
+            (SPEED * t, 0.0),
+            (math.nan, 1.0),
+            (math.inf, -math.inf),
+            (float(rng.normal()) * 1e-4, float(rng.normal()) * 1e-4),
+            (1e3, 1e3),
+            last,
+        ][kind]
+        if pos is not None:
+            last = pos
+        if i == 300:
+            rt.set_failed_coils([1, 6])
+        outs.append(rt.step(t, pos))
+    _within_limits(rt, outs)
+    assert {o.status for o in outs} == set(STATUSES)
+    assert all(np.all(o.currents[:, [1, 6]] == 0.0) for o in outs[300:])
