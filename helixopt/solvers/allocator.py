@@ -2,23 +2,24 @@
 
 For a request ``B`` (T) at a fixed point ``p`` the allocation problem is the small QP
 
-    minimise  Σ R_k I_k²   subject to  G I = B,  |I_k| <= I_max,k,  I_k = 0 for failed coils.
+    minimise  Σ R_k I_k²   subject to  G I + B_off = B,  |I_k| <= I_max,k,  I_k = 0 for failed
+    coils,  Σ R_k I_k² <= P_max (optional).
 
 Without binding limits its solution is the weighted least-norm current
-``I = W Gᵀ (G W Gᵀ)⁻¹ B`` with ``W = diag(1/R)`` (eq. 2 written for the 3×8, under-determined G;
-eq. 2 as printed is the over-determined form), precomputed once as an 8×3 matrix. When a current
-limit binds, the dense QP over the healthy coils is solved
+``I = W Gᵀ (G W Gᵀ)⁻¹ (B - B_off)`` with ``W = diag(1/R)`` (eq. 2 written for the 3×N,
+under-determined G; eq. 2 as printed is the over-determined form). When a current limit binds,
+the QP over the healthy coils is solved by a compiled dual active-set method
+(:mod:`helixopt.solvers.active_set`, numba): its answer satisfies the box exactly and is accepted
+only when the field rows are met to 1e-10 mT, which makes it *the* solution of the strictly
+convex QP; DAQP (a dual active-set solver, exact to round-off at this size) takes any sample it
+does not settle. The power cap never moves the minimiser (the objective is the power), it only
+decides reach.
 
-* for a single sample, by DAQP (a dual active-set solver, exact to round-off at this size);
-* for a batch, by a vectorised primal-dual active-set method (:meth:`Allocator._active_set`)
-  whose answers are accepted only when they pass a KKT check — the QP is strictly convex, so a
-  KKT point is *the* solution — and DAQP takes any sample it does not settle.
-
-The choice was made by measurement on the saturated samples of ``benchmarks/allocation.py``
-(a loaded 2-core machine, µs per saturated sample): DAQP 7–20, quadprog 14–39, OSQP called
-directly 36–111; all three agree to 1e-14 A. DAQP is a runtime dependency of helixopt and
-quadprog is not. In batch, the vectorised active set serves 10 000 samples with 12 % saturated
-at 0.2–0.3 µs per sample, against 1.1–1.6 µs for a per-sample DAQP loop.
+One call — a single sample or the batch of a control period — is one compiled call: the
+least-norm fast path, the reach along each request (the facets of the reachable zonotope, the
+field limit and the power cap), the ``"scale"`` policy and the QP. Measured side by side in
+``benchmarks/allocation.py``: a saturated single call costs no more than twice a free one and
+less than DAQP called directly on the same QP.
 
 Requests beyond reach follow the same named policies as :class:`helixopt.convex.allocation.
 CoilAllocation`: ``"raise"`` (:class:`~helixopt.core.exceptions.OutOfReachError` naming the binding
@@ -26,8 +27,10 @@ limit and the reachable magnitude), ``"scale"`` (the largest ``s <= 1`` with ``G
 reach along a direction is computed exactly from the facets of the reachable zonotope) and
 ``"least_squares"`` (the reachable field closest to ``B``: the projection of ``B`` onto the
 zonotope intersected with the field-limit ball, by DAQP in the three field coordinates and a
-bisection on the ball's multiplier, then the min-power currents for it). This module imports only
-numpy and daqp: the cvxpy problems check it, it never calls them.
+bisection on the ball's multiplier, then the min-power currents for it). ``"raise"`` and
+``"least_squares"`` beyond reach take the exact Python path (:meth:`Allocator.solve`). This
+module imports numpy and daqp, and numba when the first allocator is built: the cvxpy problems
+check it, it never calls them.
 
 Examples
 --------
@@ -40,9 +43,10 @@ Examples
 
 from __future__ import annotations
 
-import math
+import functools
 import weakref
 from dataclasses import dataclass
+from types import ModuleType
 
 import daqp
 import numpy as np
@@ -99,9 +103,10 @@ class Allocator:
     policy : {"raise", "scale", "least_squares"}, optional
         What to do with requests beyond reach (default ``"raise"``).
     batch_method : {"active_set", "daqp"}, optional
-        How a batch's saturated samples are solved: a vectorised primal-dual active-set method
-        whose answers are KKT-verified (DAQP takes any sample it does not settle), or DAQP one
-        sample at a time. Single samples always use DAQP.
+        ``"active_set"`` (default): the compiled path (:mod:`helixopt.solvers.active_set`), with
+        DAQP for any sample it does not settle. ``"daqp"``: the reference path — every call goes
+        through :meth:`solve` (reach from the facets in NumPy) with DAQP on each saturated
+        sample.
 
     Notes
     -----
@@ -159,17 +164,32 @@ class Allocator:
         self._bu = np.concatenate([self._imax, np.zeros(3)])
         self._bl = np.concatenate([-self._imax, np.zeros(3)])
         self._sense = np.concatenate([np.zeros(m), 5 * np.ones(3)]).astype(np.intc)
-        self._imax_full = system.max_current.copy()
-        self._bmax2 = system.max_field**2
-        self._b_entry = _entry_bound(self._bmax2)
         # background field at p (zero for most systems): G I + B_off = B
         self._off = system.offset_field(self.p) if system.has_offset else np.zeros(3)
         self._has_off = bool(system.has_offset)
         self._off_dots = self._normals @ self._off
         self._pmax = system.max_power
         self._R = R
-        self._R_full = system.resistance.copy()
         self._check_policy(policy)
+        self._k: ModuleType | None = None
+        if batch_method == "active_set":
+            self._k = _kernels()
+            self._W = self._k.pack(
+                n_coils=system.n_coils,
+                healthy=self._healthy,
+                resistance=R,
+                max_current=self._imax,
+                max_field=system.max_field,
+                max_power=self._pmax,
+                policy=policy,
+                rtol=_BOX_RTOL,
+                backoff=SCALE_BACKOFF,
+                Gh_mT=Gh * _MT,
+                offset=self._off,
+                normals=self._normals,
+                offsets=self._offsets,
+                has_offset=self._has_off,
+            )
 
     def _check_policy(self, policy: str) -> str:
         if policy not in POLICIES:
@@ -264,6 +284,14 @@ class Allocator:
 
     # -- solving -------------------------------------------------------------------------------
     def _qp(self, b: np.ndarray) -> np.ndarray:
+        """The min-power healthy currents for ``G I = b`` (background removed) in the box."""
+        if self._k is not None:
+            x = np.empty(len(self._healthy))
+            if self._k.solve_qp(np.ascontiguousarray(b, dtype=float), self._W, x):
+                return x
+        return self._qp_daqp(b)
+
+    def _qp_daqp(self, b: np.ndarray) -> np.ndarray:
         bu, bl = self._bu, self._bl  # reused buffers: an Allocator is not thread-safe
         bu[-3:] = b * _MT
         bl[-3:] = bu[-3:]
@@ -275,73 +303,6 @@ class Allocator:
                 f"DAQP failed (exit flag {flag}) on the saturated request B = {b.tolist()} T"
             )
         return np.asarray(x, dtype=float)
-
-    def _active_set(
-        self, b: np.ndarray, start: np.ndarray, max_iter: int = 20
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Vectorised primal-dual active-set method for a batch of saturated requests.
-
-        For a guess of the clamped coils (``I_k = ±I_max,k``) the free currents follow in closed
-        form, ``I_F = W_F G_Fᵀ (G_F W_F G_Fᵀ)⁻¹ (B - G_A I_A)`` with ``W = diag(1/(2R))``, and the
-        clamped coils' multipliers are ``μ_k = -(2 R_k I_k + g_kᵀ ν)``. The clamped set is then
-        updated by the primal-dual rule ``I_k + μ_k / (2 R_k) ≷ ±I_max,k`` (Hintermüller, Ito &
-        Kunisch 2002) until it repeats. A sample is accepted only when its final point satisfies
-        the KKT conditions (box within 1e-12 relative, multiplier signs) — then it is *the*
-        unique solution of the strictly convex QP; the rest are returned as not converged and
-        go to DAQP.
-
-        Returns
-        -------
-        currents : numpy.ndarray (n, m)
-        converged : numpy.ndarray of bool (n,)
-        """
-        G = self._A  # rows in mT/A, so M is O(1) and its determinant test is relative
-        b = b * _MT
-        imax = self._imax
-        two_r = 2.0 * np.diag(self._H)
-        n = b.shape[0]
-        upper = start > imax
-        lower = start < -imax
-        cur = start.copy()
-        done = np.zeros(n, dtype=bool)
-        ok = np.zeros(n, dtype=bool)
-        active = np.arange(n)
-        for _ in range(max_iter):
-            up, lo = upper[active], lower[active]
-            clamped = up | lo
-            free = ~clamped
-            fixed = np.where(up, imax, 0.0) - np.where(lo, imax, 0.0)
-            r = b[active] - fixed @ G.T
-            w = free / two_r
-            M = np.einsum("ik,nk,jk->nij", G, w, G)
-            det = np.linalg.det(M)
-            good = np.abs(det) > 1e-12
-            nu = np.zeros((len(active), 3))
-            if np.any(good):
-                nu[good] = -np.linalg.solve(M[good], r[good][..., None])[..., 0]
-            x = np.where(free, -w * (nu @ G), fixed)
-            mu = -(two_r * x + nu @ G)
-            mu = np.where(clamped, mu, 0.0)
-            trial = x + mu / two_r
-            new_up = trial > imax
-            new_lo = trial < -imax
-            same = np.all(new_up == up, axis=1) & np.all(new_lo == lo, axis=1) & good
-            tol = 1e-12 * imax
-            kkt = (
-                np.all(np.abs(x) <= imax + tol, axis=1)
-                & np.all(np.where(up, mu, 0.0) >= -1e-12, axis=1)
-                & np.all(np.where(lo, -mu, 0.0) >= -1e-12, axis=1)
-                & good
-            )
-            finished = same | ~good
-            cur[active] = x
-            ok[active[finished]] = kkt[finished]
-            done[active[finished]] = True
-            upper[active], lower[active] = new_up, new_lo
-            active = active[~finished]
-            if len(active) == 0:
-                break
-        return cur, ok & done
 
     def solve(self, B: ArrayLike, *, policy: str | None = None) -> AllocationResult:
         """Allocate a batch and report scale, saturation and reach.
@@ -401,12 +362,14 @@ class Allocator:
         idx = np.flatnonzero(sat)
         if len(idx):
             eff = target[idx] - self._off
-            if self.batch_method == "active_set" and len(idx) > 1:
-                sol, ok = self._active_set(eff, Ih[idx])
+            if self._k is not None:
+                sol = np.empty((len(idx), len(self._healthy)))
+                ok = np.empty(len(idx), dtype=bool)
+                self._k.solve_qp_batch(np.ascontiguousarray(eff), self._W, sol, ok)
                 Ih[idx[ok]] = sol[ok]
                 idx, eff = idx[~ok], eff[~ok]
             for k, e in zip(idx, eff, strict=True):
-                Ih[k] = self._qp(e)
+                Ih[k] = self._qp_daqp(e)
         currents = np.zeros((n, self.system.n_coils))
         currents[:, self._healthy] = Ih
         if policy == "least_squares" and np.any(out_of_reach):
@@ -417,41 +380,30 @@ class Allocator:
         return AllocationResult(currents=currents, scale=scale, saturated=sat, reach=reach)
 
     def __call__(self, B: ArrayLike) -> np.ndarray:
-        """Currents (A) for ``B`` (T): (3,) -> (N,), (n, 3) -> (n, N)."""
+        """Currents (A) for ``B`` (T): (3,) -> (N,), (n, 3) -> (n, N).
+
+        One compiled call settles the sample(s) — the least-norm currents where no limit binds,
+        else the reach, the ``"scale"`` policy and the QP; what it does not settle (beyond reach
+        under ``"raise"``/``"least_squares"``, NaN/Inf, a QP not settled) takes :meth:`solve`'s
+        exact path, which raises the named errors.
+        """
         arr = np.asarray(B, dtype=float)
-        capped = self._pmax is not None
-        if arr.shape == (3,):
-            # fast single-sample path; NaN/Inf fail these comparisons and reach solve()'s checks
-            eff = arr - self._off
-            out = self.pinv @ eff
-            nb2 = arr @ arr
-            if (np.abs(out) <= self._imax_full).all() and nb2 <= self._bmax2:
-                if not capped or self._R_full @ (out * out) <= self._pmax:
+        k = self._k
+        if k is not None and arr.flags.c_contiguous:
+            if arr.shape == (3,):
+                out = np.empty(self.system.n_coils)
+                if k.alloc_fixed(arr, self._W, out) <= k.SCALED:
                     return out
-            if nb2 <= self._bmax2 and np.isfinite(nb2) and not capped:
-                # inside the reachable zonotope iff |n_f · B| <= h_f for every facet
-                if (np.abs(self._normals @ eff) <= self._offsets * (1.0 + _BOX_RTOL)).all():
-                    out = np.zeros(self.system.n_coils)  # within reach, a limit binds: the QP
-                    out[self._healthy] = self._qp(eff)
+                return self.solve(arr).currents[0]
+            if arr.ndim == 2 and arr.shape[1:] == (3,) and arr.shape[0] > 0:
+                out = np.empty((arr.shape[0], self.system.n_coils))
+                status = np.empty(arr.shape[0], dtype=np.int64)
+                if k.alloc_fixed_batch(arr, self._W, out, status) == 0:
                     return out
-            return self.solve(arr).currents[0]
-        if arr.ndim == 2 and arr.shape[1:] == (3,) and arr.shape[0] > 0:
-            # fast batch path: when no sample needs a limit, the least-norm currents are the
-            # allocation (NaN/Inf fail these comparisons and reach _check_fields)
-            # (no background field: arr - 0 is arr, and a C-contiguous arr meets the same BLAS
-            # call as the difference would; count_nonzero is the cheapest all())
-            eff = arr if not self._has_off and arr.flags.carray else arr - self._off
-            out = eff @ self.pinv.T
-            fits = np.abs(out) <= self._imax_full
-            if np.count_nonzero(fits) == fits.size:
-                # no entry above _b_entry: every |B|² is within the field limit, no need to form it
-                within = np.abs(arr).max() <= self._b_entry
-                if not within:
-                    norms_ok = np.einsum("ij,ij->i", arr, arr) <= self._bmax2
-                    within = np.count_nonzero(norms_ok) == norms_ok.size
-                if within and (not capped or ((out * out) @ self._R_full <= self._pmax).all()):
-                    return out
-        return self._run(_check_fields(arr), self.policy, full_reach=False).currents
+        elif k is not None and arr.ndim in (1, 2):
+            return self(np.ascontiguousarray(arr))
+        res = self._run(_check_fields(arr), self.policy, full_reach=False)
+        return res.currents[0] if arr.shape == (3,) else res.currents
 
     def _out_of_reach(
         self, b: np.ndarray, k: int, count: int, n: int, reach: float
@@ -556,19 +508,6 @@ class Allocator:
         return f_hi
 
 
-def _entry_bound(bmax2: float) -> float:
-    """The largest ``m`` with ``0 + m² + m² + m² <= bmax2`` in floating point (as ``einsum`` sums).
-
-    Rounding is monotone, so a field whose three entries are all within ``±m`` has
-    ``einsum("ij,ij->i")`` of its squares within ``bmax2`` (T²): the batch fast path need not
-    form it.
-    """
-    m = math.sqrt(bmax2 / 3.0)
-    while 0.0 + m * m + m * m + m * m > bmax2:
-        m = math.nextafter(m, 0.0)
-    return m
-
-
 def _check_fields(B: ArrayLike) -> np.ndarray:
     try:
         arr = np.asarray(B, dtype=float)
@@ -584,7 +523,37 @@ def _check_fields(B: ArrayLike) -> np.ndarray:
     return arr
 
 
-_CACHE: weakref.WeakKeyDictionary[CoilSystem, dict[tuple, Allocator]] = weakref.WeakKeyDictionary()
+#: Per system: the centre's allocator per policy, and one moving-point allocator per policy for
+#: every other point (nothing is kept per point: constant memory however many points are asked).
+_CACHE: weakref.WeakKeyDictionary[CoilSystem, dict[tuple, object]] = weakref.WeakKeyDictionary()
+
+
+@functools.cache
+def _kernels() -> ModuleType:
+    """The compiled kernels (imports numba and loads them, once per process)."""
+    from helixopt.solvers import active_set
+
+    W = active_set.pack(
+        n_coils=3,
+        healthy=np.arange(3),
+        resistance=np.ones(3),
+        max_current=np.ones(3),
+        max_field=1.0,
+        max_power=None,
+        policy="scale",
+        rtol=_BOX_RTOL,
+        backoff=SCALE_BACKOFF,
+        Gh_mT=np.eye(3),
+        offset=np.zeros(3),
+        normals=np.eye(3),
+        offsets=np.ones(3),
+    )
+    b, out = np.zeros((1, 3)), np.empty((1, 3))
+    active_set.alloc_fixed(b[0], W, out[0])  # compiled on first use (from the disk cache)
+    active_set.alloc_fixed_batch(b, W, out, np.empty(1, dtype=np.int64))
+    active_set.solve_qp(b[0], W, out[0])
+    active_set.solve_qp_batch(b, W, out, np.empty(1, dtype=bool))
+    return active_set
 
 
 def allocate(
@@ -615,13 +584,19 @@ def allocate(
     OutOfReachError
         ``policy="raise"`` and a request is beyond reach.
     """
-    key = (None if p is None else tuple(np.asarray(p, dtype=float).ravel().tolist()), policy)
-    try:
-        per = _CACHE.setdefault(system, {})
-    except TypeError as exc:  # not weak-referenceable
-        raise ConfigError(f"system must be a CoilSystem, got {type(system).__name__}") from exc
-    alloc = per.get(key)
-    if alloc is None:
-        alloc = Allocator(system, p=p, policy=policy)
-        per[key] = alloc
-    return alloc(B)
+    if not isinstance(system, CoilSystem):
+        raise ConfigError(f"system must be a CoilSystem, got {type(system).__name__}")
+    if policy not in POLICIES:
+        raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
+    per = _CACHE.setdefault(system, {})
+    if p is None:
+        alloc = per.get((None, policy))
+        if alloc is None:
+            alloc = per[(None, policy)] = Allocator(system, policy=policy)
+        return alloc(B)  # type: ignore[operator]
+    from helixopt.solvers.moving import MovingPointAllocator
+
+    moving = per.get(("moving", policy))
+    if moving is None:
+        moving = per[("moving", policy)] = MovingPointAllocator(system, policy=policy)
+    return moving.at(p, B)  # type: ignore[attr-defined]

@@ -3,42 +3,38 @@
 :class:`~helixopt.solvers.allocator.Allocator` precomputes everything for one point. When the
 robot moves, the field must be produced where the robot is, so ``G(p)`` (and the background
 field ``B_off(p)``) change every sample. :class:`MovingPointAllocator` evaluates them per sample
-and takes the weighted least-norm currents ``I = W Gᵀ (G W Gᵀ)⁻¹ (B - B_off)`` (``W = 1/R``;
-the 3×3 system is solved in closed form). When a limit binds (a current beyond its box, the
-power above the cap, or ``|B|`` above the field limit) the sample goes to an
-:class:`~helixopt.solvers.allocator.Allocator` built for that point, which applies the policy
-exactly (DAQP, reach from the zonotope). So the answer always equals the cvxpy allocation at
-that point; only its cost depends on how often a limit binds.
+and settles the sample in one compiled call (:mod:`helixopt.solvers.active_set`): the weighted
+least-norm currents ``I = W Gᵀ (G W Gᵀ)⁻¹ (B - B_off)`` (``W = 1/R``, the 3×3 system in closed
+form) when no limit binds, else the facets of the reachable zonotope at ``p``, the reach, the
+``"scale"`` policy and the QP, exactly as the allocator built for that point does. For an MPEM
+calibration ``G(p)`` itself is evaluated in that call (:mod:`helixopt.solvers.moving_kernels`,
+only the orders with a non-zero coefficient). Nothing is built or kept per point: the memory is
+constant however many points are asked. Samples the kernels do not settle (beyond reach under
+``"raise"`` or ``"least_squares"``, a QP not settled) go to a temporary
+:class:`~helixopt.solvers.allocator.Allocator` at that point, which applies the policy exactly
+(DAQP, reach from the zonotope) and is dropped after the call. So the answer always equals the
+cvxpy allocation at that point.
 """
 
 from __future__ import annotations
 
-import daqp
+from types import ModuleType
+
 import numpy as np
 from numpy.typing import ArrayLike
 
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.system import CoilSystem
-from helixopt.solvers.allocator import POLICIES, Allocator
+from helixopt.hardware.mpem import MPEMSystem
+from helixopt.hardware.system import _WORKSPACE_RTOL, CoilSystem
+from helixopt.solvers.allocator import _BOX_RTOL, POLICIES, SCALE_BACKOFF, Allocator, _kernels
 
 __all__ = ["MovingPointAllocator"]
 
-#: Relative tolerance on the current box for the least-norm fast path.
-_BOX_RTOL = 1e-12
 
-_MT = 1e3  # QP rows in mT so that DAQP's absolute tolerances are meaningful
+def _mpem_kernels() -> ModuleType:
+    from helixopt.solvers import moving_kernels
 
-
-def _least_norm(G: np.ndarray, winv: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``W Gᵀ (G W Gᵀ)⁻¹ b`` for (n, 3, m) ``G`` and (n, 3) ``b``, by the 3×3 adjugate."""
-    GW = G * winv
-    M = np.einsum("nik,njk->nij", GW, G)
-    c0 = np.cross(M[:, 1], M[:, 2])
-    c1 = np.cross(M[:, 2], M[:, 0])
-    c2 = np.cross(M[:, 0], M[:, 1])
-    det = np.einsum("ni,ni->n", M[:, 0], c0)
-    y = (c0 * b[:, 0:1] + c1 * b[:, 1:2] + c2 * b[:, 2:3]) / det[:, None]
-    return np.einsum("nik,ni->nk", GW, y)
+    return moving_kernels
 
 
 class MovingPointAllocator:
@@ -50,6 +46,10 @@ class MovingPointAllocator:
         The coils (model) and their limits.
     policy : {"raise", "scale", "least_squares"}, optional
         Behaviour beyond reach, as in :class:`~helixopt.solvers.allocator.Allocator`.
+
+    Notes
+    -----
+    Not thread-safe (the compiled calls share one scratch array).
 
     Examples
     --------
@@ -66,50 +66,85 @@ class MovingPointAllocator:
             raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
         self.system = system
         self.policy = policy
-        h = system.healthy
-        self._healthy = np.flatnonzero(h)
-        self._winv = 1.0 / system.resistance[h]
-        self._imax = system.max_current[h]
-        self._R = system.resistance[h]
-        self._bmax2 = system.max_field**2
-        self._pmax = system.max_power
-        self._all_healthy = bool(np.all(h))
-        self._imax_tol = self._imax * (1 + _BOX_RTOL)
-        self._H = np.diag(self._R).astype(float)
+        self._k = _kernels()
+        h = np.flatnonzero(system.healthy)
+        rad = system.workspace_radius
+        box = system.workspace_box
+        if box is not None:  # the slack of CoilSystem.contains
+            slack = _WORKSPACE_RTOL * float(np.max(np.abs(box)))
+            box = np.column_stack([box[:, 0] - slack, box[:, 1] + slack])
+        self._W = self._k.pack(
+            n_coils=system.n_coils,
+            healthy=h,
+            resistance=system.resistance[h],
+            max_current=system.max_current[h],
+            max_field=system.max_field,
+            max_power=system.max_power,
+            policy=policy,
+            rtol=_BOX_RTOL,
+            backoff=SCALE_BACKOFF,
+            has_offset=system.has_offset,
+            workspace=(np.inf if rad is None else (rad * (1 + _WORKSPACE_RTOL)) ** 2, box),
+        )
+        self._n = system.n_coils
+        self._zero = np.zeros(3)
+        # an MPEM calibration with the base class's workspace and model: G(p) in the kernel
+        cls = type(system)
+        self._mk: ModuleType | None = None
+        if (
+            isinstance(system, MPEMSystem)
+            and cls._inside_extra is CoilSystem._inside_extra
+            and cls._model is MPEMSystem._model
+            and cls._offset_model is MPEMSystem._offset_model
+        ):
+            self._mk = _mpem_kernels()
+            self._S = self._mk.pack_sources(
+                system.source_position,
+                system.source_direction,
+                system.b_coeff,
+                system.a_coeff,
+                system.source_coil,
+            )
+        self._warm()
 
-    def _fast(self, P: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if len(P) == 1:  # one sample: the system's single-point path
-            G = self.system.field_matrix(P[0])[None][:, :, self._healthy]
+    def _warm(self) -> None:
+        """Call each kernel once, so that the first real sample does not load compiled code."""
+        z = np.zeros((1, 3))
+        out, st = np.empty((1, self._n)), np.empty(1, dtype=np.int64)
+        if self._mk is not None:
+            self._mk.alloc_mpem(z[0], z[0], self._S, self._W, out[0])
+            self._mk.alloc_mpem_batch(z, z, self._S, self._W, out, st)
         else:
-            G = self.system.field_matrix(P)[:, :, self._healthy]
-        eff = B - self.system.offset_field(P) if self.system.has_offset else B
-        x = _least_norm(G, self._winv, eff)
-        ok = np.all(np.abs(x) <= self._imax * (1 + _BOX_RTOL), axis=1)
-        ok &= np.einsum("ni,ni->n", B, B) <= self._bmax2
-        if self._pmax is not None:
-            ok &= (x * x) @ self._R <= self._pmax
-        return x, ok
+            G = np.ascontiguousarray(self.system.field_matrix())
+            self._k.alloc_moving(z[0], G, z[0], self._W, out[0])
+            self._k.alloc_moving_batch(z, G[None], z, self._W, out, st)
 
     def __call__(self, p: ArrayLike, B: ArrayLike) -> np.ndarray:
         """Currents (A, (N,)) for one request ``B`` (T, (3,)) at ``p`` (m, (3,))."""
         p = np.asarray(p, dtype=float)
         b = np.asarray(B, dtype=float)
         if p.shape == (3,) and b.shape == (3,):
-            G = self.system.field_matrix(p)
-            Gh = G if self._all_healthy else G[:, self._healthy]
-            eff = b - self.system.offset_field(p) if self.system.has_offset else b
-            GW = Gh * self._winv
-            M = GW @ Gh.T
-            x = GW.T @ np.linalg.solve(M, eff)
-            bb = float(b @ b)  # NaN fails every comparison below and goes to solve()
-            if bb <= self._bmax2 and bool(np.all(np.abs(x) <= self._imax_tol)):
-                if self._pmax is None or float(self._R @ (x * x)) <= self._pmax:
-                    if self._all_healthy:
-                        return x
-                    out = np.zeros(self.system.n_coils)
-                    out[self._healthy] = x
-                    return out
-        return self.solve(np.reshape(p, (1, 3)), np.reshape(b, (1, 3)))[0]
+            p, b = np.ascontiguousarray(p), np.ascontiguousarray(b)
+            out = np.empty(self._n)
+            if self._mk is not None:
+                st = self._mk.alloc_mpem(p, b, self._S, self._W, out)
+            else:
+                G = np.ascontiguousarray(self.system.field_matrix(p))
+                off = self.system.offset_field(p) if self.system.has_offset else self._zero
+                st = self._k.alloc_moving(b, G, off, self._W, out)
+            if st <= self._k.SCALED:
+                return out
+        return self.solve(np.atleast_2d(p), np.atleast_2d(b))[0]
+
+    def at(self, p: ArrayLike, B: ArrayLike) -> np.ndarray:
+        """Currents for requests ``B`` ((3,) or (n, 3), T) all at one point ``p`` ((3,), m)."""
+        b = np.asarray(B, dtype=float)
+        if b.ndim != 2:
+            return self(p, b)
+        pt = np.asarray(p, dtype=float)
+        if pt.shape != (3,):
+            raise ConfigError(f"p must be a single point of shape (3,) in m, got {pt.shape}")
+        return self.solve(np.tile(pt, (len(b), 1)), b)
 
     def solve(self, P: ArrayLike, B: ArrayLike) -> np.ndarray:
         """Currents (A, (n, N)) for requests ``B`` (T, (n, 3)) at points ``P`` (m, (n, 3)).
@@ -121,50 +156,28 @@ class MovingPointAllocator:
         OutOfReachError
             ``policy="raise"`` and a request is beyond reach at its point.
         """
-        P = np.asarray(P, dtype=float)
-        B = np.asarray(B, dtype=float)
+        P = np.ascontiguousarray(P, dtype=float)
+        B = np.ascontiguousarray(B, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3 or B.shape != P.shape:
             raise ConfigError(
                 f"P and B must both have shape (n, 3) (m and T), got {P.shape} and {B.shape}"
             )
         if not np.all(np.isfinite(B)):
             raise ConfigError("B contains NaN or Inf; give finite fields in T")
-        x, ok = self._fast(P, B)
-        out = np.zeros((len(P), self.system.n_coils))
-        out[:, self._healthy] = x
-        for k in np.flatnonzero(~ok):  # a limit binds
-            x_k = self._qp(P[k], B[k])
-            if x_k is not None:
-                out[k, self._healthy] = x_k
-                continue
-            # beyond reach (or the power cap binds): the exact allocator at that point
+        out = np.empty((len(P), self._n))
+        status = np.empty(len(P), dtype=np.int64)
+        if self._mk is not None:
+            self._mk.alloc_mpem_batch(P, B, self._S, self._W, out, status)
+            outside = np.flatnonzero(status == self._k.OUTSIDE)
+            if len(outside):  # the system's own check: the named error, or inside after all
+                self.system.field_matrix(P[outside])
+        else:
+            G = np.ascontiguousarray(self.system.field_matrix(P))
+            off = self.system.offset_field(P) if self.system.has_offset else np.zeros_like(P)
+            self._k.alloc_moving_batch(B, G, np.ascontiguousarray(off), self._W, out, status)
+        for k in np.flatnonzero(status > self._k.SCALED):
+            # beyond reach under raise/least_squares, or a QP not settled: the exact allocator at
+            # that point, dropped after the call
             alloc = Allocator(self.system, p=P[k], policy=self.policy)
             out[k] = alloc.solve(B[k]).currents[0]
         return out
-
-    def _qp(self, p: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-        """The min-power QP at ``p`` by DAQP if ``b`` is reachable there, else ``None``."""
-        if float(b @ b) > self._bmax2:
-            return None
-        G = self.system.field_matrix(p)[:, self._healthy]
-        eff = b - self.system.offset_field(p) if self.system.has_offset else b
-        m = len(self._healthy)
-        bu = np.concatenate([self._imax, eff * _MT])
-        bl = np.concatenate([-self._imax, eff * _MT])
-        sense = np.concatenate([np.zeros(m), 5 * np.ones(3)]).astype(np.intc)
-        x, _, flag, _ = daqp.solve(
-            self._H,
-            np.zeros(m),
-            np.ascontiguousarray(G * _MT),
-            bu,
-            bl,
-            sense,
-            primal_tol=1e-11,
-            dual_tol=1e-12,
-        )
-        if flag != 1:
-            return None  # infeasible: beyond reach at this point
-        x = np.asarray(x, dtype=float)
-        if self._pmax is not None and float(self._R @ (x * x)) > self._pmax:
-            return None
-        return x

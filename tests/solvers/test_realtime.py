@@ -137,17 +137,21 @@ def test_bad_input() -> None:
         allocate(NOMINAL, [0, 0, 1e-3], solver="OSQP")  # type: ignore[call-arg]
 
 
-def test_allocate_caches_per_system_and_point() -> None:
+def test_allocate_at_a_point_equals_the_allocator_there() -> None:
     s = EightCoilSystem()
     b = np.array([1e-3, 2e-3, 3e-3])
     a0 = allocate(s, b)
     a1 = allocate(s, b, p=[5e-3, 0.0, 0.0])
     assert not np.allclose(a0, a1)
-    np.testing.assert_allclose(a1, Allocator(s, p=[5e-3, 0.0, 0.0])(b))
+    np.testing.assert_allclose(a1, Allocator(s, p=[5e-3, 0.0, 0.0])(b), atol=1e-12)
+    B = np.array([b, 2 * b])
+    np.testing.assert_allclose(
+        allocate(s, B, p=[5e-3, 0.0, 0.0]), Allocator(s, p=[5e-3, 0.0, 0.0])(B), atol=1e-12
+    )
 
 
-@pytest.mark.parametrize("case", ["nominal", "weighted", "two_failed"])
-def test_vectorised_active_set_equals_daqp(case: str) -> None:
+@pytest.mark.parametrize("case", ["nominal", "weighted", "two_failed", "off_centre"])
+def test_compiled_path_equals_the_daqp_reference(case: str) -> None:
     system, p = CASES[case]
     B = _requests(system, 3000, seed=11, p=p, lo=0.5, hi=1.2)
     fast = Allocator(system, p=p, policy="scale")
@@ -155,11 +159,13 @@ def test_vectorised_active_set_equals_daqp(case: str) -> None:
     a, b = fast.solve(B), slow.solve(B)
     assert a.saturated.sum() > 300
     np.testing.assert_allclose(a.currents, b.currents, atol=1e-9, rtol=0)
-    # the active-set method settles (KKT-verified) nearly every saturated sample itself
-    Ih = (B * a.scale[:, None]) @ fast._P.T
-    sat = np.any(np.abs(Ih) > fast._imax, axis=1)
-    _, ok = fast._active_set(B[sat] * a.scale[sat, None], Ih[sat])
-    assert ok.mean() > 0.9
+    np.testing.assert_allclose(fast(B), b.currents, atol=1e-9, rtol=0)  # the one-call batch
+    # the compiled QP settles every saturated sample itself (DAQP is only the fallback)
+    m = len(fast._healthy)
+    X, ok = np.empty((int(a.saturated.sum()), m)), np.empty(int(a.saturated.sum()), dtype=bool)
+    eff = np.ascontiguousarray(B[a.saturated] * a.scale[a.saturated, None] - fast._off)
+    fast._k.solve_qp_batch(eff, fast._W, X, ok)
+    assert ok.all()
     with pytest.raises(ConfigError, match="batch_method"):
         Allocator(system, batch_method="cvxpy")
 
