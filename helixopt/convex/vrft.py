@@ -24,11 +24,11 @@ Constraints, each labelled:
     |δ̂(e^{jω_k}, θ)| ≤ δ_N < 1 on a grid of K frequencies (K second-order cones). The
     Parameters ``delta_re0``/``delta_im0`` (K,) and ``delta_re``/``delta_im`` (K, p) hold
     δ̂(e^{jω_k}, θ) = (delta_re0 − delta_re θ) + j (delta_im0 − delta_im θ); ``delta_n`` is δ_N.
-    Built with ``robust=True``, the bound becomes |δ̂(e^{jω_k}, θ)| + s_k ‖T (1, −θ)‖ ≤ δ_N:
-    ``noise_scale`` (K,) holds s_k and ``noise_factor`` (p+1, p+1) holds T, the factor of the
-    FIR fit's residual Gram matrix, so the second term is a confidence band of the FIR
-    estimate whose width grows with the residual at θ (labelled ``noise_level``:
-    ‖T (1, −θ)‖ ≤ σ, σ an auxiliary variable).
+    Built with ``robust=True``, the bound becomes |δ̂(e^{jω_k}, θ)| + ‖F_k θ‖ + τ ≤ δ_N:
+    ``band_factor`` (K·p, p) stacks the p × p factors F_k of the noise band (for the
+    calibrated band of :mod:`helixopt.datadriven.vrft_bound`, ‖F_k θ‖ = κ √(θᵀΣ(ω_k)θ),
+    uniform over θ and the grid) and ``band_tail`` (scalar ≥ 0) holds τ, the FIR truncation
+    bound.
 ``gain_lower``, ``gain_upper``
     θ_i ≥ ``theta_lower`` and θ_i ≤ ``theta_upper`` for the indices given at build time.
 ``zero_location``
@@ -136,7 +136,8 @@ class VRFTProblem(ConvexProblem):
     n_magnitude : int, optional
         Number J of frequencies of the ``controller_gain`` constraint.
     robust : bool, optional
-        Add the FIR noise band to the ``stability`` constraint (see the module docstring).
+        Add the noise band and the truncation bound to the ``stability`` constraint (see the
+        module docstring).
 
     Raises
     ------
@@ -203,13 +204,11 @@ class VRFTProblem(ConvexProblem):
             params.update(delta_re0=re0, delta_im0=im0, delta_re=re, delta_im=im, delta_n=dn)
             stacked = cp.vstack([re0 - re @ theta, im0 - im @ theta])
             if robust:
-                scale = cp.Parameter(k, nonneg=True, name="noise_scale")
-                factor = cp.Parameter((p + 1, p + 1), name="noise_factor")
-                params.update(noise_scale=scale, noise_factor=factor)
-                sigma = cp.Variable(name="sigma")
-                variables["sigma"] = sigma
-                cons["stability"] = cp.norm(stacked, 2, axis=0) + scale * sigma <= dn
-                cons["noise_level"] = cp.norm(factor @ cp.hstack([1.0, -theta]), 2) <= sigma
+                factor = cp.Parameter((k * p, p), name="band_factor")
+                tail = cp.Parameter(nonneg=True, name="band_tail")
+                params.update(band_factor=factor, band_tail=tail)
+                band = cp.norm(cp.reshape(factor @ theta, (k, p), order="C"), 2, axis=1)
+                cons["stability"] = cp.norm(stacked, 2, axis=0) + band + tail <= dn
             else:
                 cons["stability"] = cp.norm(stacked, 2, axis=0) <= dn
 

@@ -73,6 +73,7 @@ from helixopt.convex.base import SolveReport
 from helixopt.convex.vrft import VRFTProblem, compress_least_squares
 from helixopt.core.exceptions import ConfigError, InfeasibleError
 from helixopt.datadriven.vrft_basis import Basis, ExtendedPID, LinearBasis, as_basis
+from helixopt.datadriven.vrft_bound import delta_bound, robust_terms
 from helixopt.datadriven.vrft_config import (
     DEFAULTS,
     ARXInstrument,
@@ -80,6 +81,8 @@ from helixopt.datadriven.vrft_config import (
     Stability,
     VRFTBounds,
     VRFTDefaults,
+    bound_vector,
+    equilibrium_point,
     grid_size,
 )
 from helixopt.datadriven.vrft_delta import DeltaModel, delta_model, delta_response, max_fir_length
@@ -150,6 +153,9 @@ class VRFTData:
         ``"none"``, ``"second experiment"`` or ``"arx(na, nb, nk)"``.
     linear_loop_only : bool
         True in D²-OIC mode (``u_nl`` given).
+    y_repeat : numpy.ndarray or None
+        The repeat of the experiment (``iv`` given as samples), deviation from y_eq: the
+        certificate's noise sample.
     """
 
     u: np.ndarray
@@ -166,6 +172,7 @@ class VRFTData:
     r2: float
     instrument: str
     linear_loop_only: bool
+    y_repeat: np.ndarray | None = None
 
     @property
     def n_samples(self) -> int:
@@ -212,7 +219,7 @@ def prepare(
     M, dt = discrete_model(reference_model, dt)
     basis.check_dt(dt)
     y_iv, instrument, iv = _instrument_signal(iv, u.size)
-    u_eq, y_eq = _equilibrium(equilibrium, u, y)
+    u_eq, y_eq = equilibrium_point(equilibrium, u, y)
     u, y = u - u_eq, y - y_eq
     if y_iv is not None:
         y_iv = y_iv - y_eq
@@ -221,6 +228,7 @@ def prepare(
     if n < max(10 * p, 20):
         raise ConfigError(f"too few samples for VRFT: N = {n}, need at least {max(10 * p, 20)}")
     check_excitation(u_raw, u, p)
+    y_repeat = y_iv
     if isinstance(iv, ARXInstrument):
         y_iv = arx_simulate(u, y, iv)
         instrument = f"arx({iv.na}, {iv.nb}, {iv.nk})"
@@ -250,6 +258,7 @@ def prepare(
         r2=r2,
         instrument=instrument,
         linear_loop_only=u_nl is not None,
+        y_repeat=y_repeat,
     )
 
 
@@ -365,8 +374,8 @@ def assemble(
     bnd = bounds if bounds is not None else VRFTBounds()
     if not isinstance(bnd, VRFTBounds):
         raise ConfigError(f"bounds must be a VRFTBounds(...), got {type(bounds).__name__}")
-    lo = _bound_vector(bnd.lower, p, "lower", -np.inf)
-    hi = _bound_vector(bnd.upper, p, "upper", np.inf)
+    lo = bound_vector(bnd.lower, p, "lower", -np.inf)
+    hi = bound_vector(bnd.upper, p, "upper", np.inf)
     if np.any(lo > hi):
         raise ConfigError(f"bounds: lower {lo} exceeds upper {hi}")
     lo_idx, hi_idx = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
@@ -395,10 +404,17 @@ def assemble(
             delta_n=stab.delta_n,
         )
         if robust:
-            values.update(
-                noise_scale=dmodel.band_scale(grid, stab.confidence),  # type: ignore[union-attr]
-                noise_factor=dmodel.noise_factor,  # type: ignore[union-attr]
-            )
+            pilot = np.linalg.lstsq(data.R, data.c, rcond=None)[0]  # the unconstrained fit
+            factor, tail = robust_terms(
+                data.u, data.y, data.reference_model, basis, ell, grid, pilot,
+                confidence=stab.confidence, y_repeat=data.y_repeat, draws=DEFAULTS.draws,
+            )  # fmt: skip
+            if not math.isfinite(tail):
+                raise ConfigError(
+                    "Stability(robust=True): the FIR taps of δ̂ do not decay within the data, "
+                    "so the truncation cannot be bounded; collect a longer experiment"
+                )
+            values.update(band_factor=factor, band_tail=tail)
     if lo_idx.size:
         values["theta_lower"] = lo[lo_idx]
     if hi_idx.size:
@@ -526,14 +542,17 @@ def certify(
     theta = np.array(report.primal["theta"], dtype=float)
     theta.setflags(write=False)
     binding = _binding(prob, stab)
-    cert_kw = _delta_figures(assembly, theta, data.dt)
+    cert_kw = _delta_figures(data, assembly, theta)
     if stab is not None and "stability" in binding:
         tol = DEFAULTS.binding_tol * max(stab.delta_n, 1.0)
-        level = cert_kw["delta_on_grid"] + (cert_kw.pop("_band") if stab.robust else 0.0)
+        level = cert_kw["delta_on_grid"]
+        if stab.robust:
+            v = assembly.values
+            fk = (v["band_factor"] @ theta).reshape(level.size, -1)
+            level = level + np.linalg.norm(fk, axis=1) + v["band_tail"]
         bind_f = cert_kw["grid"][level >= stab.delta_n - 1e3 * tol]
     else:
         bind_f = np.zeros(0)
-    cert_kw.pop("_band", None)
     for key in ("grid", "delta_on_grid"):
         cert_kw[key] = _readonly(cert_kw[key])
     cert = VRFTCertificate(
@@ -593,9 +612,10 @@ def _raise_infeasible(data: VRFTData, assembly: VRFTAssembly, solver: str) -> No
     raise err
 
 
-def _delta_figures(assembly: VRFTAssembly, theta: np.ndarray, dt: float) -> dict[str, Any]:
-    """The certificate's figures of δ̂(θ) (all None / empty without an FIR)."""
-    dmodel, grid, ell = assembly.delta, assembly.grid, assembly.fir_length
+def _delta_figures(data: VRFTData, assembly: VRFTAssembly, theta: np.ndarray) -> dict[str, Any]:
+    """The certificate's figures of δ̂(θ) (all None / empty without an FIR), with the
+    calibrated bound when the stability constraint asks for it."""
+    dmodel, grid, ell, dt = assembly.delta, assembly.grid, assembly.fir_length, data.dt
     if dmodel is None:
         return dict(
             delta_hinf=None,
@@ -615,6 +635,12 @@ def _delta_figures(assembly: VRFTAssembly, theta: np.ndarray, dt: float) -> dict
     band = dmodel.band_scale(grid, confidence) * dmodel.noise_level(theta)
     delta_hinf = float(dense.max())
     upper = float(np.max(on_grid + band))
+    bound = None
+    if stab is not None and stab.calibrated:
+        bound = delta_bound(
+            data.u, data.y, data.reference_model, data.basis, theta, ell,
+            confidence=confidence, y_repeat=data.y_repeat, draws=DEFAULTS.draws,
+        )  # fmt: skip
     return dict(
         delta_hinf=delta_hinf,
         delta_grid_max=float(on_grid.max()),
@@ -629,7 +655,9 @@ def _delta_figures(assembly: VRFTAssembly, theta: np.ndarray, dt: float) -> dict
         confidence=confidence,
         robust=bool(stab is not None and stab.robust),
         small_gain_upper=bool(max(upper, delta_hinf) < 1.0),
-        _band=band,
+        bound=bound,
+        upper_bound=None if bound is None else bound.upper,
+        certified=None if bound is None else bool(bound.upper <= stab.delta_n),  # type: ignore[union-attr]
     )
 
 
@@ -737,38 +765,6 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float, copy=True)
     a.setflags(write=False)
     return a
-
-
-def _equilibrium(spec: Any, u: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """The operating point ``(u_eq, y_eq)`` subtracted from the data (see ``vrft``)."""
-    if spec is None:
-        return 0.0, 0.0
-    if isinstance(spec, str):
-        if spec != "initial":
-            raise ConfigError(f"equilibrium must be 'initial' or (u_eq, y_eq), got {spec!r}")
-        return float(u[0]), float(y[0])
-    try:
-        u_eq, y_eq = (float(v) for v in spec)
-    except (TypeError, ValueError):
-        raise ConfigError(
-            f"equilibrium must be 'initial' or a pair (u_eq, y_eq), got {spec!r}"
-        ) from None
-    if not (math.isfinite(u_eq) and math.isfinite(y_eq)):
-        raise ConfigError(f"equilibrium must be finite, got {spec!r}")
-    return u_eq, y_eq
-
-
-def _bound_vector(v: Any, p: int, name: str, default: float) -> np.ndarray:
-    if v is None:
-        return np.full(p, default)
-    arr = np.asarray(v, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(p, float(arr))
-    if arr.shape != (p,):
-        raise ConfigError(f"bounds.{name} must be a scalar or have {p} entries, got {arr.shape}")
-    if np.any(np.isnan(arr)):
-        raise ConfigError(f"bounds.{name} contains NaN; use ±inf for 'no bound'")
-    return arr
 
 
 def _binding(prob: VRFTProblem, stab: Stability | None) -> tuple[str, ...]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -52,6 +53,8 @@ class VRFTDefaults:
         windows (p parameters) is an input not persistently exciting of order p.
     binding_tol : float
         Relative slack below which a constraint counts as binding.
+    draws : int
+        Noise draws of the calibrated bound (:mod:`~helixopt.datadriven.vrft_bound`).
     """
 
     max_fir_length: int = 512
@@ -63,6 +66,7 @@ class VRFTDefaults:
     rank_tol: float = 1e-10
     excitation_tol: float = 1e-10
     binding_tol: float = 1e-6
+    draws: int = 200
 
 
 #: The one source of the front end's defaults.
@@ -95,11 +99,17 @@ class Stability:
     freqs : array_like, optional
         Explicit grid in rad/s (in [0, π/dt]); overrides ``n_freq``.
     robust : bool, optional
-        Impose |δ̂(e^{jω}, θ)| + b(ω, θ) ≤ δ_N, with b the FIR noise band at ``confidence``
-        (pointwise in ω, see :meth:`~helixopt.datadriven.vrft_delta.DeltaModel.band_scale`),
-        instead of |δ̂| ≤ δ_N. Still convex (a sum of two norms of affine functions of θ).
+        Impose |δ̂(e^{jω_k}, θ)| + κ √(θᵀΣ(ω_k)θ) + τ ≤ δ_N instead of |δ̂| ≤ δ_N: the
+        calibrated noise band of :mod:`~helixopt.datadriven.vrft_bound` (uniform over the
+        grid and over θ at ``confidence``, so it covers the θ the solve picks) and the FIR
+        truncation bound τ beyond ℓ at the unconstrained fit. Still convex (a sum of two
+        norms of affine functions of θ); the certificate is computed afresh at the solution.
     confidence : float, optional
-        Level of the noise band, in (0, 1) (default 0.95).
+        Level of the certificate's calibrated bound (and of the robust constraint), in
+        (0, 1) (default 0.95).
+    calibrated : bool, optional
+        Compute the calibrated upper bound and the ``certified`` headline of the certificate
+        (default True; about 0.3–3 s, growing with N and ℓ). False leaves ``certified`` None.
 
     Raises
     ------
@@ -113,6 +123,7 @@ class Stability:
     freqs: ArrayLike | None = None
     robust: bool = False
     confidence: float = DEFAULTS.confidence
+    calibrated: bool = True
 
     def __post_init__(self) -> None:
         d = finite(self.delta_n, "stability delta_n")
@@ -126,8 +137,11 @@ class Stability:
         c = finite(self.confidence, "stability confidence")
         if not 0.0 < c < 1.0:
             raise ConfigError(f"stability confidence must lie in (0, 1), got {c!r}")
-        if not isinstance(self.robust, bool):
-            raise ConfigError(f"stability robust must be True or False, got {self.robust!r}")
+        for name in ("robust", "calibrated"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(
+                    f"stability {name} must be True or False, got {getattr(self, name)!r}"
+                )
         if self.freqs is None:
             if self.n_freq is not None:
                 positive_int(self.n_freq, "n_freq")
@@ -259,3 +273,36 @@ class ARXInstrument:
     na: int = DEFAULTS.arx_order[0]
     nb: int = DEFAULTS.arx_order[1]
     nk: int = DEFAULTS.arx_order[2]
+
+
+def equilibrium_point(spec: Any, u: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """The operating point ``(u_eq, y_eq)`` subtracted from the data (see ``vrft``)."""
+    if spec is None:
+        return 0.0, 0.0
+    if isinstance(spec, str):
+        if spec != "initial":
+            raise ConfigError(f"equilibrium must be 'initial' or (u_eq, y_eq), got {spec!r}")
+        return float(u[0]), float(y[0])
+    try:
+        u_eq, y_eq = (float(v) for v in spec)
+    except (TypeError, ValueError):
+        raise ConfigError(
+            f"equilibrium must be 'initial' or a pair (u_eq, y_eq), got {spec!r}"
+        ) from None
+    if not (math.isfinite(u_eq) and math.isfinite(y_eq)):
+        raise ConfigError(f"equilibrium must be finite, got {spec!r}")
+    return u_eq, y_eq
+
+
+def bound_vector(v: Any, p: int, name: str, default: float) -> np.ndarray:
+    """``bounds.lower``/``upper`` as a length-p vector (scalar → all; None → ``default``)."""
+    if v is None:
+        return np.full(p, default)
+    arr = np.asarray(v, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(p, float(arr))
+    if arr.shape != (p,):
+        raise ConfigError(f"bounds.{name} must be a scalar or have {p} entries, got {arr.shape}")
+    if np.any(np.isnan(arr)):
+        raise ConfigError(f"bounds.{name} contains NaN; use ±inf for 'no bound'")
+    return arr

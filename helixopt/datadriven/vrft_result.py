@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import control
 import numpy as np
 
 from helixopt.convex.base import SolveReport
+from helixopt.datadriven.vrft_bound import DeltaBound
 
 __all__ = ["VRFTCertificate", "VRFTResult"]
 
@@ -18,11 +21,18 @@ __all__ = ["VRFTCertificate", "VRFTResult"]
 class VRFTCertificate:
     """What the data say about the tuned loop.
 
+    The headline is ``certified``: the calibrated upper bound ``upper_bound`` on the true
+    ‖δ(θ̂)‖∞ (at ``confidence``, :mod:`~helixopt.datadriven.vrft_bound`) is ≤ δ_N. Every
+    ``delta_*`` figure below is a point estimate of the FIR δ̂ or its pointwise noise band
+    (the asymptotic certificate of van Heusden, Karimi & Bonvin 2011): a design that meets
+    δ_N only there is "not certified".
+
     Attributes
     ----------
     delta_hinf : float or None
-        ‖δ̂(θ)‖∞ of the FIR estimate on a dense grid (``DEFAULTS.dense_grid`` points); the
-        small-gain condition asks for < 1. ``None`` when the data are too short for an FIR.
+        Estimate: ‖δ̂(θ)‖∞ of the FIR estimate on a dense grid (``DEFAULTS.dense_grid``
+        points); the small-gain condition asks for < 1. ``None`` when the data are too short
+        for an FIR.
     delta_grid_max : float or None
         max_k |δ̂(e^{jω_k}, θ)| on the constraint grid.
     delta_n : float or None
@@ -40,8 +50,8 @@ class VRFTCertificate:
     binding_freqs : numpy.ndarray
         Grid frequencies (rad/s) where the stability constraint binds.
     small_gain : bool or None
-        ``delta_hinf < 1``: the estimated small-gain condition holds (a data-based, not a
-        worst-case, guarantee; it assumes a stable plant).
+        ``delta_hinf < 1``: the small-gain condition holds for the point estimate (not a
+        confidence statement; see ``certified``; it assumes a stable plant).
     cost : float
         The VRFT criterion ‖b − Φθ‖²/N at θ (plain least squares, also for IV designs).
     n_samples : int
@@ -69,6 +79,17 @@ class VRFTCertificate:
     small_gain_upper : bool or None
         The small-gain condition holds at the band's upper edge too (``delta_upper < 1``
         and ``delta_hinf < 1``).
+    upper_bound : float or None
+        The calibrated upper bound on the true ‖δ(θ̂)‖∞ at ``confidence`` (noise, FIR
+        truncation and the choice of θ̂ from the same data allowed for); ``inf`` when the
+        FIR's taps do not decay within the data. None without the stability constraint or
+        with ``Stability(calibrated=False)``.
+    certified : bool or None
+        ``upper_bound <= delta_n``: the loop meets δ_N (and so the small-gain condition) at
+        ``confidence``.
+    bound : DeltaBound or None
+        The bound's parts (estimate, noise band, tail, FIR length, the band's measured
+        scaling with N).
     """
 
     delta_hinf: float | None
@@ -93,29 +114,110 @@ class VRFTCertificate:
     confidence: float | None = None
     robust: bool = False
     small_gain_upper: bool | None = None
+    upper_bound: float | None = None
+    certified: bool | None = None
+    bound: DeltaBound | None = field(default=None, repr=False, compare=False)
+
+    def required_length(self, confidence: float | None = None) -> float | None:
+        """Samples an experiment like this one would need to certify this θ at ``confidence``
+        (default the certificate's): the noise band extrapolated along its slope against N
+        measured on prefixes of the data (:meth:`DeltaBound.required_length`). None when no
+        length would (the estimate plus tail already exceed δ_N) or there is no bound."""
+        if self.bound is None or self.delta_n is None:
+            return None
+        return self.bound.required_length(self.delta_n, confidence)
+
+    def headline(self) -> str:
+        """One line: certified or not at the stated confidence, the bound and the estimate."""
+        if self.certified is None or self.bound is None or self.delta_n is None:
+            est = "n/a" if self.delta_hinf is None else f"{self.delta_hinf:.4g}"
+            return f"not certified (no calibrated bound); estimate ‖δ̂‖∞ = {est}"
+        c = f"{self.bound.confidence:.0%}"
+        up = self.bound.upper
+        ub = f"{up:.4g}" if math.isfinite(up) else "unbounded (FIR tail does not decay)"
+        text = (
+            f"{'certified' if self.certified else 'not certified'} at {c}: "
+            f"‖δ(θ)‖∞ ≤ {ub} ({c} upper bound) {'≤' if self.certified else '>'} "
+            f"δ_N = {self.delta_n:g}; estimate ‖δ̂‖∞ = {self.delta_hinf:.4g}"
+        )
+        if not self.certified:
+            need = self.required_length()
+            text += (
+                "; no experiment length would (the estimate is too close to δ_N)"
+                if need is None
+                else f"; about N = {math.ceil(need)} samples would (now {self.n_samples})"
+            )
+        return text
+
+    def to_dict(self) -> dict[str, Any]:
+        """The certificate as a JSON-ready dict: the headline first (``certified``,
+        ``confidence``, ``upper_bound``, ``headline``), then every scalar field (``small_gain``
+        is the point estimate's), the bound's parts under ``bound``; arrays longer than 8 are
+        left out, as :func:`~helixopt.studies.design_workflow.certificate_dict` did. An
+        unbounded ``upper_bound`` is written as null with ``certified`` false."""
+        b = self.bound
+        up = self.upper_bound
+        need = self.required_length()
+        out: dict[str, Any] = {
+            "certified": self.certified,
+            "confidence": None if b is None else b.confidence,
+            "upper_bound": up if up is None or math.isfinite(up) else None,
+            "headline": self.headline(),
+            "required_samples": None if need is None else math.ceil(need),
+        }
+        for f_ in dataclasses.fields(self):
+            v = getattr(self, f_.name)
+            if f_.name in out or f_.name == "bound":
+                continue
+            if isinstance(v, np.ndarray):
+                if v.size > 8:
+                    continue
+                v = v.tolist()
+            out[f_.name] = list(v) if isinstance(v, tuple) else v
+        if b is not None:
+            out["bound"] = {
+                "estimate": b.estimate,
+                "noise_band": b.noise,
+                "fir_tail": b.tail if math.isfinite(b.tail) else None,
+                "fir_length": b.fir_length,
+                "kappa": b.kappa,
+                "noise_source": b.noise_source,
+                "band_exponent": b.band_exponent,
+                "scaling": [list(p) for p in b.scaling],
+            }
+        return out
 
     def summary(self) -> str:
-        """Printable multi-line summary."""
+        """Printable multi-line summary, led by the headline (:meth:`headline`)."""
 
         def f(x: float | None) -> str:
             return "n/a" if x is None else f"{x:.4f}"
 
+        b = self.bound
+        parts = []
+        if b is not None:
+            parts = [
+                f"  bound parts    estimate {f(b.estimate)} + noise {f(b.noise)} (κ {b.kappa:.2f},"
+                f" {b.noise_source}) + FIR tail {f(b.tail)}, ℓ = {b.fir_length}",
+            ]
         return "\n".join(
             [
+                self.headline(),
+                *parts,
                 f"VRFT cost J      {self.cost:.6e}",
                 f"samples / delay  {self.n_samples} / {self.delay}",
                 f"prefilter        {self.prefilter}",
                 f"instrument       {self.instrument}",
-                f"‖δ̂‖∞ (dense)     {f(self.delta_hinf)}",
+                f"‖δ̂‖∞ estimate    {f(self.delta_hinf)}",
                 f"max |δ̂| on grid  {f(self.delta_grid_max)}",
                 f"δ_N              {f(self.delta_n)}",
                 f"FIR length ℓ     {self.fir_length}  ({self.fir_rule}, tail {f(self.fir_tail)})",
-                f"noise band       ±{f(self.noise_band)} at {f(self.confidence)}"
-                + (" (in the constraint)" if self.robust else ""),
-                f"|δ̂| + band max   {f(self.delta_upper)}",
+                f"pointwise band   ±{f(self.noise_band)} at {f(self.confidence)} (white residuals)"
+                + (" (calibrated band in the constraint)" if self.robust else ""),
+                f"|δ̂| + band max   {f(self.delta_upper)} (asymptotic, vHKB 2011)",
                 f"grid             {self.grid.size} frequencies"
                 + (f" up to {self.grid.max():.4g} rad/s" if self.grid.size else ""),
-                f"small gain holds {self.small_gain}",
+                f"small gain (est) {self.small_gain}",
                 f"binding          {', '.join(self.binding) or '-'}",
             ]
         )

@@ -1,0 +1,97 @@
+"""Benchmark: coverage of the VRFT certificate's 95 % bound on known plants (issue 24).
+
+Twelve cases (:data:`helixopt.datadriven.vrft_calibration.CASES`): a first-order plant, a
+lightly damped resonance with delay and the Landau flexible transmission (no load), each at
+N = 2048 and 16384, with δ_N at the unconstrained optimum's true ‖δ‖∞ ("near") and 0.25 above
+it ("far"). Each seed: white input, 5 % output noise, a repeat for the instruments, VRFT with
+the stability constraint; the true ‖δ(θ̂)‖∞ from the true plant (python-control).
+
+Printed per case and bound (``calibrated``: the certificate's ``upper_bound``;
+``asymptotic``: the van Heusden–Karimi–Bonvin (2011) anchor, FIR estimate plus pointwise
+asymptotic band; ``estimate``: ‖δ̂‖∞ alone): coverage (share of seeds with bound ≥ true),
+the median of bound − true, how many designs each certifies (bound ≤ δ_N) and how many of
+those are false (true ≥ δ_N).
+
+Run: ``python benchmarks/certificate.py`` (200 seeds a case, about an hour on two cores);
+``HELIXOPT_FAST=1`` uses 40 seeds. ``--cases first_order:2048:near,...`` picks cases. The
+last line is one JSON object with all figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import warnings
+
+from helixopt.datadriven.vrft_calibration import CASES, coverage_table, run_case
+
+BOUNDS = ("calibrated", "asymptotic", "estimate")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the cases, print the table, end with one JSON line."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    fast = os.environ.get("HELIXOPT_FAST") == "1"
+    ap.add_argument("--seeds", type=int, default=40 if fast else 200)
+    ap.add_argument("--cases", default="", help="plant:N:regime,... (default: all twelve)")
+    args = ap.parse_args(argv)
+    cases = list(CASES)
+    if args.cases:
+        cases = []
+        for item in args.cases.split(","):
+            plant, n, regime = item.split(":")
+            cases.append((plant, int(n), regime))
+    warnings.simplefilter("ignore", RuntimeWarning)
+    figures = []
+    head = (
+        f"{'case':<34} {'δ_N':>6} {'bound':<11} {'cover':>6} {'median up−true':>15} "
+        f"{'cert':>5} {'false':>5}"
+    )
+    print(head)
+    print("-" * len(head))
+    for plant, n, regime in cases:
+        t0 = time.perf_counter()
+        table = coverage_table(run_case(plant, n, regime, args.seeds))
+        dt = time.perf_counter() - t0
+        name = f"{plant} N={n} {regime}"
+        for key in BOUNDS:
+            r = table[key]
+            med = "n/a" if r["median_excess"] is None else f"{r['median_excess']:+.4f}"
+            print(
+                f"{name:<34} {table['delta_n']:>6.3f} {key:<11} {r['coverage']:>6.3f} "
+                f"{med:>15} {r['certified']:>5} {r['false_certificates']:>5}"
+            )
+            name = ""
+        print(f"{'':<34} {table['designs']} designs, {table['infeasible']} infeasible, {dt:.0f} s")
+        sys.stdout.flush()
+        figures.append({"plant": plant, "n": n, "regime": regime, "seconds": dt, **table})
+    shrink = {}
+    for f in figures:
+        if f["n"] != 2048:
+            continue
+        long = next(
+            (
+                g
+                for g in figures
+                if (g["plant"], g["regime"]) == (f["plant"], f["regime"]) and g["n"] > 2048
+            ),
+            None,
+        )
+        if long is not None:
+            a, b = f["calibrated"]["median_excess"], long["calibrated"]["median_excess"]
+            shrink[f"{f['plant']} {f['regime']}"] = None if a is None or b is None else b < a
+    cal = [f["calibrated"]["coverage"] for f in figures]
+    print(
+        f"calibrated: min coverage {min(cal):.3f}, false certificates "
+        f"{sum(f['calibrated']['false_certificates'] for f in figures)}; median excess shrinks "
+        f"with N: {shrink}"
+    )
+    print(json.dumps({"seeds": args.seeds, "cases": figures, "excess_shrinks": shrink}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
