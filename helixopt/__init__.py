@@ -33,7 +33,7 @@ _EXPORTS: dict[str, str] = {
     "ConvexProblem": "helixopt.convex.base",
     "SolveReport": "helixopt.convex.base",
     "load_card": "helixopt.core.cards",
-    "open_card": "helixopt.core.cards",
+    "open_card": "helixopt.studio.cards",
     "read_table": "helixopt.core.datafiles",
     "write_table": "helixopt.core.datafiles",
     "ExcitationError": "helixopt.core.exceptions",

@@ -33,11 +33,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from helixopt.convex.reach import isotropic_reach, reach_table, rotating_reach
-from helixopt.core.cards import open_card
 from helixopt.hardware.coils import in_plane_axis
 from helixopt.hardware.system import CoilSystem
 from helixopt.solvers.allocator import Allocator
 from helixopt.studies.allocation_card import system_figures
+from helixopt.studio.cards import open_card
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 ROOT = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()

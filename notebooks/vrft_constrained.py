@@ -41,11 +41,11 @@ import control as ct
 import matplotlib.pyplot as plt
 import numpy as np
 
-from helixopt.core.cards import open_card
 from helixopt.core.datafiles import write_table
 from helixopt.datadriven.vrft import delta_response
 from helixopt.studies.vrft_output import load_vrft_controller
 from helixopt.studio.card_plots import draw_figure
+from helixopt.studio.cards import open_card
 
 FAST = os.environ.get("HELIXOPT_FAST", "0") == "1"
 OUT = Path(os.environ.get("HELIXOPT_OUTPUT_DIR", "helixopt-demo")) / "vrft_constrained"

@@ -8,6 +8,7 @@ longer than ~800 lines and no function longer than ~120 lines (docstring exclude
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -35,6 +36,10 @@ MAX_FUNCTION_LINES = 120
 NOT_YET_SPLIT: set[str] = set()
 
 
+#: A string that names a helixopt module, optionally with ``:attribute``.
+_MODULE_STRING = re.compile(r"^(helixopt(?:\.\w+)+)(?::\w+)?$")
+
+
 def _modules() -> dict[str, Path]:
     out = {}
     for path in PACKAGE.rglob("*.py"):
@@ -46,7 +51,7 @@ def _modules() -> dict[str, Path]:
     return out
 
 
-def _imports(path: Path, name: str, modules: dict[str, Path]) -> set[str]:
+def _imports(path: Path, name: str, modules: dict[str, Path], *, strings: bool = True) -> set[str]:
     tree = ast.parse(path.read_text())
     is_pkg = path.name == "__init__.py"
     found = set()
@@ -60,6 +65,13 @@ def _imports(path: Path, name: str, modules: dict[str, Path]) -> set[str]:
             else:
                 mod = node.module or ""
             names = [mod] + [f"{mod}.{a.name}" for a in node.names]
+        elif strings and isinstance(node, ast.Constant) and isinstance(node.value, str):
+            # a module named in a string (importlib.import_module("helixopt.x"), a registry of
+            # "helixopt.x:Name" handlers) is an import too
+            match = _MODULE_STRING.match(node.value)
+            if not match:
+                continue
+            names = [match.group(1)]
         else:
             continue
         for n in names:
@@ -77,9 +89,10 @@ def _layer(module: str) -> int:
     return LAYERS.index(parts[1])
 
 
-def _graph() -> dict[str, set[str]]:
+def _graph(*, strings: bool = True) -> dict[str, set[str]]:
+    """Module -> the helixopt modules it imports (with ``strings``: or names in a string)."""
     modules = _modules()
-    return {m: _imports(p, m, modules) - {"helixopt"} for m, p in modules.items()}
+    return {m: _imports(p, m, modules, strings=strings) - {"helixopt"} for m, p in modules.items()}
 
 
 def test_every_folder_is_a_known_layer():
@@ -101,7 +114,10 @@ def test_imports_only_go_down():
 
 
 def test_no_import_cycle():
-    graph = _graph()
+    # a module named in a string is a lazy plugin lookup (hardware.system finds its kinds that
+    # way): it must point down a floor or sideways (test_imports_only_go_down), but it imports
+    # nothing when its module is imported, so it makes no cycle
+    graph = _graph(strings=False)
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
@@ -154,3 +170,10 @@ def test_module_and_function_sizes(rel):
     assert n <= MAX_MODULE_LINES, f"{rel}: {n} lines"
     long = [(f, k) for f, k in _function_lengths(path) if k > MAX_FUNCTION_LINES]
     assert not long, f"{rel}: functions over {MAX_FUNCTION_LINES} lines: {long}"
+
+
+def test_every_card_kind_has_one_handler_on_the_top_floor():
+    from helixopt.core.cards import CARD_KINDS
+    from helixopt.studio.cards import HANDLERS
+
+    assert sorted(HANDLERS) == sorted(CARD_KINDS)

@@ -1,7 +1,7 @@
 """Problem cards: TOML files in ``problems/`` that name a scenario or one optimisation problem.
 
 A card is data, not code. Its ``[card]`` table says what kind of card it is; the rest is read by
-the handler registered for that kind (see :data:`CARD_KINDS`) through a :class:`CardReader`,
+the handler of that kind (:func:`helixopt.studio.cards.open_card`) through a :class:`CardReader`,
 which converts quantities with units into SI and rejects unknown keys, missing fields and
 wrong units with errors that name the file and the key.
 
@@ -15,12 +15,11 @@ Example card::
     max_current = "8 A"
 
 The CLI (``helixopt inspect CARD``, ``helixopt run CARD``), the notebooks and the tests all load
-cards through :func:`load_card` and :func:`open_card`.
+cards through :func:`load_card` and :func:`helixopt.studio.cards.open_card`.
 """
 
 from __future__ import annotations
 
-import importlib
 import tomllib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -40,18 +39,11 @@ __all__ = [
     "CARD_KINDS",
     "describe_settings",
     "load_card",
-    "open_card",
 ]
 
-#: Card kind -> ``"module:Class"`` of its handler, imported only when a card of that kind is
-#: opened (so ``helixopt inspect`` on an allocation card never imports OpenCV).
-CARD_KINDS: dict[str, str] = {
-    "allocation": "helixopt.studies.allocation_card:AllocationCard",
-    "experiment": "helixopt.studio.demo:ExperimentReportCard",
-    "lab": "helixopt.studies.lab_workflow:LabCard",
-    "svr": "helixopt.studies.svr_card:SVRCard",
-    "vrft": "helixopt.studies.vrft_card:VRFTCard",
-}
+#: The card kinds (the ``kind`` of a card's ``[card]`` table). Their handlers live on the upper
+#: floors; :func:`helixopt.studio.cards.open_card` builds the handler of a card's kind.
+CARD_KINDS: tuple[str, ...] = ("allocation", "experiment", "lab", "svr", "vrft")
 
 _MISSING = object()
 
@@ -63,7 +55,7 @@ class Card:
     Attributes
     ----------
     kind : str
-        The card kind, a key of :data:`CARD_KINDS`.
+        The card kind, one of :data:`CARD_KINDS`.
     name : str
         Human-readable name.
     description : str
@@ -330,25 +322,6 @@ def load_card(source: str | Path | Mapping[str, Any]) -> Card:
     description = head.string("description", "")
     head.finish()
     return Card(kind=kind, name=name, description=description, path=path, data=data)
-
-
-def open_card(source: str | Path | Mapping[str, Any] | Card) -> CardHandler:
-    """Load a card and build the handler of its kind.
-
-    Parameters
-    ----------
-    source : str, pathlib.Path, Mapping or Card
-        The card.
-
-    Returns
-    -------
-    CardHandler
-        E.g. an ``AllocationCard``, with ``inspect()`` and ``run(out_dir)``.
-    """
-    card = source if isinstance(source, Card) else load_card(source)
-    module_name, _, class_name = CARD_KINDS[card.kind].partition(":")
-    handler = getattr(importlib.import_module(module_name), class_name)
-    return handler.from_card(card)
 
 
 def describe_settings(

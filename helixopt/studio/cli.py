@@ -28,7 +28,7 @@ __all__ = ["main", "build_parser"]
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
-    from helixopt.core.cards import open_card
+    from helixopt.studio.cards import open_card
 
     if Path(args.card).is_dir():  # a controller bundle folder
         print(inspect_bundle(args.card))
@@ -38,7 +38,7 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from helixopt.core.cards import open_card
+    from helixopt.studio.cards import open_card
 
     out = Path(args.out)
     handler = open_card(args.card)  # a bad card is refused before anything is written

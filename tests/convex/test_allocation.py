@@ -17,11 +17,11 @@ from helixopt.convex.reach import (
     reach_table,
     rotating_reach,
 )
-from helixopt.core.cards import load_card, open_card
 from helixopt.core.exceptions import ConfigError, InfeasibleError, OutOfReachError
 from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
 from helixopt.solvers.allocator import SCALE_BACKOFF
 from helixopt.studies.allocation_card import AllocationCard
+from helixopt.studio.cards import load_card, open_card
 
 NOMINAL = EightCoilSystem()
 WEIGHTED = EightCoilSystem(

@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helixopt.core.cards import load_card, open_card
 from helixopt.core.exceptions import ConfigError
 from helixopt.studies.config import SCALED_DISTURBANCES, StudyConfig, scale_disturbances
 from helixopt.studies.design_workflow import Design, design
 from helixopt.studies.experiment_cards import ExperimentCard
 from helixopt.studies.protocols import run_obstacle_avoidance, run_step_tests, run_tracking
 from helixopt.studies.results import flatten_metrics, jsonable
+from helixopt.studio.cards import load_card, open_card
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -11,12 +11,12 @@ import pytest
 from sklearn.model_selection import KFold
 from sklearn.svm import SVR
 
-from helixopt.core.cards import open_card
 from helixopt.core.datafiles import read_table, write_table
 from helixopt.core.exceptions import ConfigError
 from helixopt.datadriven.transfer import transfer_weights
 from helixopt.studies.svr_card import SVRCard
 from helixopt.studies.svr_output import load_svr_model
+from helixopt.studio.cards import open_card
 from helixopt.studio.cli import main
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -10,12 +10,12 @@ import control as ct
 import numpy as np
 import pytest
 
-from helixopt.core.cards import open_card
 from helixopt.core.datafiles import read_table, write_table
 from helixopt.core.exceptions import ConfigError
 from helixopt.datadriven.vrft import ExtendedPID, Stability, VRFTBounds, vrft
 from helixopt.studies.vrft_card import VRFTCard, load_vrft_controller
 from helixopt.studies.vrft_output import figure_specs
+from helixopt.studio.cards import open_card
 from helixopt.studio.cli import main
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from helixopt.core.cards import open_card
+from helixopt.studio.cards import open_card
 from helixopt.studio.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
