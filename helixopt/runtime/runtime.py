@@ -142,26 +142,23 @@ class Runtime:
     every tick; each tick's :attr:`StepOutput.status` and ``reason`` go to the run log, and
     the log's header counts them (``status_counts``).
 
-    ===========  ==========================================  ==================================
-    status       when                                        the currents
-    ===========  ==========================================  ==================================
-    ``ok``       a position was accepted                     guidance, controller, allocation
-    ``no_frame`` no position came (``None``)                 the last guidance held; after
-                                                             :data:`DEAD_RECKONING_AFTER_S`, on
-                                                             a predicted position
-    ``rejected`` NaN/infinite; outside the coils' workspace  as ``no_frame``: the position is
-                 (µm given as m); the previous frame's       never used (a path finishes only
-                 exact repeat; farther than                  on accepted positions)
-                 ``gate_speed_factor·speed·Δt +
-                 gate_sigma·gate_position_noise`` from the
-                 last accepted position (``Δt`` since it)
-    ``stale``    no accepted position for more than          **zero**; the first accepted
-                 ``stale_after_s``; a clock gap longer than  position after it restarts the
-                 that; one position on ``frozen_frames``     heading estimate (no heading
-                 frames in a row (a frozen tracker)          from before the gap; the
-                                                             controller, not run while stale,
-                                                             keeps its state: no windup)
-    ===========  ==========================================  ==================================
+    ``ok``
+        A position was accepted. Currents: guidance, controller, allocation.
+    ``no_frame``
+        No position came (``None``). Currents: the last guidance held; after
+        :data:`DEAD_RECKONING_AFTER_S`, on a predicted position.
+    ``rejected``
+        NaN or infinite; outside the coils' workspace (µm given as m); the previous frame's
+        exact repeat; farther than ``gate_speed_factor·speed·Δt +
+        gate_sigma·gate_position_noise`` from the last accepted position (``Δt`` since it).
+        Currents: as ``no_frame``; the position is never used (a path finishes only on
+        accepted positions).
+    ``stale``
+        No accepted position for more than ``stale_after_s``; a clock gap longer than that;
+        one position on ``frozen_frames`` frames in a row (a frozen tracker). Currents:
+        **zero**; the first accepted position after it restarts the heading estimate (no
+        heading from before the gap; the controller, not run while stale, keeps its state: no
+        windup).
 
     After ``reacquire_frames`` gate-rejected frames in a row that agree with each other the
     last is accepted and the estimate restarts there, so a wrong first fix is not held forever
