@@ -1,27 +1,27 @@
-"""Benchmark: coil allocation for a 30 Hz rotating field sampled at 1 kHz for 10 s.
+"""Benchmark: the real-time coil allocation on the eight-coil model, OctoMag and Navion.
 
-The field magnitude is chosen so that about 10 % of the samples saturate (their least-norm
-current exceeds 8 A, so the min-power QP must be solved). Timed side by side, per sample:
+Per system, side by side in one run (policy ``"scale"``, the runtime's):
 
-(a) re-solving the cvxpy ``CoilAllocation`` with new Parameter values (Clarabel),
-(b) OSQP called directly (set up once, ``update`` + ``solve`` per sample, polished),
-(c) the real-time path ``helixopt.solvers.allocator.Allocator``: single calls and one batch call,
-(d) the pseudo-inverse ``Gᵀ(GGᵀ)⁻¹B``, which ignores the limits,
+* the requests (hard data): random directions, magnitudes 0.6–1.3 times the reach along each
+  (current limits, field limit and power cap), so that about half the requests meet a limit:
+  *free* (no limit binds: the least-norm currents), *saturated* (within reach, a current limit
+  binds: the QP) and *beyond* (out of reach: scaled down to the reach, then the QP);
+* ``Allocator`` single calls on each kind, against ``pinv @ B`` (which ignores the limits) and
+  DAQP called directly on the same QP (for every request where a limit binds, the min-power QP at
+  its target, scaled down beyond reach; set up once, bounds updated per call, as
+  ``Allocator(batch_method="daqp")`` calls it);
+* one batch call on all requests, and on one control period (10 samples);
+* a cvxpy re-solve of ``CoilAllocation`` (Clarabel) on a subset, and the largest current
+  difference from the real-time path;
+* a moving point: ``hx.allocate(system, B, p=p)`` at a new point each call (``field_matrix(p)``
+  included), against the same call at the fixed centre, and ``MovingPointAllocator``; the memory
+  ``allocate`` keeps per 10⁵ distinct points (tracemalloc).
 
-plus the dense QP libraries considered for the saturated samples (DAQP, quadprog, OSQP), and,
-for the calibrated systems (the bundled OctoMag MPEM calibration beside the eight-coil model):
-
-(e) ``field_matrix(p)`` at a new point each call (single, and a batch of points),
-(f) allocation at a moving point (``G(p)`` re-evaluated every sample,
-    :class:`helixopt.solvers.moving.MovingPointAllocator`), single calls and one batch call,
-    against re-solving the cvxpy problem with ``G_mT`` and ``B_target_mT`` as new Parameter
-    values each sample.
-
-Prints a table; the last line is one JSON object with the figures and ratios.
+Prints a table per system and, as the last line, one JSON object of the figures and ratios.
 
 Run::
 
-    python benchmarks/allocation.py            # full (10 000 samples)
+    python benchmarks/allocation.py                   # full
     HELIXOPT_FAST=1 python benchmarks/allocation.py   # smaller, for smoke tests
 """
 
@@ -31,318 +31,268 @@ import json
 import os
 import platform
 import time
+import tracemalloc
 
+import daqp
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 from helixopt.convex.allocation import CoilAllocation
-from helixopt.hardware.coils import EightCoilSystem, in_plane_axis, rotating_field
+from helixopt.hardware.coils import EightCoilSystem
 from helixopt.hardware.system import CoilSystem
-from helixopt.solvers.allocator import Allocator
+from helixopt.solvers.allocator import Allocator, allocate
 from helixopt.solvers.moving import MovingPointAllocator
 
 FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
-AXIS = in_plane_axis(0.3)
-FREQ, RATE, DURATION = 30.0, 1000.0, (1.0 if FAST else 10.0)
-N_CVXPY = 100 if FAST else 400
+N_REQ = 1000 if FAST else 4000
+N_CVXPY = 40 if FAST else 200
+N_MEM = 20_000 if FAST else 100_000
+REPEAT = 3
 
 
-def _best(fn, repeat: int = 3) -> float:
-    times = []
+def _per_call(fn, items: list, repeat: int = REPEAT) -> float:
+    """Best-of-``repeat`` seconds per item of ``for x in items: fn(x)``."""
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for x in items:
+            fn(x)
+        best = min(best, (time.perf_counter() - t0) / len(items))
+    return float(best)
+
+
+def _best(fn, repeat: int = 5) -> float:
+    best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+        best = min(best, time.perf_counter() - t0)
+    return float(best)
 
 
-def pick_magnitude(system: EightCoilSystem, target: float = 0.10) -> float:
-    """The magnitude (T) whose saturated fraction is closest to ``target``."""
-    pinv = Allocator(system).pinv
-    best, best_err = 25e-3, np.inf
-    for mag in np.linspace(24e-3, 30e-3, 121):
-        _, B = rotating_field(AXIS, FREQ, mag, rate=RATE, n=1000)
-        frac = np.mean(np.any(np.abs(B @ pinv.T) > system.max_current, axis=1))
-        if abs(frac - target) < best_err:
-            best, best_err = float(mag), abs(frac - target)
-    return best
+def requests(system: CoilSystem, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Random directions at 0.6–1.3 times the reach, and each request's kind (0/1/2)."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(N_REQ, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ref = Allocator(system, policy="scale", batch_method="daqp")
+    B = d * (ref.reach(d) * rng.uniform(0.6, 1.3, N_REQ))[:, None]
+    res = ref.solve(B)
+    kind = np.where(res.scale < 1, 2, np.where(res.saturated, 1, 0))
+    return B, kind
 
 
-def _moving_case(system: CoilSystem, magnitude: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """A 30 Hz rotating request at a point circling 5 mm about the centre at 2 Hz."""
-    t, B = rotating_field(AXIS, FREQ, magnitude, rate=RATE, n=n)
-    P = 5e-3 * np.column_stack(
-        [np.cos(2 * np.pi * 2 * t), np.sin(2 * np.pi * 2 * t), 0.2 * np.sin(2 * np.pi * t)]
+def _daqp_direct(system: CoilSystem, targets: np.ndarray) -> tuple[float, np.ndarray]:
+    """DAQP on the min-power QP (rows in mT), set up once; seconds per call and the currents."""
+    h = system.healthy
+    G = system.field_matrix()[:, h] * 1e3
+    m = int(h.sum())
+    H = np.diag(system.resistance[h]).astype(float)
+    f = np.zeros(m)
+    A = np.ascontiguousarray(G)
+    imax = system.max_current[h]
+    bu = np.concatenate([imax, np.zeros(3)])
+    bl = np.concatenate([-imax, np.zeros(3)])
+    sense = np.concatenate([np.zeros(m), 5 * np.ones(3)]).astype(np.intc)
+    out = np.zeros((len(targets), system.n_coils))
+
+    def one(b: np.ndarray) -> np.ndarray:
+        bu[-3:] = b * 1e3
+        bl[-3:] = bu[-3:]
+        return daqp.solve(H, f, A, bu, bl, sense, primal_tol=1e-11, dual_tol=1e-12)[0]
+
+    t = _per_call(one, list(targets)) if len(targets) else float("nan")
+    for k, b in enumerate(targets):
+        out[k, h] = one(b)
+    return t, out
+
+
+def fixed_point(name: str, system: CoilSystem) -> dict:
+    """Single and batch calls at the centre, against pinv @ B, DAQP direct and cvxpy."""
+    B, kind = requests(system)
+    alloc = Allocator(system, policy="scale")
+    ref = Allocator(system, policy="scale", batch_method="daqp").solve(B)
+    cur = alloc(B)
+    out: dict = {
+        "requests": int(len(B)),
+        "fraction_free": float(np.mean(kind == 0)),
+        "fraction_saturated": float(np.mean(kind == 1)),
+        "fraction_beyond": float(np.mean(kind == 2)),
+        "max_dev_reference_path_A": float(np.max(np.abs(cur - ref.currents))),
+    }
+    rows = [list(b) for b in B]  # plain copies: each call converts its own request
+    for label, k in (("free", 0), ("saturated", 1), ("beyond", 2)):
+        items = [np.array(rows[i]) for i in np.flatnonzero(kind == k)[:1000]]
+        out[f"single_{label}_us"] = _per_call(alloc, items) * 1e6 if items else float("nan")
+    limited = [np.array(rows[i]) for i in np.flatnonzero(kind > 0)[:1000]]
+    out["single_limit_binds_us"] = _per_call(alloc, limited) * 1e6 if limited else float("nan")
+    free = [np.array(rows[i]) for i in np.flatnonzero(kind == 0)[:1000]]
+    pinv = alloc.pinv
+    out["pinv_single_us"] = _per_call(lambda b: pinv @ b, free) * 1e6
+    # DAQP on the QP of every request where a limit binds (the scaled target beyond reach)
+    target = B * ref.scale[:, None] - (system.offset_field() if system.has_offset else 0.0)
+    lim_rows = np.flatnonzero(kind > 0)[:1000]
+    t_daqp, I_daqp = _daqp_direct(system, target[lim_rows])
+    out["daqp_direct_us"] = t_daqp * 1e6
+    out["max_dev_daqp_A"] = float(np.max(np.abs(I_daqp - cur[lim_rows])))
+    qp_rows = np.flatnonzero(ref.saturated)
+    out["qp_samples"] = int(len(qp_rows))
+    sat_items = [np.array(rows[i]) for i in qp_rows[:1000]]
+    out["single_qp_us"] = _per_call(alloc, sat_items) * 1e6 if sat_items else float("nan")
+    out["batch_us_per_sample"] = _best(lambda: alloc(B)) / len(B) * 1e6
+    period = B[np.flatnonzero(kind > 0)[:10]] if np.sum(kind > 0) >= 10 else B[:10]
+    period = np.ascontiguousarray(period)
+    out["period_10_limit_binds_us"] = _per_call(alloc, [period] * 200) * 1e6
+    out["period_10_free_us"] = _per_call(alloc, [np.ascontiguousarray(B[kind == 0][:10])] * 200)
+    out["period_10_free_us"] *= 1e6
+    # cvxpy re-solve with new Parameter values, half of the subset where a limit binds
+    rng = np.random.default_rng(1)
+    pick = np.concatenate(
+        [
+            rng.choice(np.flatnonzero(kind > 0), N_CVXPY // 2, replace=False),
+            rng.choice(np.flatnonzero(kind == 0), N_CVXPY // 2, replace=False),
+        ]
     )
-    return P, B
+    prob = CoilAllocation(system, policy="scale")
+    prob.allocate(B[0])  # compile once
+    t0 = time.perf_counter()
+    I_cv = np.array([prob.allocate(B[k]).primal["currents"] for k in pick])
+    out["cvxpy_resolve_us"] = (time.perf_counter() - t0) / len(pick) * 1e6
+    out["max_dev_cvxpy_A"] = float(np.max(np.abs(I_cv - cur[pick])))
+    fin = out["single_limit_binds_us"]
+    out["ratio_limit_binds_over_free"] = fin / out["single_free_us"]
+    out["ratio_qp_over_free"] = out["single_qp_us"] / out["single_free_us"]
+    out["ratio_daqp_direct_over_limit_binds"] = out["daqp_direct_us"] / fin
+    out["ratio_free_over_pinv"] = out["single_free_us"] / out["pinv_single_us"]
+    out["ratio_cvxpy_over_single"] = out["cvxpy_resolve_us"] / fin
+    out["ratio_period_limit_binds_over_free"] = (
+        out["period_10_limit_binds_us"] / out["period_10_free_us"]
+    )
+    return out
 
 
-def calibrated_rows() -> dict:
-    """(e) G(p) at a new point and (f) allocation at a moving point, MPEM beside eight-coil."""
-    n = 500 if FAST else 4000
-    out: dict = {}
-    systems = {"octomag_mpem": CoilSystem.from_file("octomag"), "eight_coil": EightCoilSystem()}
-    for name, system in systems.items():
-        rng = np.random.default_rng(0)
-        pts = rng.uniform(-5e-3, 5e-3, (n, 3))
-        single_g = _best(lambda: [system.field_matrix(p) for p in pts]) / n  # noqa: B023
-        batch_g = _best(lambda: system.field_matrix(pts)) / n  # noqa: B023
-        # a magnitude where some samples saturate along the moving path
-        mag = 0.9 * min(
-            Allocator(system, p=p).reach(b)
-            for p, b in zip(*_moving_case(system, 1.0, 50), strict=True)
+def moving_point(system: CoilSystem) -> dict:
+    """``allocate(system, b, p=p)`` at a new point each call vs at the centre; memory."""
+    B, kind = requests(system, seed=2)
+    rng = np.random.default_rng(3)
+    P = rng.uniform(-5e-3, 5e-3, (len(B), 3))
+    items = [(np.array(p), np.array(b)) for p, b in zip(P, B, strict=True)]
+    for p, b in items[:50]:  # warm-up: compiled code, the per-system objects
+        allocate(system, b, p=p, policy="scale")
+        allocate(system, b, policy="scale")
+    out = {
+        "allocate_new_point_us": _per_call(
+            lambda pb: allocate(system, pb[1], p=pb[0], policy="scale"), items
         )
-        P, B = _moving_case(system, mag, n)
-        alloc = MovingPointAllocator(system, policy="scale")
-        single_a = _best(lambda: [alloc(p, b) for p, b in zip(P, B, strict=True)]) / n  # noqa: B023
-        batch_a = _best(lambda: alloc.solve(P, B)) / n  # noqa: B023
-        cur = alloc.solve(P, B)
-        sat = float(np.mean(np.any(np.abs(cur) >= system.max_current * (1 - 1e-9), axis=1)))
-        prob = CoilAllocation(system, policy="scale")
-        k_cv = np.linspace(0, n - 1, min(n, N_CVXPY // 2)).astype(int)
-        prob.solve(G_mT=system.field_matrix(P[0]) * 1e3, B_target_mT=B[0] * 1e3)  # compile
-        t0 = time.perf_counter()
-        dev = 0.0
-        for k in k_cv:
-            prob.set_parameters(G_mT=system.field_matrix(P[k]) * 1e3)
-            rep = prob.allocate(B[k])
-            dev = max(dev, float(np.max(np.abs(rep.primal["currents"] - cur[k]))))
-        cvx = (time.perf_counter() - t0) / len(k_cv)
-        out[name] = {
-            "field_matrix_single_us": single_g * 1e6,
-            "field_matrix_batch_us_per_point": batch_g * 1e6,
-            "moving_single_us": single_a * 1e6,
-            "moving_batch_us": batch_a * 1e6,
-            "moving_cvxpy_resolve_us": cvx * 1e6,
-            "moving_saturated_fraction": sat,
-            "moving_magnitude_mT": mag * 1e3,
-            "moving_max_dev_cvxpy_A": dev,
-            "ratio_cvxpy_over_moving_single": cvx / single_a,
-        }
+        * 1e6,
+        "allocate_centre_us": _per_call(lambda pb: allocate(system, pb[1], policy="scale"), items)
+        * 1e6,
+        "field_matrix_single_us": _per_call(lambda pb: system.field_matrix(pb[0]), items) * 1e6,
+    }
+    moving = MovingPointAllocator(system, policy="scale")
+    fixed = Allocator(system, policy="scale")
+    out["moving_allocator_us"] = _per_call(lambda pb: moving(pb[0], pb[1]), items) * 1e6
+    out["fixed_allocator_us"] = _per_call(lambda pb: fixed(pb[1]), items) * 1e6
+    out["moving_batch_us_per_sample"] = _best(lambda: moving.solve(P, B)) / len(B) * 1e6
+    out["ratio_new_point_over_centre"] = out["allocate_new_point_us"] / out["allocate_centre_us"]
+    out["ratio_moving_over_fixed_allocator"] = (
+        out["moving_allocator_us"] / out["fixed_allocator_us"]
+    )
+    # memory kept by allocate over distinct points (before: one Allocator per point, ~7 KB)
+    Pm = rng.uniform(-5e-3, 5e-3, (N_MEM, 3))
+    b = np.ascontiguousarray(B[0])
+    tracemalloc.start()
+    try:
+        start = tracemalloc.take_snapshot()
+        for p in Pm:
+            allocate(system, b, p=p, policy="scale")
+        end = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    grown = sum(s.size_diff for s in end.compare_to(start, "filename"))
+    out["memory_points"] = N_MEM
+    out["memory_bytes_per_1e5_points"] = grown / N_MEM * 1e5
     return out
 
 
 def main() -> dict:
-    system = EightCoilSystem()
-    mag = pick_magnitude(system)
-    t, B = rotating_field(AXIS, FREQ, mag, rate=RATE, duration=DURATION)
-    n = len(t)
-    alloc = Allocator(system)
-    res = alloc.solve(B)
-    sat = res.saturated
-    G = system.field_matrix()
-
-    # (c) real-time: batch and single calls
-    batch_s = _best(lambda: alloc(B), repeat=5)
-    I_rt = alloc(B)
-    alloc_daqp = Allocator(system, batch_method="daqp")
-    batch_daqp_s = _best(lambda: alloc_daqp(B), repeat=5)
-    dev_batch_methods = float(np.max(np.abs(alloc_daqp(B) - I_rt)))
-
-    def singles() -> None:
-        for b in B:
-            alloc(b)
-
-    single_s = _best(singles, repeat=3)
-    sat_idx = np.flatnonzero(sat)
-    free_idx = np.flatnonzero(~sat)
-    t0 = time.perf_counter()
-    for k in sat_idx:
-        alloc(B[k])
-    single_sat_us = (time.perf_counter() - t0) / max(len(sat_idx), 1) * 1e6
-    t0 = time.perf_counter()
-    for k in free_idx:
-        alloc(B[k])
-    single_free_us = (time.perf_counter() - t0) / max(len(free_idx), 1) * 1e6
-
-    # (d) pseudo-inverse (ignores limits)
-    pinv = alloc.pinv
-    pinv_batch_s = _best(lambda: B @ pinv.T, repeat=5)
-
-    def pinv_singles() -> None:
-        for b in B:
-            pinv @ b
-
-    pinv_single_s = _best(pinv_singles, repeat=3)
-    I_pinv = B @ pinv.T
-
-    # (a) cvxpy re-solve with new Parameter values, on a subset with half saturated samples
-    rng = np.random.default_rng(0)
-    pick = np.concatenate(
-        [
-            rng.choice(sat_idx, size=min(len(sat_idx), N_CVXPY // 2), replace=False),
-            rng.choice(free_idx, size=N_CVXPY // 2, replace=False),
-        ]
-    )
-    prob = CoilAllocation(system)
-    prob.allocate(B[0])  # compile once
-    dev_cvxpy = 0.0
-    t0 = time.perf_counter()
-    I_cv = []
-    for k in pick:
-        I_cv.append(prob.allocate(B[k]).primal["currents"])
-    cvxpy_s = (time.perf_counter() - t0) / len(pick)
-    I_cv = np.array(I_cv)
-    # the bare cvxpy re-solve (Parameter update + Problem.solve), without the report building
-    bare = prob.problem
-    b_param = prob.parameters["B_target_mT"]
-    t0 = time.perf_counter()
-    for k in pick:
-        b_param.value = B[k] * 1e3
-        bare.solve(solver="CLARABEL")
-    cvxpy_bare_s = (time.perf_counter() - t0) / len(pick)
-    dev_cvxpy = float(np.max(np.abs(I_cv - I_rt[pick])))
-
-    # (b) OSQP called directly, on every sample
-    A = sp.csc_matrix(np.vstack([G * 1e3, np.eye(8)]))
-    lo = np.concatenate([np.zeros(3), -system.max_current])
-    hi = np.concatenate([np.zeros(3), system.max_current])
-    m = osqp.OSQP()
-    m.setup(
-        P=sp.csc_matrix(2 * np.diag(system.resistance)),
-        q=np.zeros(8),
-        A=A,
-        l=lo,
-        u=hi,
-        eps_abs=1e-9,
-        eps_rel=1e-9,
-        polishing=True,
-        verbose=False,
-        max_iter=100_000,
-    )
-    I_osqp = np.empty((n, 8))
-    t0 = time.perf_counter()
-    for k in range(n):
-        lo[:3] = hi[:3] = B[k] * 1e3
-        m.update(l=lo, u=hi)
-        I_osqp[k] = m.solve().x
-    osqp_s = (time.perf_counter() - t0) / n
-    dev_osqp = float(np.max(np.abs(I_osqp - I_rt)))
-
-    # dense QP libraries on the saturated samples (the QP path's choice)
-    qp = {}
-    Bs = B[sat_idx]
-    t0 = time.perf_counter()
-    I_daqp = np.array([alloc._qp(b) for b in Bs])
-    qp["daqp"] = ((time.perf_counter() - t0) / max(len(Bs), 1) * 1e6, 0.0)
-    try:
-        import quadprog
-
-        H = np.diag(system.resistance)
-        C = np.hstack([G.T * 1e3, np.eye(8), -np.eye(8)])
-        bb = np.concatenate([np.zeros(3), -system.max_current, -system.max_current])
-
-        def qsolve(b: np.ndarray) -> np.ndarray:
-            bb[:3] = b * 1e3
-            return quadprog.solve_qp(H, np.zeros(8), C, bb, 3)[0]
-
-        t0 = time.perf_counter()
-        I_q = np.array([qsolve(b) for b in Bs])
-        qp["quadprog"] = (
-            (time.perf_counter() - t0) / max(len(Bs), 1) * 1e6,
-            float(np.max(np.abs(I_q - I_daqp))) if len(Bs) else 0.0,
-        )
-    except ImportError:  # quadprog is a test extra, not a runtime dependency
-        pass
-    qp["osqp"] = (osqp_s * 1e6, float(np.max(np.abs(I_osqp[sat_idx] - I_daqp))) if len(Bs) else 0.0)
-
-    rt_single_us = single_s / n * 1e6
-    rows = [
-        ("(a) cvxpy re-solve (CLARABEL)", cvxpy_s * 1e6, 1 / cvxpy_s, dev_cvxpy),
-        ("(a) bare Problem.solve (CLARABEL)", cvxpy_bare_s * 1e6, 1 / cvxpy_bare_s, float("nan")),
-        ("(b) OSQP direct", osqp_s * 1e6, 1 / osqp_s, dev_osqp),
-        ("(c) real-time, single calls", rt_single_us, n / single_s, 0.0),
-        ("(c) real-time, batch (active set)", batch_s / n * 1e6, n / batch_s, 0.0),
-        (
-            "(c) real-time, batch (DAQP loop)",
-            batch_daqp_s / n * 1e6,
-            n / batch_daqp_s,
-            dev_batch_methods,
-        ),
-        ("(d) pseudo-inverse, single", pinv_single_s / n * 1e6, n / pinv_single_s, float("nan")),
-        ("(d) pseudo-inverse, batch", pinv_batch_s / n * 1e6, n / pinv_batch_s, float("nan")),
-    ]
-    print(
-        f"30 Hz rotating field, |B| = {mag * 1e3:.2f} mT about {np.round(AXIS, 3).tolist()}, "
-        f"{n} samples at {RATE:g} Hz; {sat.mean() * 100:.1f} % saturating"
-    )
-    print(f"{'method':<34}{'µs/sample':>12}{'samples/s':>14}{'max |ΔI| vs real-time [A]':>28}")
-    for name, us, rate, dev in rows:
-        print(f"{name:<34}{us:>12.2f}{rate:>14.0f}{dev:>28.2e}")
-    print(
-        f"real-time single calls: {single_free_us:.2f} µs unsaturated, "
-        f"{single_sat_us:.2f} µs saturated"
-    )
-    print(
-        f"pseudo-inverse ignores the limits: max |I| = {np.max(np.abs(I_pinv)):.3f} A "
-        f"(limit 8 A) on {int(np.sum(np.any(np.abs(I_pinv) > 8, axis=1)))} samples"
-    )
-    print("dense QP on saturated samples:", ", ".join(f"{k} {v[0]:.1f} µs" for k, v in qp.items()))
-    cal = calibrated_rows()
-    print()
-    print("calibrated systems: G(p) at a new point, allocation at a moving point (µs per sample)")
-    head = ["G(p) single", "G(p) batch", "moving single", "moving batch", "cvxpy re-solve"]
-    print(
-        f"{'system':<14}" + "".join(f"{h:>16}" for h in head) + f"{'sat.':>8}{'max |ΔI| [A]':>14}"
-    )
-    for name, r in cal.items():
-        vals = [
-            r["field_matrix_single_us"],
-            r["field_matrix_batch_us_per_point"],
-            r["moving_single_us"],
-            r["moving_batch_us"],
-            r["moving_cvxpy_resolve_us"],
-        ]
-        print(
-            f"{name:<14}"
-            + "".join(f"{v:>16.2f}" for v in vals)
-            + f"{r['moving_saturated_fraction']:>8.2f}{r['moving_max_dev_cvxpy_A']:>14.2e}"
-        )
-    figures = {
-        "benchmark": "allocation",
-        "fast": FAST,
-        "samples": n,
-        "magnitude_mT": mag * 1e3,
-        "saturated_fraction": float(sat.mean()),
-        "cvxpy_us": cvxpy_s * 1e6,
-        "cvxpy_samples": len(pick),
-        "cvxpy_bare_problem_solve_us": cvxpy_bare_s * 1e6,
-        "ratio_bare_cvxpy_over_realtime_single": cvxpy_bare_s * 1e6 / rt_single_us,
-        "osqp_direct_us": osqp_s * 1e6,
-        "realtime_single_us": rt_single_us,
-        "realtime_single_unsaturated_us": single_free_us,
-        "realtime_single_saturated_us": single_sat_us,
-        "realtime_batch_us": batch_s / n * 1e6,
-        "realtime_batch_samples_per_s": n / batch_s,
-        "realtime_batch_daqp_loop_us": batch_daqp_s / n * 1e6,
-        "max_dev_batch_methods_A": dev_batch_methods,
-        "pinv_single_us": pinv_single_s / n * 1e6,
-        "pinv_batch_us": pinv_batch_s / n * 1e6,
-        "max_dev_cvxpy_A": dev_cvxpy,
-        "max_dev_osqp_A": dev_osqp,
-        "pinv_max_current_A": float(np.max(np.abs(I_pinv))),
-        "qp_us_saturated": {k: v[0] for k, v in qp.items()},
-        "qp_max_dev_vs_daqp_A": {k: v[1] for k, v in qp.items()},
-        "ratio_cvxpy_over_realtime_single": cvxpy_s * 1e6 / rt_single_us,
-        "ratio_cvxpy_over_realtime_batch": cvxpy_s / (batch_s / n),
-        "ratio_osqp_over_realtime_single": osqp_s * 1e6 / rt_single_us,
-        "ratio_realtime_single_over_pinv_single": rt_single_us / (pinv_single_s / n * 1e6),
-        "targets_met": {
-            "single_le_20us": rt_single_us <= 20.0,
-            "batch_ge_200k_per_s": n / batch_s >= 200_000,
-            "ge_100x_faster_than_cvxpy": cvxpy_s * 1e6 / rt_single_us >= 100,
-            "same_currents_1e-6A": dev_cvxpy <= 1e-6,
-        },
-        "calibrated": cal,
-        "ratio_mpem_over_eight_coil_field_matrix": cal["octomag_mpem"]["field_matrix_single_us"]
-        / cal["eight_coil"]["field_matrix_single_us"],
-        "machine": platform.processor() or platform.machine(),
+    systems = {
+        "eight_coil": EightCoilSystem(),
+        "octomag": CoilSystem.from_file("octomag"),
+        "navion": CoilSystem.from_file("navion"),
     }
-    figures["targets_met"]["mpem_field_matrix_le_20us"] = (
-        cal["octomag_mpem"]["field_matrix_single_us"] <= 20.0
+    figures: dict = {"benchmark": "allocation", "fast": FAST, "systems": {}}
+    for name, system in systems.items():
+        fix = fixed_point(name, system)
+        mov = moving_point(system)
+        figures["systems"][name] = {"fixed": fix, "moving": mov, "label": system.label}
+    print(
+        f"requests: {N_REQ} random directions per system at 0.6–1.3 × the reach along each "
+        "(current limits, field limit, power cap); policy 'scale'; µs per call, best of "
+        f"{REPEAT}, one process"
     )
-    figures["targets_met"]["moving_point_le_40us"] = cal["octomag_mpem"]["moving_batch_us"] <= 40.0
+    for name, f in figures["systems"].items():
+        x, m = f["fixed"], f["moving"]
+        print(f"\n{name}: {f['label']}")
+        print(
+            f"  kinds: {x['fraction_free']:.0%} free, {x['fraction_saturated']:.0%} saturated "
+            f"(QP), {x['fraction_beyond']:.0%} beyond reach (scaled, then QP where needed)"
+        )
+        v = {**{f"x.{k}": val for k, val in x.items()}, **{f"m.{k}": val for k, val in m.items()}}
+        rows = [
+            ("Allocator single, free", "x.single_free_us", "pinv @ B", "x.pinv_single_us"),
+            ("Allocator single, saturated", "x.single_saturated_us", "", ""),
+            ("Allocator single, beyond reach", "x.single_beyond_us", "", ""),
+            ("Allocator single, QP needed", "x.single_qp_us", "cvxpy re-solve",
+             "x.cvxpy_resolve_us"),
+            ("Allocator single, limit binds", "x.single_limit_binds_us", "DAQP direct, same QP",
+             "x.daqp_direct_us"),
+            ("Allocator batch (per sample)", "x.batch_us_per_sample", "", ""),
+            ("period of 10, limit binds", "x.period_10_limit_binds_us", "period of 10, free",
+             "x.period_10_free_us"),
+            ("allocate at a new point", "m.allocate_new_point_us", "allocate at the centre",
+             "m.allocate_centre_us"),
+            ("MovingPointAllocator single", "m.moving_allocator_us", "Allocator single",
+             "m.fixed_allocator_us"),
+            ("MovingPointAllocator batch", "m.moving_batch_us_per_sample", "field_matrix(p)",
+             "m.field_matrix_single_us"),
+        ]  # fmt: skip
+        table = [(a, v[ka], b, v[kb] if kb else None) for a, ka, b, kb in rows]
+        print(f"  {'helixopt':<34}{'µs':>9}   {'peer':<24}{'µs':>9}")
+        for a, ua, b, ub in table:
+            peer = f"{ub:>9.2f}" if ub is not None else ""
+            mine = f"{ua:>9.2f}" if np.isfinite(ua) else f"{'–':>9}"
+            print(f"  {a:<34}{mine}   {b:<24}{peer}")
+        print(
+            f"  ratios: limit binds / free {x['ratio_limit_binds_over_free']:.2f}, QP call / free "
+            f"{x['ratio_qp_over_free']:.2f}, DAQP direct / limit binds "
+            f"{x['ratio_daqp_direct_over_limit_binds']:.2f}, free / pinv "
+            f"{x['ratio_free_over_pinv']:.2f}, new point / centre "
+            f"{m['ratio_new_point_over_centre']:.2f}, cvxpy / single "
+            f"{x['ratio_cvxpy_over_single']:.0f}"
+        )
+        print(
+            f"  max |ΔI|: vs cvxpy {x['max_dev_cvxpy_A']:.1e} A, vs DAQP {x['max_dev_daqp_A']:.1e}"
+            f" A, vs the reference path {x['max_dev_reference_path_A']:.1e} A; memory kept by "
+            f"allocate: {m['memory_bytes_per_1e5_points'] / 1e3:.1f} kB per 10⁵ distinct points"
+        )
+    targets = {}
+    for name, f in figures["systems"].items():
+        x, m = f["fixed"], f["moving"]
+        targets[name] = {
+            "limit_binds_le_2x_free": x["ratio_limit_binds_over_free"] <= 2.0,
+            "qp_call_le_2x_free": bool(
+                not np.isfinite(x["ratio_qp_over_free"]) or x["ratio_qp_over_free"] <= 2.0
+            ),
+            "limit_binds_faster_than_daqp_direct": x["single_limit_binds_us"] < x["daqp_direct_us"],
+            "free_within_3x_pinv": x["ratio_free_over_pinv"] <= 3.0,
+            "same_as_cvxpy_1e-6A": x["max_dev_cvxpy_A"] <= 1e-6,
+            # the target is for MPEM calibrations; the eight-coil model's own G(p) (NumPy, in
+            # hardware/coils.py) is most of its moving-point call
+            "new_point_le_3x_centre": m["ratio_new_point_over_centre"] <= 3.0,
+            "memory_constant": m["memory_bytes_per_1e5_points"] < 1e5,
+        }
+    figures["targets_met"] = targets
+    figures["machine"] = platform.processor() or platform.machine()
     print(json.dumps(figures))
     return figures
 

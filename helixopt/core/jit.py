@@ -9,7 +9,9 @@ from typing import Any
 __all__ = ["compiled_on_first_use"]
 
 
-def compiled_on_first_use(fn: Callable[..., Any]) -> Callable[[], Callable[..., Any]]:
+def compiled_on_first_use(
+    fn: Callable[..., Any], **options: Any
+) -> Callable[[], Callable[..., Any]]:
     """A getter for ``fn`` compiled by numba (nopython, cached on disk, no GIL).
 
     numba is imported, and ``fn`` compiled, the first time the getter is called; later calls
@@ -20,6 +22,9 @@ def compiled_on_first_use(fn: Callable[..., Any]) -> Callable[[], Callable[..., 
     ----------
     fn : callable
         A function numba's nopython mode can compile.
+    **options
+        Further ``numba.njit`` options (e.g. ``error_model="numpy"``: IEEE division, no
+        ``ZeroDivisionError``).
 
     Returns
     -------
@@ -31,6 +36,6 @@ def compiled_on_first_use(fn: Callable[..., Any]) -> Callable[[], Callable[..., 
     def getter() -> Callable[..., Any]:
         from numba import njit
 
-        return njit(cache=True, nogil=True)(fn)
+        return njit(cache=True, nogil=True, **options)(fn)
 
     return getter

@@ -25,6 +25,7 @@ Everything is vectorised over points and sources (one pass over the multipole or
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
@@ -33,6 +34,7 @@ import numpy as np
 
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.jit import compiled_on_first_use
 from helixopt.hardware.system import (
     PERTURB_AXIS_SIGMA,
     PERTURB_GAIN_SIGMA,
@@ -41,7 +43,7 @@ from helixopt.hardware.system import (
     model_keywords,
 )
 
-__all__ = ["MPEMSystem", "multipole_field"]
+__all__ = ["MPEMSystem", "multipole_field", "pack_sources", "point_field"]
 
 #: Source index used for the sources of the background field (the calibration's ``Offset``).
 OFFSET_COIL = -1
@@ -158,6 +160,89 @@ def _dipole_field(
     return (3.0 * dz * inv3 / r2)[..., None] * d - inv3[..., None] * direction
 
 
+def pack_sources(
+    position: np.ndarray,
+    direction: np.ndarray,
+    b_coeff: np.ndarray,
+    a_coeff: np.ndarray,
+    coil: np.ndarray,
+) -> np.ndarray:
+    """An MPEM calibration's sources packed for :func:`point_field` (coil ``-1``: the offset)."""
+    K, L = b_coeff.shape
+    return np.ascontiguousarray(
+        np.concatenate(
+            [
+                [float(K), float(L)],
+                np.asarray(position, dtype=float).ravel(),
+                np.asarray(direction, dtype=float).ravel(),
+                np.asarray(b_coeff, dtype=float).ravel(),
+                np.asarray(a_coeff, dtype=float).ravel(),
+                np.asarray(coil, dtype=float),
+            ]
+        )
+    )
+
+
+def point_field(p0, p1, p2, S, G, off):  # type: ignore[no-untyped-def]
+    """``G(p)`` (3, N, T/A) and the background field (3, T) of packed MPEM sources ``S``.
+
+    The same multipole sum as :func:`multipole_field` at one point, written out per source and
+    evaluating only the orders whose coefficient is non-zero for that source. Plain Python that
+    numba compiles (:func:`_point_field`, and inside the moving-point allocation kernels of
+    :mod:`helixopt.solvers.moving_kernels`).
+    """
+    K, L = int(S[0]), int(S[1])
+    o = 2
+    pos = S[o : o + 3 * K].reshape((K, 3))
+    o += 3 * K
+    dirs = S[o : o + 3 * K].reshape((K, 3))
+    o += 3 * K
+    bco = S[o : o + K * L].reshape((K, L))
+    o += K * L
+    aco = S[o : o + K * L].reshape((K, L))
+    o += K * L
+    coil = S[o : o + K]
+    for i in range(3):
+        off[i] = 0.0
+        for j in range(G.shape[1]):
+            G[i, j] = 0.0
+    for k in range(K):
+        d0, d1, d2 = p0 - pos[k, 0], p1 - pos[k, 1], p2 - pos[k, 2]
+        r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        ir = 1.0 / r
+        u0, u1, u2 = d0 * ir, d1 * ir, d2 * ir
+        z0, z1, z2 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
+        c = min(max(u0 * z0 + u1 * z1 + u2 * z2, -1.0), 1.0)
+        alpha = beta = 0.0
+        p_prev, p, d_prev, dp = 1.0, c, 0.0, 1.0
+        for n in range(1, L + 1):
+            bc, ac = bco[k, n - 1], aco[k, n - 1]
+            if bc != 0.0:
+                kk = bc * ir ** (n + 2)
+                alpha += kk * (c * dp + (n + 1) * p)
+                beta -= kk * dp
+            if ac != 0.0:
+                kk = ac * r ** (n - 1)
+                alpha += kk * (c * dp - n * p)
+                beta -= kk * dp
+            p_next = ((2 * n + 1) * c * p - n * p_prev) / (n + 1)
+            d_next = d_prev + (2 * n + 1) * p
+            p_prev, p, d_prev, dp = p, p_next, dp, d_next
+        f0, f1, f2 = alpha * u0 + beta * z0, alpha * u1 + beta * z1, alpha * u2 + beta * z2
+        ci = int(coil[k])
+        if ci >= 0:
+            G[0, ci] += f0
+            G[1, ci] += f1
+            G[2, ci] += f2
+        else:
+            off[0] += f0
+            off[1] += f1
+            off[2] += f2
+
+
+_point_field = compiled_on_first_use(point_field, error_model="numpy")
+
+
 def _orders(b_coeff: np.ndarray, a_coeff: np.ndarray) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """The multipole orders (1-based) with a non-zero exterior / interior coefficient."""
     return (
@@ -259,6 +344,7 @@ class MPEMSystem(CoilSystem):
         for key, rows in (("_coil_src", coil_rows), ("_offset_src", off_rows)):
             arrs = (pos[rows], dirs[rows], b[rows], a[rows])
             s(self, key, (*arrs, _orders(arrs[2], arrs[3])))
+        s(self, "_packed", pack_sources(pos, dirs, b, a, coil))
         self._init_limits()
 
     @property
@@ -288,17 +374,12 @@ class MPEMSystem(CoilSystem):
         return len(self._offset_rows) > 0
 
     def _model(self, pts: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        if len(pts) == 1 and not jac:
+            # one point (G(p) is evaluated at every sample of a moving point): the compiled sum
+            G, off = np.empty((3, self.n_coils)), np.empty(3)
+            _point_field()(pts[0, 0], pts[0, 1], pts[0, 2], self._packed, G, off)
+            return G[None], None
         *arrs, orders = self._coil_src
-        if len(pts) == 1 and not jac and orders == ((1,), ()):
-            # one point of an order-1 calibration: G(p) is evaluated every sample of a moving
-            # point, so the dipole sum is written out for a single point
-            pos, dirs, b = arrs[0], arrs[1], arrs[2][:, 0]
-            d = pts[0] - pos
-            r2 = np.einsum("ki,ki->k", d, d)
-            inv3 = b / (r2 * np.sqrt(r2))
-            dz = np.einsum("ki,ki->k", d, dirs)
-            F1 = (3.0 * dz * inv3 / r2)[:, None] * d - inv3[:, None] * dirs
-            return (F1.T @ self._onehot)[None], None
         F, J = multipole_field(pts, *arrs, jac, orders)
         B = np.einsum("nki,kc->nic", F, self._onehot)
         if J is None:
@@ -308,6 +389,10 @@ class MPEMSystem(CoilSystem):
     def _offset_model(self, pts: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
         if not self.has_offset:
             return super()._offset_model(pts, jac)
+        if len(pts) == 1 and not jac:
+            G, off = np.empty((3, self.n_coils)), np.empty(3)
+            _point_field()(pts[0, 0], pts[0, 1], pts[0, 2], self._packed, G, off)
+            return off[None], None
         *arrs, orders = self._offset_src
         F, J = multipole_field(pts, *arrs, jac, orders)
         return F.sum(axis=1), (None if J is None else J.sum(axis=1))

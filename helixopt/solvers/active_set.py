@@ -57,7 +57,7 @@ __all__ = [
     "alloc_moving",
 ]
 
-_JIT = {"cache": True, "nogil": True}
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}  # IEEE division, as NumPy
 
 #: Sample status: the least-norm currents (no limit binds).
 FREE = 0

@@ -523,8 +523,9 @@ def _check_fields(B: ArrayLike) -> np.ndarray:
     return arr
 
 
-#: Per system: the centre's allocator per policy, and one moving-point allocator per policy for
-#: every other point (nothing is kept per point: constant memory however many points are asked).
+#: Per system, keyed by (at the centre, policy): the centre's allocator, and one moving-point
+#: allocator for every other point (nothing is kept per point: constant memory however many
+#: points are asked).
 _CACHE: weakref.WeakKeyDictionary[CoilSystem, dict[tuple, object]] = weakref.WeakKeyDictionary()
 
 
@@ -584,19 +585,37 @@ def allocate(
     OutOfReachError
         ``policy="raise"`` and a request is beyond reach.
     """
+    key = (p is None, policy)
+    last = _LAST[0]
+    if last is not None and last() is system and key in _LAST[1]:
+        alloc = _LAST[1][key]  # the same system as the last call: no weak-dictionary look-up
+    else:
+        alloc = _allocator_for(system, key)
+    if p is None:
+        return alloc(B)  # type: ignore[operator]
+    return alloc.at(p, B)  # type: ignore[attr-defined]
+
+
+#: The last system ``allocate`` served (a weak reference) and its allocators.
+_LAST: list = [None, {}]
+
+
+def _allocator_for(system: CoilSystem, key: tuple[bool, str]) -> object:
+    """The cached allocator of ``system`` for ``key`` = (at the centre, policy), built once."""
     if not isinstance(system, CoilSystem):
         raise ConfigError(f"system must be a CoilSystem, got {type(system).__name__}")
+    centre, policy = key
     if policy not in POLICIES:
         raise ConfigError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
     per = _CACHE.setdefault(system, {})
-    if p is None:
-        alloc = per.get((None, policy))
-        if alloc is None:
-            alloc = per[(None, policy)] = Allocator(system, policy=policy)
-        return alloc(B)  # type: ignore[operator]
-    from helixopt.solvers.moving import MovingPointAllocator
+    alloc = per.get(key)
+    if alloc is None:
+        if centre:
+            alloc = Allocator(system, policy=policy)
+        else:
+            from helixopt.solvers.moving import MovingPointAllocator
 
-    moving = per.get(("moving", policy))
-    if moving is None:
-        moving = per[("moving", policy)] = MovingPointAllocator(system, policy=policy)
-    return moving.at(p, B)  # type: ignore[attr-defined]
+            alloc = MovingPointAllocator(system, policy=policy)
+        per[key] = alloc
+    _LAST[0], _LAST[1] = weakref.ref(system), per
+    return alloc

@@ -124,7 +124,8 @@ class MovingPointAllocator:
         p = np.asarray(p, dtype=float)
         b = np.asarray(B, dtype=float)
         if p.shape == (3,) and b.shape == (3,):
-            p, b = np.ascontiguousarray(p), np.ascontiguousarray(b)
+            if not (p.flags.c_contiguous and b.flags.c_contiguous):
+                p, b = np.ascontiguousarray(p), np.ascontiguousarray(b)
             out = np.empty(self._n)
             if self._mk is not None:
                 st = self._mk.alloc_mpem(p, b, self._S, self._W, out)
@@ -140,7 +141,7 @@ class MovingPointAllocator:
         """Currents for requests ``B`` ((3,) or (n, 3), T) all at one point ``p`` ((3,), m)."""
         b = np.asarray(B, dtype=float)
         if b.ndim != 2:
-            return self(p, b)
+            return self(p, b)  # one request
         pt = np.asarray(p, dtype=float)
         if pt.shape != (3,):
             raise ConfigError(f"p must be a single point of shape (3,) in m, got {pt.shape}")
