@@ -48,3 +48,126 @@ def test_excitation_error_is_exported() -> None:
 
     assert "ExcitationError" in helixopt.__all__
     assert helixopt.ExcitationError is ExcitationError and issubclass(ExcitationError, ConfigError)
+
+
+#: The public names, written out: an addition to (or removal from) the API is a deliberate edit
+#: here, reviewed with the change that makes it.
+PUBLIC_NAMES = (
+    "acquire",
+    "allocate",
+    "AllocationResult",
+    "Allocator",
+    "ARXInstrument",
+    "AutoPrefilter",
+    "clearance",
+    "CoilAllocation",
+    "CoilSystem",
+    "ConfigError",
+    "ConvexProblem",
+    "D2OIC",
+    "Dataset",
+    "delta_response",
+    "demo",
+    "design",
+    "DirectionInverseMap",
+    "Disturbances",
+    "drive",
+    "EightCoilSystem",
+    "errors",
+    "ExcitationError",
+    "ExtendedPID",
+    "FieldReach",
+    "guiding_direction",
+    "HeadingController",
+    "HelixoptError",
+    "HS",
+    "in_plane_axis",
+    "InaccurateSolutionError",
+    "InfeasibleError",
+    "isotropic_reach",
+    "Kernel",
+    "LinearBasis",
+    "LinearController",
+    "load_card",
+    "load_svr_model",
+    "load_vrft_controller",
+    "LoopConfig",
+    "max_field_along",
+    "MeasuredMatrixSystem",
+    "Measurement",
+    "MicroscopeRenderer",
+    "motion_headings",
+    "MPEMSystem",
+    "NotDPPError",
+    "NotFittedError",
+    "open_card",
+    "OpenLoop",
+    "OutOfReachError",
+    "PathFollower",
+    "PathSmoother",
+    "PID",
+    "plan_path",
+    "Plant",
+    "PlantState",
+    "PlantTrace",
+    "reach_table",
+    "read_table",
+    "read_track",
+    "ReferencePath",
+    "Robot",
+    "RobotTracker",
+    "rodrigues",
+    "rotating_field",
+    "rotating_reach",
+    "run_study",
+    "Runtime",
+    "RuntimeConfig",
+    "simulate",
+    "SolveReport",
+    "SolverError",
+    "Stability",
+    "step_metrics",
+    "step_test",
+    "StepMetrics",
+    "StudyConfig",
+    "SVRFeedforward",
+    "sweep",
+    "synthetic_video",
+    "SyntheticVideo",
+    "TimebaseError",
+    "track_path",
+    "track_video",
+    "TrajectoryRecord",
+    "transfer_weights",
+    "TransferSet",
+    "TS",
+    "UnboundedError",
+    "virtual_reference",
+    "VisionError",
+    "vrft",
+    "VRFTBounds",
+    "VRFTCertificate",
+    "VRFTProblem",
+    "VRFTResult",
+    "WeightedSVR",
+    "WeightedSVRDual",
+    "WeightedSVRPrimal",
+    "wrap_angle",
+    "write_table",
+    "write_video",
+)
+
+
+def test_the_public_names_are_the_listed_ones() -> None:
+    public = sorted(n for n in helixopt.__all__ if n != "__version__")
+    assert public == sorted(PUBLIC_NAMES), (
+        f"added: {sorted(set(public) - set(PUBLIC_NAMES))}, "
+        f"removed: {sorted(set(PUBLIC_NAMES) - set(public))}"
+    )
+
+
+def test_every_exception_is_public() -> None:
+    from helixopt.core import exceptions
+
+    assert set(exceptions.__all__) <= set(helixopt.__all__)
+    assert "Path" not in helixopt.__all__  # ReferencePath only: no shadowing of pathlib.Path
