@@ -73,7 +73,7 @@ from helixopt.convex.base import SolveReport
 from helixopt.convex.vrft import VRFTProblem, compress_least_squares
 from helixopt.core.exceptions import ConfigError, InfeasibleError
 from helixopt.datadriven.vrft_basis import Basis, ExtendedPID, LinearBasis, as_basis
-from helixopt.datadriven.vrft_bound import delta_bound, robust_terms
+from helixopt.datadriven.vrft_bound import bound_grid, delta_bound, robust_terms
 from helixopt.datadriven.vrft_config import (
     DEFAULTS,
     ARXInstrument,
@@ -84,6 +84,7 @@ from helixopt.datadriven.vrft_config import (
     bound_vector,
     equilibrium_point,
     grid_size,
+    magnitude_limits,
 )
 from helixopt.datadriven.vrft_delta import DeltaModel, delta_model, delta_response, max_fir_length
 from helixopt.datadriven.vrft_diagnosis import diagnose, fir_tail
@@ -365,7 +366,9 @@ def assemble(
     p = basis.n_params
     dmodel = _stability_model(data, stab)
     ell = 0 if dmodel is None else dmodel.ell
-    if stab is not None:
+    if stab is not None and stab.robust and stab.freqs is None:
+        grid = bound_grid(ell)  # the certificate's grid: a robust design it can certify
+    elif stab is not None:
         grid = stab.grid(dt, ell)
     elif dmodel is not None:
         grid = np.linspace(0.0, np.pi, grid_size(ell))
@@ -381,7 +384,7 @@ def assemble(
     lo_idx, hi_idx = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
     if bnd.zero_radius is not None and not basis.supports_zero_location:
         raise ConfigError("bounds.zero_radius applies to the ExtendedPID class only")
-    mag_w, mag_c = _magnitude_limits(bnd, basis, dt)
+    mag_w, mag_c = magnitude_limits(bnd, basis, dt)
     robust = stab is not None and stab.robust
     prob = _problem(
         p,
@@ -403,18 +406,6 @@ def assemble(
             delta_im=A.imag,
             delta_n=stab.delta_n,
         )
-        if robust:
-            pilot = np.linalg.lstsq(data.R, data.c, rcond=None)[0]  # the unconstrained fit
-            factor, tail = robust_terms(
-                data.u, data.y, data.reference_model, basis, ell, grid, pilot,
-                confidence=stab.confidence, y_repeat=data.y_repeat, draws=DEFAULTS.draws,
-            )  # fmt: skip
-            if not math.isfinite(tail):
-                raise ConfigError(
-                    "Stability(robust=True): the FIR taps of δ̂ do not decay within the data, "
-                    "so the truncation cannot be bounded; collect a longer experiment"
-                )
-            values.update(band_factor=factor, band_tail=tail)
     if lo_idx.size:
         values["theta_lower"] = lo[lo_idx]
     if hi_idx.size:
@@ -422,7 +413,40 @@ def assemble(
     if mag_w.size:
         resp = basis.frequency_response(mag_w)
         values.update(cmag_re=resp.real, cmag_im=resp.imag, cmag_max=mag_c)
+    if robust:
+        pilot = _pilot(prob.n_freq, values, lo_idx, hi_idx, mag_w.size, bnd, p)
+        factor, tail = robust_terms(
+            data.u, data.y, data.reference_model, basis, ell, grid, pilot,
+            confidence=stab.confidence, y_repeat=data.y_repeat, draws=DEFAULTS.draws,
+        )  # fmt: skip
+        if not math.isfinite(tail):
+            raise ConfigError(
+                "Stability(robust=True): the FIR taps of δ̂ do not decay within the data, "
+                "so the truncation cannot be bounded; collect a longer experiment"
+            )
+        values.update(band_factor=factor, band_tail=tail)
     return VRFTAssembly(prob, MappingProxyType(values), stab, dmodel, ell, grid)
+
+
+def _pilot(
+    n_freq: int,
+    values: dict[str, Any],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    n_mag: int,
+    bnd: Any,
+    p: int,
+) -> np.ndarray:
+    """θ of the non-robust design (the robust constraint's tail is taken there); the
+    unconstrained fit when that design is infeasible."""
+    prob = _problem(
+        p, n_freq, tuple(lo.tolist()), tuple(hi.tolist()), bnd.zero_radius, bnd.gain_sign, n_mag,
+        False,
+    )  # fmt: skip
+    rep = prob.solve("CLARABEL", **values)
+    if rep.status == "optimal":
+        return np.asarray(rep.primal["theta"], dtype=float)
+    return np.linalg.lstsq(values["R"], values["c"], rcond=None)[0]
 
 
 def _as_stability(stability: Any) -> Stability | None:
@@ -484,22 +508,6 @@ def _stability_model(data: VRFTData, stab: Stability | None) -> DeltaModel | Non
             "Stability(fir_length=...)"
         )
     return dmodel
-
-
-def _magnitude_limits(bnd: VRFTBounds, basis: Basis, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """The |C(e^{jω})| ≤ c limits as (ω·dt, c) arrays, checked against the Nyquist frequency."""
-    mag = list(bnd.magnitude)
-    if not mag:
-        return np.zeros(0), np.zeros(0)
-    mag_w = np.array([float(m[0]) for m in mag]) * dt
-    mag_c = np.array([float(m[1]) for m in mag])
-    if np.any(mag_w > np.pi * (1 + 1e-12)):
-        raise ConfigError(
-            f"bounds.magnitude frequencies must lie in [0, π/dt] = [0, {np.pi / dt:.6g}] rad/s"
-        )
-    if basis.integrator and np.any(mag_w == 0):
-        raise ConfigError("bounds.magnitude at ω = 0: the class has an integrator (|C| = ∞)")
-    return mag_w, mag_c
 
 
 # --------------------------------------------------------------------------------------------
@@ -635,8 +643,9 @@ def _delta_figures(data: VRFTData, assembly: VRFTAssembly, theta: np.ndarray) ->
     band = dmodel.band_scale(grid, confidence) * dmodel.noise_level(theta)
     delta_hinf = float(dense.max())
     upper = float(np.max(on_grid + band))
-    bound = None
+    bound, tol = None, 0.0
     if stab is not None and stab.calibrated:
+        tol = DEFAULTS.binding_tol * max(stab.delta_n, 1.0)  # the solver's tolerance
         bound = delta_bound(
             data.u, data.y, data.reference_model, data.basis, theta, ell,
             confidence=confidence, y_repeat=data.y_repeat, draws=DEFAULTS.draws,
@@ -657,7 +666,7 @@ def _delta_figures(data: VRFTData, assembly: VRFTAssembly, theta: np.ndarray) ->
         small_gain_upper=bool(max(upper, delta_hinf) < 1.0),
         bound=bound,
         upper_bound=None if bound is None else bound.upper,
-        certified=None if bound is None else bool(bound.upper <= stab.delta_n),  # type: ignore[union-attr]
+        certified=None if bound is None else bool(bound.upper <= stab.delta_n + tol),  # type: ignore[union-attr]
     )
 
 

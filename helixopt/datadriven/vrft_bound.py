@@ -56,7 +56,14 @@ from helixopt.datadriven.vrft_delta import _FIRFit, _xcorr
 from helixopt.datadriven.vrft_signals import lfilter, tf_polys
 from helixopt.solvers.kernels import single_blas_thread
 
-__all__ = ["DeltaBound", "delta_bound", "noise_sample", "robust_terms"]
+__all__ = [
+    "DeltaBound",
+    "bound_grid",
+    "candidate_lengths",
+    "delta_bound",
+    "noise_sample",
+    "robust_terms",
+]
 
 #: Draws of the noise simulation (κ is the 1 − α quantile of their sup statistics).
 DRAWS = 200
@@ -67,6 +74,9 @@ MAX_LENGTH = 1024
 @dataclass(frozen=True)
 class DeltaBound:
     """The calibrated upper bound on ‖δ(θ̂)‖∞ and its parts (:func:`delta_bound`).
+
+    ``upper`` = max_ω (|δ̂_L(ω, θ̂)| + b(ω)) + τ; ``profile`` holds the two curves, shape
+    (2, K), on the bound's grid.
 
     Attributes
     ----------
@@ -96,6 +106,12 @@ class DeltaBound:
     band_exponent : float or None
         Slope of log(noise band) against log N fitted to ``scaling`` (≈ −0.5 for a stationary
         experiment); None when the record is too short for prefixes.
+    candidates : int
+        FIR lengths tried (the Bonferroni split of 1 − ``confidence``).
+    sup_statistics : tuple of float
+        The draws' sup statistics at ``fir_length`` (sorted), for other confidences.
+    profile : numpy.ndarray, shape (2, K)
+        |δ̂_L(ω, θ̂)| and b(ω) on the bound's grid.
     """
 
     upper: float
@@ -112,6 +128,7 @@ class DeltaBound:
     band_exponent: float | None = None
     candidates: int = 1
     sup_statistics: tuple[float, ...] = field(default=(), repr=False)
+    profile: np.ndarray = field(default_factory=lambda: np.zeros((2, 0)), repr=False, compare=False)
 
     def noise_at(self, confidence: float | None = None) -> float:
         """The noise band at another ``confidence``: κ re-read from the draws' sup statistics
@@ -127,9 +144,18 @@ class DeltaBound:
         k = float(np.quantile(np.asarray(self.sup_statistics), level, method="higher"))
         return self.noise * k / self.kappa
 
-    def upper_at(self, confidence: float | None = None) -> float:
-        """The bound at another ``confidence`` (estimate and tail kept, see :meth:`noise_at`)."""
-        return self.upper - self.noise + self.noise_at(confidence)
+    def upper_at(self, confidence: float | None = None, samples: float | None = None) -> float:
+        """The bound at another ``confidence`` and/or experiment length ``samples``: the
+        estimate and the tail kept, the band scaled by κ'/κ (:meth:`noise_at`) and by
+        (samples/N)^``band_exponent``."""
+        scale = self.noise_at(confidence) / self.noise if self.noise > 0 else 1.0
+        if samples is not None:
+            if self.band_exponent is None:
+                raise ConfigError("no measured scaling of the band with N (record too short)")
+            scale *= (float(samples) / self.n_samples) ** self.band_exponent
+        if self.profile.shape[1] == 0 or not math.isfinite(self.tail):
+            return self.upper - self.noise + scale * self.noise
+        return float(np.max(self.profile[0] + scale * self.profile[1])) + self.tail
 
     def required_length(self, delta_n: float, confidence: float | None = None) -> float | None:
         """Samples an experiment like this one needs for its bound to be <= ``delta_n``.
@@ -140,14 +166,21 @@ class DeltaBound:
         unbounded, or no measured decrease of the band with N).
         """
         dn = float(delta_n)
-        noise = self.noise_at(confidence)
-        if self.upper - self.noise + noise <= dn:
+        if self.upper_at(confidence) <= dn:
             return float(self.n_samples)
-        room = dn - (self.upper - self.noise)
         b = self.band_exponent
-        if not math.isfinite(room) or room <= 0 or b is None or b >= -1e-3 or noise <= 0:
+        if b is None or b >= -1e-3 or not math.isfinite(self.tail):
             return None
-        return float(self.n_samples * (room / noise) ** (1.0 / b))
+        if self.upper_at(confidence, samples=1e12 * self.n_samples) > dn:
+            return None  # the estimate plus the tail alone exceed δ_N
+        lo, hi = math.log(self.n_samples), math.log(1e12 * self.n_samples)
+        for _ in range(60):  # bisection on log N: upper_at decreases with N
+            mid = 0.5 * (lo + hi)
+            if self.upper_at(confidence, samples=math.exp(mid)) <= dn:
+                hi = mid
+            else:
+                lo = mid
+        return float(math.exp(hi))
 
 
 def noise_sample(
@@ -367,7 +400,7 @@ def delta_bound(
     if draws < 20:
         raise ConfigError(f"draws must be >= 20 for a quantile, got {draws!r}")
     sim, top, v, source = _setup(u, y, M, basis, ell, y_repeat, draws, seed)
-    ells = sorted({e for e in (ell, 2 * ell, 4 * ell) if e <= top} | {ell})
+    ells = candidate_lengths(ell, n)
     level = 1.0 - (1.0 - confidence) / len(ells)
     est_top, band_top, kappa_top, sd_top, _, stat_top = _band(sim, top, theta, level)
     h_top = sim.taps(sim.q_data, top)
@@ -379,11 +412,11 @@ def delta_bound(
         else:
             est, band, kappa, _, _, stat = _band(sim, ell_c, theta, level)
         upper = float(np.max(est + band)) + tau
-        cand = (upper, ell_c, float(est.max()), float(band.max()), tau, kappa, stat)
+        cand = (upper, ell_c, float(est.max()), float(band.max()), tau, kappa, stat, est, band)
         if best is None or cand[0] < best[0]:
             best = cand
     assert best is not None
-    upper, ell_b, est_b, band_b, tau_b, kappa_b, stat_b = best
+    upper, ell_b, est_b, band_b, tau_b, kappa_b, stat_b, e_arr, b_arr = best
     pts: list[tuple[int, float]] = []
     exponent = None
     if scaling:
@@ -408,7 +441,20 @@ def delta_bound(
         band_exponent=exponent,
         candidates=len(ells),
         sup_statistics=tuple(float(x) for x in stat_b),
+        profile=np.vstack([e_arr, b_arr]),
     )
+
+
+def candidate_lengths(ell: int, n: int) -> list[int]:
+    """The FIR lengths of the bound: ℓ, 2ℓ, 4ℓ up to L_max = max(ℓ, min(4ℓ, N/4, 1024))."""
+    top = max(ell, min(4 * ell, n // 4, MAX_LENGTH))
+    return sorted({e for e in (ell, 2 * ell, 4 * ell) if e <= top} | {ell, top})
+
+
+def bound_grid(ell: int) -> np.ndarray:
+    """The bound's grid for ℓ taps, rad/sample: the 2^⌈log₂ 8ℓ⌉-point FFT's on [0, π]."""
+    nfft = int(2 ** math.ceil(math.log2(8 * ell)))
+    return np.linspace(0.0, np.pi, nfft // 2 + 1)
 
 
 def _setup(
@@ -423,7 +469,7 @@ def _setup(
 ) -> tuple[_Simulation, int, np.ndarray, str]:
     """The noise sample and the simulation for FIRs up to L_max = min(4ℓ, N/4, 1024) ≥ ℓ."""
     n = u.size
-    top = max(ell, min(4 * ell, n // 4, MAX_LENGTH))
+    top = candidate_lengths(ell, n)[-1]
     rep = None if y_repeat is None else np.asarray(y_repeat, dtype=float)
     v, source = noise_sample(u, y, rep, top if n >= 2 * top else ell)
     sim = _simulate(u, y, v, M, basis, top, draws, seed)
@@ -452,8 +498,10 @@ def robust_terms(
     """The Parameters of the robust constraint |δ̂_ℓ(ω_k, θ)| + ‖F_k θ‖ + τ ≤ δ_N.
 
     F_k (p × p) has ‖F_k θ‖ = κ √(θᵀ Σ(ω_k) θ), the ℓ-tap noise band of :func:`delta_bound`
-    on the constraint grid (uniform over the grid and over θ at ``confidence``); τ is the
-    truncation bound beyond ℓ at ``theta`` (a pilot, e.g. the unconstrained fit).
+    on the constraint grid (uniform over the grid and over θ, at the level :func:`delta_bound`
+    gives its ℓ-tap candidate, with the same draws); τ is the truncation bound beyond ℓ at
+    ``theta`` (a pilot, e.g. the non-robust design). On :func:`bound_grid` the constraint is
+    the certificate's ℓ-tap bound, up to the tail taken at the pilot.
 
     Returns
     -------
@@ -466,7 +514,8 @@ def robust_terms(
     y = np.asarray(y, dtype=float)
     theta = np.asarray(theta, dtype=float)
     sim, top, _, _ = _setup(u, y, M, basis, ell, y_repeat, draws, seed)
-    _, _, kappa, _, sigma, _ = _band(sim, ell, theta, confidence, np.asarray(grid, dtype=float))
+    level = 1.0 - (1.0 - confidence) / len(candidate_lengths(ell, u.size))
+    _, _, kappa, _, sigma, _ = _band(sim, ell, theta, level, np.asarray(grid, dtype=float))
     h = sim.taps(sim.q_data, top)
     sd = np.std(sim.taps(sim.q_noise, top) @ theta, axis=1)
     tail = _tail(h[:, 0] - h[:, 1:] @ theta, sd, [ell])[0][0]

@@ -104,6 +104,8 @@ class Stability:
         grid and over θ at ``confidence``, so it covers the θ the solve picks) and the FIR
         truncation bound τ beyond ℓ at the unconstrained fit. Still convex (a sum of two
         norms of affine functions of θ); the certificate is computed afresh at the solution.
+        Without ``freqs`` the grid is then the certificate's (4ℓ + 1 or more frequencies,
+        :func:`~helixopt.datadriven.vrft_bound.bound_grid`), not ``n_freq``.
     confidence : float, optional
         Level of the certificate's calibrated bound (and of the robust constraint), in
         (0, 1) (default 0.95).
@@ -306,3 +308,19 @@ def bound_vector(v: Any, p: int, name: str, default: float) -> np.ndarray:
     if np.any(np.isnan(arr)):
         raise ConfigError(f"bounds.{name} contains NaN; use ±inf for 'no bound'")
     return arr
+
+
+def magnitude_limits(bnd: VRFTBounds, basis: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The |C(e^{jω})| ≤ c limits as (ω·dt, c) arrays, checked against the Nyquist frequency."""
+    mag = list(bnd.magnitude)
+    if not mag:
+        return np.zeros(0), np.zeros(0)
+    mag_w = np.array([float(m[0]) for m in mag]) * dt
+    mag_c = np.array([float(m[1]) for m in mag])
+    if np.any(mag_w > np.pi * (1 + 1e-12)):
+        raise ConfigError(
+            f"bounds.magnitude frequencies must lie in [0, π/dt] = [0, {np.pi / dt:.6g}] rad/s"
+        )
+    if basis.integrator and np.any(mag_w == 0):
+        raise ConfigError("bounds.magnitude at ω = 0: the class has an integrator (|C| = ∞)")
+    return mag_w, mag_c
