@@ -8,8 +8,10 @@ Timed side by side in one run (one core):
 * ``rt.step(t, position)`` at 100 Hz with allocation of the period's 10 field samples, camera
   positions on every third tick: a field within reach (the least-norm path) and one beyond the
   coils' limits on every sample (coils limited to 40 % of the field's least-norm peak current:
-  the QP path) — target ≤ 50 µs median; the peer is the same computation without the runtime
-  (controller call, inlined field, ``Allocator`` call), to show the runtime's own overhead.
+  every sample is scaled down to the reach and its currents come from the QP, in the same one
+  compiled call per period) — target ≤ 50 µs median, and the step with a binding limit ≤ 2× the
+  free step, median and p99; the peer is the same computation without the runtime (controller
+  call, inlined field, ``Allocator`` call), to show the runtime's own overhead.
 
 Prints a table; the last line is one JSON object with the figures and ratios.
 
@@ -135,6 +137,10 @@ def main() -> None:
         ratio = f["step_median_us"] / f["bare_median_us"]
         print(f"{name:<12} {f['step_median_us']:10.1f} {f['step_p99_us']:8.1f} "
               f"{f['bare_median_us']:15.1f} {ratio:7.2f} {str(f['limit_binds']):>12}")  # fmt: skip
+    sat, fr = fig["saturated"], fig["free"]
+    r_med = sat["step_median_us"] / fr["step_median_us"]
+    r_p99 = sat["step_p99_us"] / fr["step_p99_us"]
+    print(f"limit binds / free: median {r_med:.2f}, p99 {r_p99:.2f} (target <= 2)")
     print(f"Runtime.load start-up (fresh interpreter, median of 5): {start:.3f} s; "
           f"import numpy, scipy.linalg, daqp alone: {base:.3f} s")  # fmt: skip
     out = {
@@ -144,6 +150,8 @@ def main() -> None:
         "startup_target_s": 0.5,
         "step_target_us": 50.0,
     }
+    out["ratio_saturated_over_free_median"] = round(r_med, 3)
+    out["ratio_saturated_over_free_p99"] = round(r_p99, 3)
     for name, f in fig.items():
         out[f"step_median_us_{name}"] = round(f["step_median_us"], 2)
         out[f"step_p99_us_{name}"] = round(f["step_p99_us"], 2)
