@@ -228,8 +228,16 @@ def _simulate(
     top: int,
     draws: int,
     seed: int,
+    rows: int | None = None,
 ) -> _Simulation | None:
-    """Fit the data's FIR and the draws' noise FIRs with one Cholesky factor."""
+    """Fit the data's FIR and the draws' noise FIRs with one Cholesky factor.
+
+    With ``rows``, only the first ``rows`` samples are fitted, and the draws are the first
+    ``rows`` samples of draws as long as v (so a prefix sees the same noise spectrum).
+    """
+    nv = v.size
+    if rows is not None:
+        u, y = u[:rows], y[:rows]
     n = u.size
     bm, am = tf_polys(M)
     one_minus = np.polysub(am, bm)
@@ -246,15 +254,15 @@ def _simulate(
     rng = np.random.default_rng(seed)
     p = len(polys)
     q_noise = np.empty((top, draws, p))
-    chunk = max(1, min(draws, int(4e6 // max(n * p, 1))))
+    chunk = max(1, min(draws, int(4e6 // max(nv * p, 1))))
     with single_blas_thread():
         for start in range(0, draws, chunk):
             c = min(chunk, draws - start)
             z = (rng.normal(size=(vf.size, c)) + 1j * rng.normal(size=(vf.size, c))) / math.sqrt(2)
             z[0] = rng.normal(size=c)
-            if n % 2 == 0:
+            if nv % 2 == 0:
                 z[-1] = rng.normal(size=c)
-            vb = np.fft.irfft(vf[:, None] * z, n, axis=0)
+            vb = np.fft.irfft(vf[:, None] * z, nv, axis=0)[:n]
             yb = lfilter(one_minus, am, vb)
             w = np.concatenate([lfilter(nb, db, yb) for nb, db in polys], axis=1)
             rhs = _xcorr(w, u, top, nfft, uf)
@@ -535,13 +543,15 @@ def _scaling(
     seed: int,
     draws: int,
 ) -> list[tuple[int, float]]:
-    """The noise band at θ̂ on the prefixes N/4 and N/2 (each ≥ 4ℓ samples)."""
+    """The noise band at θ̂ on the prefixes N/4 and N/2 (each ≥ 4ℓ samples), with the noise
+    spectrum of the whole record (the slope then measures the design, not the spectrum's
+    sampling error)."""
     out = []
     for frac in (4, 2):
         m = u.size // frac
         if m < 4 * ell:
             continue
-        sim = _simulate(u[:m], y[:m], v[:m], M, basis, ell, max(draws // 2, 20), seed + frac)
+        sim = _simulate(u, y, v, M, basis, ell, max(draws // 2, 20), seed + frac, rows=m)
         if sim is None:
             continue
         band = _band(sim, ell, theta, level)[1]
