@@ -554,6 +554,7 @@ class VRFTCard:
         s, res = self.spec, self.solve()
         num, den = control.tfdata(res.controller)
         cert = res.certificate
+        cd = cert.to_dict()  # the headline: certified at the stated confidence, or not
         rep = res.solve_report
         M_num, M_den = control.tfdata(s.M)
         card_path = self.card.path
@@ -577,6 +578,8 @@ class VRFTCard:
                 "as_written": s.m_text,
             },
             "certificate": {
+                **{k: cd[k] for k in ("certified", "confidence", "upper_bound", "headline")},
+                "required_samples": cd["required_samples"],
                 "delta_hinf": cert.delta_hinf,
                 "delta_grid_max": cert.delta_grid_max,
                 "delta_n": cert.delta_n,
@@ -617,7 +620,8 @@ class VRFTCard:
         Returns
         -------
         dict
-            θ, cost, ‖δ̂‖∞, small-gain flag, binding labels and the files written.
+            θ, cost, the certificate's headline (``certified``), ‖δ̂‖∞, the point estimate's
+            small-gain flag, binding labels and the files written.
         """
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -632,6 +636,8 @@ class VRFTCard:
             "theta": doc["theta"],
             "theta_unit": doc["theta_unit"],
             "cost": cert["cost"],
+            "certified": cert["certified"],
+            "headline": cert["headline"],
             "delta_hinf": cert["delta_hinf"],
             "small_gain": cert["small_gain"],
             "binding": cert["binding"],

@@ -129,6 +129,44 @@ def test_stability_cones_hold_and_agree_with_scs(rng: np.random.Generator) -> No
     np.testing.assert_allclose(th, scs.primal["theta"], atol=50 * COMPARISON_TOL["SCS"])
 
 
+def test_robust_stability_adds_the_band_and_tail_and_agrees_with_direct_cvxpy(
+    rng: np.random.Generator,
+) -> None:
+    """robust=True: |δ̂_k(θ)| + ‖F_k θ‖ + τ ≤ δ_N, against the same problem written directly."""
+    import cvxpy as cp
+
+    Phi, b = _data(rng)
+    k, p = 30, 3
+    re, im = rng.normal(size=(k, p)), rng.normal(size=(k, p))
+    factors = 0.05 * rng.normal(size=(k, p, p))
+    vals = dict(
+        **_lsq(Phi, b),
+        delta_re0=rng.normal(size=k) * 0.1,
+        delta_im0=rng.normal(size=k) * 0.1,
+        delta_re=re,
+        delta_im=im,
+        delta_n=0.4,
+        band_factor=factors.reshape(k * p, p),
+        band_tail=0.05,
+    )
+    rep = VRFTProblem(p, n_freq=k, robust=True).solve(**vals)
+    th = rep.primal["theta"]
+    mag = np.hypot(vals["delta_re0"] - re @ th, vals["delta_im0"] - im @ th)
+    level = mag + np.linalg.norm(factors @ th, axis=1) + 0.05
+    assert rep.ok and level.max() <= 0.4 + 1e-7 and "stability" in rep.active()
+    t = cp.Variable(p)
+    cons = [
+        cp.norm(cp.hstack([vals["delta_re0"][i] - re[i] @ t, vals["delta_im0"][i] - im[i] @ t]))
+        + cp.norm(factors[i] @ t)
+        + 0.05
+        <= 0.4
+        for i in range(k)
+    ]
+    direct = cp.Problem(cp.Minimize(cp.sum_squares(Phi @ t - b) / b.size), cons)
+    direct.solve(solver="CLARABEL")
+    np.testing.assert_allclose(th, t.value, atol=1e-5)
+
+
 @pytest.mark.parametrize("order", [1, 2, 3])
 def test_zero_location_keeps_zeros_inside_radius(order: int, rng: np.random.Generator) -> None:
     p = order + 1

@@ -57,6 +57,9 @@ def test_pyvrft_card_recovers_theta_like_the_python_api(tmp_path: Path) -> None:
     csv = ROOT / "problems" / "data" / "pyvrft_example.csv"
     assert doc["provenance"]["data"][0]["sha256"] == read_table(csv).sha256
     assert doc["certificate"]["small_gain"] is True
+    # no stability constraint, so no calibrated bound: the headline says so first
+    assert doc["certificate"]["certified"] is None
+    assert doc["certificate"]["headline"].startswith("not certified (no calibrated bound)")
     # loaded back: the same control.TransferFunction
     loaded = load_vrft_controller(tmp_path / "controller.json")
     C = res.controller
@@ -141,6 +144,13 @@ def test_resonant_card_stability_binds_near_the_resonance(
         true = np.abs(Mz - design.controller(z) * (1 - Mz) * G(z)).max()
         assert abs(true - estimate) < 0.02
     assert np.abs(Mz - plain.controller(z) * (1 - Mz) * G(z)).max() > 1.0
+    # the headline (issue 24): δ_N = 0.8 is met by the estimate only, not at 95 %; inspect
+    # leads the certificate with it, and the 95 % bound covers the true value
+    assert cert.small_gain and cert.certified is False
+    assert "not certified at 95%" in out
+    assert out.index("not certified at 95%") < out.index("‖δ̂‖∞ estimate")
+    true = np.abs(Mz - res.controller(z) * (1 - Mz) * G(z)).max()
+    assert true <= cert.upper_bound
 
 
 def _card(tmp_path: Path, text: str, data: dict | None = None) -> Path:
