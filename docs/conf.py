@@ -37,6 +37,8 @@ extensions = [
 ]
 
 # -- sources -------------------------------------------------------------------------------------
+# the API pages are generated anew each build, so a name removed from the API leaves no page
+shutil.rmtree(HERE / "generated", ignore_errors=True)
 _apigen.write_api_page(HERE / "api.rst")
 _NOTEBOOKS = HERE / "notebooks"
 _NOTEBOOKS.mkdir(exist_ok=True)

@@ -16,6 +16,8 @@ name says otherwise, ``format_version`` in every manifest):
 5. The rig runs :class:`helixopt.runtime.Runtime` with the bundle and writes its run log.
 6. :func:`design_from_card` with ``[data] vrft_log`` (and ``vrft_iv_log``): VRFT in D²-OIC
    mode with the stability constraint; the bundle holds the whole controller and certificate.
+   ``[data] feedforward = "d1"`` takes stage 1's inverse model from its design folder instead of
+   fitting it again (:mod:`helixopt.studies.lab_feedforward`).
 7. :func:`evaluate_log` — ``helixopt evaluate LOG --path FILE``: the paper's metrics.
 
 A lab card (``kind = "lab"``) has the tables ``[robot]`` (``preset`` or ``name`` and
@@ -76,6 +78,7 @@ from helixopt.studies.design_workflow import (
     tune_feedback,
     valid_pairs,
 )
+from helixopt.studies.lab_feedforward import reuse_feedforward
 from helixopt.studies.lab_report import design_report
 
 __all__ = [
@@ -168,7 +171,8 @@ class LabCard:
         study = replace(study, loop=loop, robot=robot.name)
         d = r.table("data", None)
         data = {}
-        for key in ("schedule", "schedule_manifest", "trajectory", "vrft_log", "vrft_iv_log"):
+        keys = ("schedule", "schedule_manifest", "trajectory", "feedforward", "vrft_log")
+        for key in (*keys, "vrft_iv_log"):
             value = d.raw(key, None)
             if value is not None:
                 if not isinstance(value, str):
@@ -424,6 +428,19 @@ def _schedule_manifest(lab: LabCard) -> Path:
     return beside
 
 
+def _fit_feedforward(lab: LabCard, ds: Any) -> tuple[KernelDirectionMap, dict[str, Any]]:
+    """The SVR inverse model by grid search and CV over the card's kernels, and the scores."""
+    motion, command = valid_pairs(ds)
+    scores: dict[str, Any] = {}
+    models: dict[str, Any] = {}
+    for kernel in lab.study.kernels:
+        models[kernel], scores[kernel] = fit_inverse_map(
+            motion, command, lab.study, kernel=kernel, warn_indefinite=False
+        )
+    scores["selected"] = min(lab.study.kernels, key=lambda k: scores[k]["cv_rmse_deg"])
+    return KernelDirectionMap.from_model(models[scores["selected"]]), scores
+
+
 def design_from_card(
     card: LabCard | str | Path, out_dir: str | Path, *, extra: Callable[[Path], Any] | None = None
 ) -> dict[str, Any]:
@@ -450,19 +467,13 @@ def design_from_card(
     t, x, y, ttab, dropped = read_trajectory(lab.need("trajectory"), where="[data] trajectory")
     copies, frozen = find_frozen(t, x, y, where=f"[data] trajectory {ttab.path}")
     ds = dataset_from_schedule(sched, t, x, y, where=str(ttab.path), exclude=copies)
-    motion, command = valid_pairs(ds)
-    scores: dict[str, Any] = {}
-    models: dict[str, Any] = {}
-    for kernel in lab.study.kernels:
-        models[kernel], scores[kernel] = fit_inverse_map(
-            motion, command, lab.study, kernel=kernel, warn_indefinite=False
-        )
-    chosen = min(scores, key=lambda k: scores[k]["cv_rmse_deg"])
-    scores["selected"] = chosen
-    ff = KernelDirectionMap.from_model(models[chosen])
+    files = {"schedule": _file_entry(stab), "trajectory": _file_entry(ttab)}
+    if "feedforward" in lab.data:  # stage 1's inverse model, not fitted again
+        ff, scores, files["feedforward"] = reuse_feedforward(lab.data["feedforward"], files)
+    else:
+        ff, scores = _fit_feedforward(lab, ds)
     loop = replace(lab.study.loop, speed=_speed(lab, ds))
     rcfg = loop.runtime_config(lab.robot)
-    files = {"schedule": _file_entry(stab), "trajectory": _file_entry(ttab)}
     study = lab.study
     summary: dict[str, Any] = {
         "stage": "feedforward",
@@ -721,7 +732,8 @@ def bench_workflow(
     card1 = write_text_atomic(out / "lab.toml", text)
     card2 = write_text_atomic(
         out / "lab_stage2.toml",
-        text + 'vrft_log = "runs/vrft_log.csv"\nvrft_iv_log = "runs/vrft_iv_log.csv"\n',
+        text + 'feedforward = "d1"\nvrft_log = "runs/vrft_log.csv"\n'
+        'vrft_iv_log = "runs/vrft_iv_log.csv"\n',
     )
     say("lab workflow 1-2: acquisition schedule out, played and filmed on the bench")
     protocol_acquisition(card1, out / "acq")

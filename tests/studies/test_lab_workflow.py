@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helixopt.core.datafiles import read_table, write_table
+from helixopt.core.datafiles import read_table, sha256_file, write_table
 from helixopt.core.exceptions import ConfigError, InfeasibleError
 from helixopt.datadriven.acquisition import protocol_angles
 from helixopt.datadriven.data_checks import FrozenTrackerWarning
@@ -175,6 +175,47 @@ def test_a_schedule_that_disagrees_with_its_manifest_is_refused(bench, tmp_path)
     with pytest.raises(ConfigError, match=r"no acquisition manifest beside \[data\] schedule"):
         lw.design_from_card(card, tmp_path / "out")
     assert not (tmp_path / "out" / "bundle").exists()
+
+
+def test_stage2_reuses_stage1s_feedforward_bit_for_bit(bench, tmp_path):
+    d = bench["dir"]
+    text = bench["card2"].read_text() + 'feedforward = "d1"\n'
+    card = d / "lab_reuse.toml"
+    card.write_text(text)
+    summary = lw.design_from_card(card, tmp_path / "d2_reused")
+    refit = json.loads((d / "d2/design.json").read_text())
+    assert summary["kernels"] == refit["kernels"]  # stage 1's scores, not a second grid search
+    # the same VRFT problem solved again: equal to the solver's accuracy (two Clarabel solves of
+    # one problem in one process agree to ~1e-9, not bit for bit)
+    np.testing.assert_allclose(summary["vrft_theta"], refit["vrft_theta"], rtol=1e-7)
+    arrays = [
+        np.load(p / "bundle/arrays.npz") for p in (tmp_path / "d2_reused", d / "d2", d / "d1")
+    ]
+    reused, fitted, first = arrays
+    for name in first.files:  # helixopt's own write -> read: the very support vectors
+        np.testing.assert_array_equal(reused[name], first[name])
+        np.testing.assert_array_equal(fitted[name], first[name])  # the refit found the same
+    for a in arrays:
+        a.close()
+    prov = json.loads((tmp_path / "d2_reused/bundle/manifest.json").read_text())["provenance"]
+    used = prov["data_files"]["feedforward"]
+    assert used["path"] == str(d / "d1/bundle/arrays.npz")
+    assert used["sha256"] == sha256_file(d / "d1/bundle/arrays.npz")
+    # a stage-1 design from other files is refused, naming the key and the way out
+    other = tmp_path / "acq"
+    shutil.copytree(d / "acq", other)
+    traj = read_table(other / "trajectory.csv")
+    cols = {n: traj.column(n) for n in traj.names}
+    cols["x_um"][3] += 0.01
+    write_table(other / "trajectory.csv", cols)
+    moved = tmp_path / "lab_other.toml"
+    moved.write_text(
+        text.replace('"acq/', f'"{other}/')
+        .replace('"d1"', f'"{d / "d1"}"')
+        .replace('"runs/', f'"{d}/runs/')
+    )
+    with pytest.raises(ConfigError, match=r"feedforward = .* was designed from another trajectory"):
+        lw.design_from_card(moved, tmp_path / "d2_other")
 
 
 def test_a_log_missing_columns_is_refused(bench, tmp_path):
