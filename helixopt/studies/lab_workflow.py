@@ -359,6 +359,18 @@ def _frame_heading(log: RunLog, u: np.ndarray) -> tuple[np.ndarray, int]:
     return np.interp(np.arange(u.size), ticks, np.unwrap(on_branch)), int(ticks[0])
 
 
+def _no_stale_ticks(log: RunLog) -> None:
+    """Refuse a VRFT log in which the runtime went stale (zero currents, no command)."""
+    stale = log.stale | ~np.isfinite(log.columns["command_angle_rad"])
+    if stale.any():
+        t = log.columns["t_s"][stale]
+        raise ConfigError(
+            f"{log.table.path}: {int(stale.sum())} ticks are stale (no accepted camera position, "
+            f"zero currents) between t = {t[0]:g} and {t[-1]:g} s; VRFT needs the loop running "
+            "throughout: fix the tracking and run the experiment again"
+        )
+
+
 def vrft_data_from_logs(log: RunLog, log_iv: RunLog | None = None) -> dict[str, np.ndarray]:
     """VRFT's signals from the experiment's run log(s): ``t, u, y, y_iv, r`` (rad, unwrapped).
 
@@ -369,9 +381,12 @@ def vrft_data_from_logs(log: RunLog, log_iv: RunLog | None = None) -> dict[str, 
     Raises
     ------
     ConfigError
-        The repeat has another clock or another input than the first run.
+        The repeat has another clock or another input than the first run, or a run went stale.
     """
     c = log.columns
+    for run in (log, log_iv):
+        if run is not None:
+            _no_stale_ticks(run)
     u = np.unwrap(c["command_angle_rad"])
     y, first = _frame_heading(log, u)
     y_iv = None

@@ -218,6 +218,23 @@ def test_stage2_reuses_stage1s_feedforward_bit_for_bit(bench, tmp_path):
         lw.design_from_card(moved, tmp_path / "d2_other")
 
 
+def test_a_vrft_log_that_went_stale_is_refused(bench, tmp_path):
+    lines = (bench["dir"] / "runs/vrft_log0.csv").read_text().splitlines()
+    header = lines[1].split(",")
+    status, command = header.index("status"), header.index("command_angle_rad")
+    for k in range(102, 152):  # half a second of a frozen tracker: the runtime went stale
+        cells = lines[k].split(",")
+        cells[status], cells[command] = "stale", "nan"
+        lines[k] = ",".join(cells)
+    (tmp_path / "stale.csv").write_text("\n".join(lines) + "\n")
+    log = read_run_log(tmp_path / "stale.csv")
+    assert int(log.stale.sum()) == 50
+    with pytest.raises(ConfigError, match=r"stale\.csv: 50 ticks are stale .* run the experiment"):
+        lw.vrft_data_from_logs(log)
+    with pytest.raises(ConfigError, match="50 ticks are stale"):
+        lw.vrft_data_from_logs(read_run_log(bench["dir"] / "runs/vrft_log0.csv"), log)
+
+
 def test_a_log_missing_columns_is_refused(bench, tmp_path):
     log = read_table(bench["dir"] / "runs/vrft_log0.csv")
     text = ("heading_rad", "status", "reason")  # the dropped column, and the text columns
