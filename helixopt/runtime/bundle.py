@@ -302,13 +302,14 @@ class Bundle:
         imax = np.asarray(coils.max_current, dtype=float)
         cur = f"{imax[0]:g} A" if np.all(imax == imax[0]) else f"{imax.tolist()} A"
         failed = [k + 1 for k in getattr(coils, "failed", ())]
+        src = coils.limit_sources  # where each limit came from, as the calibration recorded
         lines = [
             f"helixopt controller bundle v{m['format_version']} ({m['stage']}), "
             f"created {m['created_utc']}",
             f"robot        {m['robot']['name']}, body length {m['robot']['length_m'] * 1e6:g} um",
-            f"coils        {coils.n_coils} ({coils.kind}), max current {cur} per coil, "
-            f"max field {coils.max_field * 1e3:g} mT"
-            + (f", failed coils {failed} (1-based)" if failed else ""),
+            f"coils        {coils.n_coils} ({coils.kind}), max current {cur} per coil "
+            f"({src['max_current']}), max field {coils.max_field * 1e3:g} mT "
+            f"({src['max_field']})" + (f", failed coils {failed} (1-based)" if failed else ""),
             f"rates        control {r['control_rate_Hz']:g} Hz, field {r['field_rate_Hz']:g} Hz; "
             f"field {r['field_frequency_Hz']:g} Hz x {r['field_magnitude_T'] * 1e3:g} mT",
             f"guidance     {r['guidance_form']}, k = {r['guidance_gain_per_s']:g} 1/s, "

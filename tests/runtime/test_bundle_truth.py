@@ -68,6 +68,13 @@ def test_the_limits_inspect_prints_are_the_ones_the_runtime_enforces(bundle, tmp
     assert 0.5 < peak <= 1.0 + 1e-9  # the 10 mT field needs more than 1 A: scaled to the limit
 
 
+def test_inspect_says_where_each_limit_came_from(bundle, tmp_path):
+    folder = bundle.write(tmp_path / "b")
+    text = inspect_bundle(folder)
+    src = Runtime.load(folder).coils.limit_sources
+    assert f"per coil ({src['max_current']})" in text and f"mT ({src['max_field']})" in text
+
+
 def test_a_second_limits_table_is_refused(bundle, tmp_path):
     folder = _edit(
         bundle.write(tmp_path / "b"),
