@@ -25,12 +25,15 @@ Karimi & Bonvin (2011): with ε(θ) = M u − C(θ)(1 − M) y = δ(θ) u (noise
 plant and ‖δ‖∞ < 1 the loop is stable. δ̂(θ) is an FIR of length ℓ fitted by least squares
 from u to ε (affine in θ), and |δ̂(e^{jω_k}, θ)| ≤ δ_N < 1 is imposed on a frequency grid.
 The fit uses every row (the data start from rest, so u is known to be 0 before it) and ℓ is
-chosen from the data by the Bayesian information criterion, up to min(N/2, 512); the
-certificate carries a noise band for δ̂ (``Stability(robust=True)`` imposes |δ̂| + band ≤ δ_N),
-and an infeasible design names its dominant cause (:mod:`~helixopt.datadriven.vrft_diagnosis`).
-The estimate is consistent for open-loop data (noise uncorrelated with u) as N → ∞; with
-finite data 1 − δ_N is the margin left for its error, so the certificate is a data-based
-estimate, not a worst-case bound.
+chosen from the data by the Bayesian information criterion, up to min(N/2, 512). The
+certificate's headline is ``certified``: a calibrated upper bound on the true ‖δ(θ̂)‖∞
+(:mod:`~helixopt.datadriven.vrft_bound`: the noise simulated from a repeat or the residuals,
+uniform over ω and θ so that it holds at the θ̂ chosen from the same data, plus a bound on
+the FIR's truncated tail) is ≤ δ_N at the stated confidence; a design that meets δ_N only in
+its point estimate is "not certified". ``Stability(robust=True)`` imposes that bound in the
+constraint. An infeasible design names its dominant cause
+(:mod:`~helixopt.datadriven.vrft_diagnosis`). The estimate is consistent for open-loop data
+(noise uncorrelated with u) as N → ∞; closed-loop data are outside the bound's assumptions.
 
 The design runs in three steps, each a function a test can call: :func:`prepare` (checks,
 equilibrium, instruments, filters, regressors and their compression), :func:`assemble` (the FIR

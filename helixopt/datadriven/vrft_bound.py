@@ -41,8 +41,11 @@ prefix is an experiment of its own) and its log–log slope against N is extrapo
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import control
 import numpy as np
@@ -102,7 +105,8 @@ class DeltaBound:
     n_samples : int
         N.
     scaling : tuple of (int, float)
-        (samples, noise band) on the prefixes and the whole record.
+        (samples, noise band) on the prefixes and the whole record (a property, measured on
+        first use by ``scaler``).
     band_exponent : float or None
         Slope of log(noise band) against log N fitted to ``scaling`` (≈ −0.5 for a stationary
         experiment); None when the record is too short for prefixes.
@@ -112,6 +116,8 @@ class DeltaBound:
         The draws' sup statistics at ``fir_length`` (sorted), for other confidences.
     profile : numpy.ndarray, shape (2, K)
         |δ̂_L(ω, θ̂)| and b(ω) on the bound's grid.
+    scaler : callable or None
+        Computes the prefixes' bands (kept with the data it needs).
     """
 
     upper: float
@@ -124,11 +130,32 @@ class DeltaBound:
     noise_source: str
     decay: float | None
     n_samples: int
-    scaling: tuple[tuple[int, float], ...] = field(default=())
-    band_exponent: float | None = None
     candidates: int = 1
     sup_statistics: tuple[float, ...] = field(default=(), repr=False)
     profile: np.ndarray = field(default_factory=lambda: np.zeros((2, 0)), repr=False, compare=False)
+    scaler: Callable[[], list[tuple[int, float]]] | None = field(
+        default=None, repr=False, compare=False
+    )
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def scaling(self) -> tuple[tuple[int, float], ...]:
+        """(samples, noise band) on the prefixes N/4 and N/2 and the whole record, measured
+        on first use (the prefixes' simulations cost about a third of the bound)."""
+        if "scaling" not in self._cache:
+            pts = [] if self.scaler is None else list(self.scaler())
+            self._cache["scaling"] = (*pts, (self.n_samples, self.noise))
+        return self._cache["scaling"]
+
+    @property
+    def band_exponent(self) -> float | None:
+        """Slope of log(noise band) against log N over :attr:`scaling` (None: no prefixes)."""
+        pts = self.scaling
+        if len(pts) < 2:
+            return None
+        x = np.log([p_[0] for p_ in pts])
+        yv = np.log([max(p_[1], 1e-300) for p_ in pts])
+        return float(np.polyfit(x, yv, 1)[0])
 
     def noise_at(self, confidence: float | None = None) -> float:
         """The noise band at another ``confidence``: κ re-read from the draws' sup statistics
@@ -425,15 +452,10 @@ def delta_bound(
             best = cand
     assert best is not None
     upper, ell_b, est_b, band_b, tau_b, kappa_b, stat_b, e_arr, b_arr = best
-    pts: list[tuple[int, float]] = []
-    exponent = None
-    if scaling:
-        pts = _scaling(u, y, v, M, basis, theta, ell_b, level, seed, draws)
-        pts.append((n, band_b))
-        if len(pts) >= 2:
-            x = np.log([p_[0] for p_ in pts])
-            yv = np.log([max(p_[1], 1e-300) for p_ in pts])
-            exponent = float(np.polyfit(x, yv, 1)[0])
+    scaler = None
+    if scaling:  # picklable, computed on first use
+        scaler = functools.partial(_scaling, u, y, v, M, basis, theta, ell_b, level, seed, draws)
+
     return DeltaBound(
         upper=upper,
         estimate=est_b,
@@ -445,9 +467,8 @@ def delta_bound(
         noise_source=source,
         decay=rho,
         n_samples=n,
-        scaling=tuple(pts),
-        band_exponent=exponent,
         candidates=len(ells),
+        scaler=scaler,
         sup_statistics=tuple(float(x) for x in stat_b),
         profile=np.vstack([e_arr, b_arr]),
     )

@@ -143,7 +143,7 @@ class VRFTCertificate:
         if not self.certified:
             need = self.required_length()
             text += (
-                "; no experiment length would (the estimate is too close to δ_N)"
+                "; no experiment length would (the estimate and the FIR tail reach δ_N)"
                 if need is None
                 else f"; about N = {math.ceil(need)} samples would (now {self.n_samples})"
             )
