@@ -115,7 +115,8 @@ class Allocator(ExactPaths):
     Notes
     -----
     ``__call__`` takes ``B`` of shape (3,) or (n, 3) in T and returns currents of shape (N,) or
-    (n, N) in A, equal (to ≤ 1e-6 A) to ``CoilAllocation(system, p=p).solve(B)``.
+    (n, N) in A, equal (to ≤ 1e-6 A) to ``CoilAllocation(system, p=p).solve(B)``. Not
+    thread-safe (the compiled calls share one scratch array): one allocator per thread.
     """
 
     def __init__(
