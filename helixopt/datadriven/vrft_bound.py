@@ -109,7 +109,7 @@ class DeltaBound:
         first use by ``scaler``).
     band_exponent : float or None
         Slope of log(noise band) against log N fitted to ``scaling`` (≈ −0.5 for a stationary
-        experiment); None when the record is too short for prefixes.
+        experiment); None when the record is too short for prefixes (N/2 < 2L).
     candidates : int
         FIR lengths tried (the Bonferroni split of 1 − ``confidence``).
     sup_statistics : tuple of float
@@ -183,6 +183,19 @@ class DeltaBound:
         if self.profile.shape[1] == 0 or not math.isfinite(self.tail):
             return self.upper - self.noise + scale * self.noise
         return float(np.max(self.profile[0] + scale * self.profile[1])) + self.tail
+
+    def length_limit(self, delta_n: float, confidence: float | None = None) -> str:
+        """Why :meth:`required_length` is None (empty when it is not)."""
+        if self.required_length(delta_n, confidence) is not None:
+            return ""
+        if not math.isfinite(self.tail):
+            return "the FIR taps do not decay within the data"
+        b = self.band_exponent
+        if b is None:
+            return "the record is too short to measure the band's scaling with N"
+        if b >= -1e-3:
+            return f"the band does not shrink with N in the data (slope {b:.2f})"
+        return "the estimate and the FIR tail reach δ_N"
 
     def required_length(self, delta_n: float, confidence: float | None = None) -> float | None:
         """Samples an experiment like this one needs for its bound to be <= ``delta_n``.
@@ -564,13 +577,13 @@ def _scaling(
     seed: int,
     draws: int,
 ) -> list[tuple[int, float]]:
-    """The noise band at θ̂ on the prefixes N/4 and N/2 (each ≥ 4ℓ samples), with the noise
+    """The noise band at θ̂ on the prefixes N/4 and N/2 (each ≥ 2ℓ samples), with the noise
     spectrum of the whole record (the slope then measures the design, not the spectrum's
     sampling error)."""
     out = []
     for frac in (4, 2):
         m = u.size // frac
-        if m < 4 * ell:
+        if m < 2 * ell:
             continue
         sim = _simulate(u, y, v, M, basis, ell, max(draws // 2, 20), seed + frac, rows=m)
         if sim is None:

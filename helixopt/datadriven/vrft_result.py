@@ -143,7 +143,8 @@ class VRFTCertificate:
         if not self.certified:
             need = self.required_length()
             text += (
-                "; no experiment length would (the estimate and the FIR tail reach δ_N)"
+                f"; no longer experiment like this one is predicted to ("
+                f"{self.bound.length_limit(self.delta_n)})"
                 if need is None
                 else f"; about N = {math.ceil(need)} samples would (now {self.n_samples})"
             )

@@ -174,3 +174,24 @@ def test_robust_design_is_certified_on_the_resonant_card() -> None:
     m = res.reference_model(z)
     true = np.abs(m - res.controller(z) * (1 - m) * G(z)).max()
     assert true <= c.upper_bound
+
+
+def test_required_length_closed_form_and_its_reasons() -> None:
+    """upper(N') = 0.6 + 0.4 (N'/1000)^b with the slope b measured on the prefixes."""
+    from helixopt.datadriven.vrft_bound import DeltaBound
+
+    kw = dict(
+        upper=1.0, estimate=0.5, noise=0.4, tail=0.1, fir_length=10, kappa=3.0,
+        confidence=0.95, noise_source="repeat", decay=0.9, n_samples=1000,
+    )  # fmt: skip
+    short = DeltaBound(**kw)  # no prefixes: the slope is not measured
+    assert short.band_exponent is None and short.required_length(0.8) is None
+    assert "too short" in short.length_limit(0.8)
+    pts = [(250, 0.4 * 4**0.5), (500, 0.4 * 2**0.5)]
+    b = DeltaBound(**kw, scaler=lambda: pts)
+    assert b.band_exponent == pytest.approx(-0.5, abs=1e-12)
+    assert b.required_length(0.8) == pytest.approx(4000.0, rel=1e-9)
+    assert b.length_limit(0.8) == ""
+    assert b.required_length(0.55) is None  # 0.6 = estimate + tail > δ_N
+    assert "reach δ_N" in b.length_limit(0.55)
+    assert b.required_length(1.0) == 1000.0  # already within
