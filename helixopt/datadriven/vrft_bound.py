@@ -6,37 +6,38 @@ Its error against the true δ(θ) = M − C(θ)(1 − M)G has three parts, and t
 
 (a) **Noise.** The noise in the taps, ΔH θ, is the least-squares projection of the filtered
     output noise C(θ)(1 − M)v onto the input. Its law is simulated: ``draws`` realisations ṽ of
-    the noise with the spectrum of a noise sample v̂ taken from the data — half the difference of
-    the repeat and the experiment when there is a repeat (exact noise, no model), otherwise the
-    residual of a long FIR of y on u — each passed through the same filters and the same least
-    squares as the data (the real u and its Gram matrix; complex Gaussian multipliers on v̂'s
-    discrete Fourier transform, so the simulated noise has v̂'s periodogram). This allows for
-    coloured noise, which the white-residual band of
+    the noise with the spectrum of a noise sample v̂ taken from the data — the difference of the
+    experiment and its repeat over √2 when there is a repeat (exact noise, no model), otherwise
+    the residual of a long FIR of y on u — each passed through the same filters and the same
+    least squares as the data (the real u and its Gram matrix; complex Gaussian multipliers on
+    v̂'s discrete Fourier transform, so the simulated noise has v̂'s periodogram). This allows
+    for coloured noise, which the white-residual band of
     :meth:`~helixopt.datadriven.vrft_delta.DeltaModel.band_scale` does not.
+(b) **FIR truncation.** The bound uses an FIR of length L ∈ {ℓ, 2ℓ, 4ℓ, L_max},
+    L_max = max(ℓ, min(4ℓ, N/4, 1024)) (the level is split over the candidates, Bonferroni,
+    and the smallest bound is reported), and adds τ_L ≥ Σ_{k≥L} |δ_k(θ̂)|, which bounds
+    |δ − δ_L| at every ω. τ_L is estimated from the data: the energies of blocks of the
+    L_max-tap fit's taps, less the simulated noise energy, decay geometrically; a line through
+    the log energies of the leading run of blocks above 3 × their noise energy (shifted up to
+    touch the highest) is extrapolated beyond L. A tail that does not decay in the data gives
+    τ = ∞ (not certified).
 (c) **Selection of θ̂ from the same data.** The noise term is linear in θ, n(ω)ᵀθ. The band is
     κ √(θᵀ Σ(ω) θ), Σ(ω) = E Re(n nᴴ), and κ is the (1 − α) quantile over the draws of
     sup_ω sup_θ |n(ω)ᵀθ| / √(θᵀΣ(ω)θ) (a 2 × 2 eigenvalue per frequency): a band that holds for
     every θ and every ω at once, so it holds at the θ̂ the design picked with the same noise.
-(b) **FIR truncation.** The bound uses an FIR of length L ∈ {ℓ, 2ℓ, 4ℓ} (at most
-    ``max_length`` and N/4; the level is split over the candidates, Bonferroni, and the
-    smallest bound is reported), and adds τ_L ≥ Σ_{k≥L} |δ_k(θ̂)|, which bounds
-    |δ − δ_L| at every ω. τ_L is estimated from the data: the energies of blocks of the
-    longest fit's taps, less the simulated noise energy, decay geometrically; a line through
-    the log energies of the leading run of blocks above 3 × their noise energy (shifted up to
-    touch the highest) is extrapolated beyond L. A tail that does not decay in the data gives
-    τ = ∞ (not certified).
 
 Not covered: a second slow mode hidden below the noise beyond the significant taps, the leak
 of the tail into the fitted taps through a coloured input, the frequencies between the grid's
-4L + 1 points on [0, π], closed-loop data (noise correlated with u), and a noise that is not
-stationary. The bound is
-calibrated by the Monte Carlo in ``benchmarks/certificate.py`` and
-``tests/datadriven/test_certificate_mc.py``: coverage ≥ 0.95 of the true ‖δ(θ̂)‖∞ on known
-plants.
+4L + 1 points on [0, π], closed-loop data (noise correlated with u), a noise that is not
+stationary, and the sampling error of v̂'s spectrum (the band is itself an estimate). The
+coverage is measured by the Monte Carlo on known plants of
+:mod:`~helixopt.datadriven.vrft_calibration` (``benchmarks/certificate.py``,
+``tests/datadriven/test_certificate_mc.py``).
 
 :meth:`DeltaBound.required_length` predicts the experiment length that would certify: the
 noise band is recomputed on the first N/4 and N/2 samples (the data start from rest, so a
-prefix is an experiment of its own) and its log–log slope against N is extrapolated.
+prefix is an experiment of its own; the draws keep the whole record's noise spectrum) and its
+log–log slope against N is extrapolated, the estimate and the tail kept.
 """
 
 from __future__ import annotations
