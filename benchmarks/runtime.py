@@ -11,7 +11,8 @@ Timed side by side in one run (one core):
   every sample is scaled down to the reach and its currents come from the QP, in the same one
   compiled call per period) — target ≤ 50 µs median, and the step with a binding limit ≤ 2× the
   free step, median and p99; the peer is the same computation without the runtime (controller
-  call, inlined field, ``Allocator`` call), to show the runtime's own overhead.
+  call, inlined field, ``Allocator`` call), to show the runtime's own overhead. The two cases run
+  interleaved tick by tick, so that a shared machine's interruptions fall on both alike.
 
 Prints a table; the last line is one JSON object with the figures and ratios.
 
@@ -78,28 +79,34 @@ def _positions(n: int) -> list[tuple[float, float] | None]:
     return [(i * 0.4e-6, 1e-6 * np.sin(i / 30)) if i % 3 == 0 else None for i in range(n)]
 
 
-def _time_runtime(rt: Runtime) -> np.ndarray:
-    rt.follow_path([[0.0, 0.0], [5e-3, 0.0]], robot_length=TS.length)
+def _time_runtime(rts: list[Runtime]) -> np.ndarray:
+    """Seconds per ``rt.step`` of each runtime, (len(rts), TICKS), the runtimes interleaved
+    tick by tick, so that a shared machine's interruptions fall on all of them alike."""
+    for rt in rts:
+        rt.follow_path([[0.0, 0.0], [5e-3, 0.0]], robot_length=TS.length)
     pos = _positions(TICKS)
-    out = np.empty(TICKS)
+    out = np.empty((len(rts), TICKS))
     for i in range(TICKS):
-        t0 = time.perf_counter()
-        rt.step(i * 0.01, pos[i])
-        out[i] = time.perf_counter() - t0
+        for j, rt in enumerate(rts):
+            t0 = time.perf_counter()
+            rt.step(i * 0.01, pos[i])
+            out[j, i] = time.perf_counter() - t0
     return out
 
 
-def _time_bare(rt: Runtime) -> np.ndarray:
+def _time_bare(rts: list[Runtime]) -> np.ndarray:
     """The same computation without the runtime: controller, inlined field, allocator."""
-    ctrl, alloc, cfg = rt.controller, rt.allocator, rt.config
-    ctrl.reset()
-    offsets = np.arange(cfg.samples_per_period) / cfg.field_rate
-    out = np.empty(TICKS)
+    for rt in rts:
+        rt.controller.reset()
+    out = np.empty((len(rts), TICKS))
     for i in range(TICKS):
-        t0 = time.perf_counter()
-        u = ctrl(i * 0.01, 0.0, 0.01 * np.sin(i / 50))
-        alloc(in_plane_field(u, cfg.field_frequency, cfg.field_magnitude, i * 0.01 + offsets))
-        out[i] = time.perf_counter() - t0
+        for j, rt in enumerate(rts):
+            ctrl, alloc, cfg = rt.controller, rt.allocator, rt.config
+            offsets = np.arange(cfg.samples_per_period) / cfg.field_rate
+            t0 = time.perf_counter()
+            u = ctrl(i * 0.01, 0.0, 0.01 * np.sin(i / 50))
+            alloc(in_plane_field(u, cfg.field_frequency, cfg.field_magnitude, i * 0.01 + offsets))
+            out[j, i] = time.perf_counter() - t0
     return out
 
 
@@ -112,15 +119,15 @@ def main() -> None:
     )
     tight = EightCoilSystem(max_current=0.4 * peak)
     rows, fig = [], {}
+    cases = (("free", free), ("saturated", tight))
     with tempfile.TemporaryDirectory() as tmp:
-        for name, coils in (("free", free), ("saturated", tight)):
-            folder = _bundle(Path(tmp) / name, coils)
-            if name == "free":
-                start, base = _startup(folder)
-            rt = Runtime.load(folder)
-            _time_runtime(rt)  # warm-up
-            a = _time_runtime(rt)
-            b = _time_bare(rt)
+        folders = [_bundle(Path(tmp) / name, coils) for name, coils in cases]
+        start, base = _startup(folders[0])
+        rts = [Runtime.load(folder) for folder in folders]
+        _time_runtime(rts)  # warm-up
+        steps = _time_runtime(rts)
+        bare = _time_bare(rts)
+        for (name, coils), rt, a, b in zip(cases, rts, steps, bare, strict=True):
             probe_currents = rt.allocator(in_plane_field(0.3, 4.25, 10e-3, np.arange(10) / 1e3))
             sat = float(np.abs(probe_currents).max()) >= 0.999 * float(coils.max_current.max())
             fig[name] = {
@@ -130,7 +137,10 @@ def main() -> None:
                 "limit_binds": bool(sat),
             }
             rows.append((name, fig[name]))
-    print("rt.step at 100 Hz with allocation (10 field samples per tick); one core, shared machine")
+    print(
+        "rt.step at 100 Hz with allocation (10 field samples per tick); one core, shared "
+        "machine; the two cases interleaved tick by tick"
+    )
     print(f"{'case':<12} {'median us':>10} {'p99 us':>8} {'bare median us':>15} {'ratio':>7} "
           f"{'limit binds':>12}")  # fmt: skip
     for name, f in rows:
