@@ -20,11 +20,22 @@ __all__ = ["StepMetrics", "StepRecord", "step_metrics"]
 
 
 class StepRecord(Protocol):
-    """What :func:`step_metrics` reads from a run (e.g. a ``TrajectoryRecord``)."""
+    """What :func:`step_metrics` reads from a run (e.g. a ``TrajectoryRecord``).
 
-    t: np.ndarray  # s
-    true_motion_heading: np.ndarray  # rad
-    meas_heading: np.ndarray  # rad
+    Read-only attributes, so a frozen record (a frozen dataclass) is one.
+    """
+
+    @property
+    def t(self) -> np.ndarray:
+        """Time, s."""
+
+    @property
+    def true_motion_heading(self) -> np.ndarray:
+        """True direction of motion, rad."""
+
+    @property
+    def meas_heading(self) -> np.ndarray:
+        """Measured heading, rad."""
 
 
 @dataclass(frozen=True)

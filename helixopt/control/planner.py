@@ -15,6 +15,7 @@ import heapq
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -196,7 +197,7 @@ def _planning_box(
     for name, p in (("start", a), ("goal", b)):
         if not (box[0] <= p[0] <= box[1] and box[2] <= p[1] <= box[3]):
             raise ConfigError(f"{name} lies outside bounds {box!r}")
-    return box  # type: ignore[return-value]
+    return box
 
 
 def _line_of_sight(route: np.ndarray, obs: np.ndarray, rho: np.ndarray) -> np.ndarray:
@@ -336,7 +337,8 @@ def plan_path(
     iterations = 0
     for iterations in range(1, max_iterations + 1):  # noqa: B007
         rho = np.sqrt((obs[:, 2] + margin) ** 2 + (0.5 * h_seg) ** 2) / scale
-        params = smoother.linearise(lin_at, obs_s, rho)
+        # Any values: mypy would match **dict[str, ndarray] against solve's own keywords
+        params: dict[str, Any] = smoother.linearise(lin_at, obs_s, rho)
         report = smoother.solve(
             solver,
             weighted_reference=math.sqrt(fidelity) * ref,

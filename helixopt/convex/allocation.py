@@ -305,7 +305,7 @@ class CoilAllocation(ConvexProblem):
             Label, row index (coil index for current rows) and dual value (units in
             :data:`LABEL_UNITS`).
         """
-        out = []
+        out: list[tuple[str, int, float]] = []
         if not report.duals:
             return out
         scale = max([float(np.max(np.abs(v))) for v in report.duals.values()] + [1.0])

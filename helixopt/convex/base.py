@@ -337,7 +337,8 @@ class ConvexProblem:
         self._variables = dict(variables)
         self._parameters = dict(parameters)
         self._problem = cp.Problem(objective, list(self._constraints.values()))
-        if not self._problem.is_dcp(dpp=True):
+        # cvxpy's @compute_once decorator types is_dcp as taking no arguments (it takes dpp)
+        if not self._problem.is_dcp(dpp=True):  # type: ignore[call-arg]
             raise NotDPPError(
                 f"{self.name}: the problem is not DPP (is_dcp={self._problem.is_dcp()}); "
                 "fold products of data into a single Parameter in NumPy and write quadratic "
@@ -371,7 +372,8 @@ class ConvexProblem:
 
     def is_dpp(self) -> bool:
         """Return whether the problem follows the DPP rules (re-solves skip canonicalisation)."""
-        return bool(self._problem.is_dcp(dpp=True))
+        # cvxpy's @compute_once decorator types is_dcp as taking no arguments (it takes dpp)
+        return bool(self._problem.is_dcp(dpp=True))  # type: ignore[call-arg]
 
     def size(self) -> dict[str, int]:
         """Problem size.

@@ -87,6 +87,9 @@ _FREE_TOL = 1e-6
 #: constraints are ~μ/slack; this threshold keeps them out of the free set (a misclassified
 #: point moves the bias by less than its slack, < μ/(1e-4·C)).
 _IPM_FREE_TOL = 1e-4
+#: An IPM solution in a problem's terms: primal values and duals by name, the residual of
+#: each constraint, the objective.
+_IpmSolution = tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, float], float | None]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -269,7 +272,7 @@ class _SVRProblem(ConvexProblem):
         self.set_parameters(Z=factor.Z)
         self._factor = factor
 
-    def solve(  # type: ignore[override]
+    def solve(
         self,
         solver: str = "CLARABEL",
         *,
@@ -336,7 +339,7 @@ class _SVRProblem(ConvexProblem):
             if self._factor.projection:
                 info["weight_error_bound"] = weight_error_bound(
                     self._primal_objective(float(report.objective or 0.0)),
-                    self._parameters["C"].value,
+                    self._value("C"),
                     self._factor.diag_error,
                 )
         return replace(report, info=MappingProxyType(info))
@@ -344,15 +347,21 @@ class _SVRProblem(ConvexProblem):
     def _postprocess(self, report: SolveReport, free_tol: float) -> dict[str, Any]:
         raise NotImplementedError  # pragma: no cover
 
+    def _value(self, name: str) -> np.ndarray:
+        """The value of parameter ``name`` (set: a solve refuses unset parameters first)."""
+        value = self._parameters[name].value
+        assert value is not None, f"{self.name}: parameter {name} read before it was set"
+        return value
+
     def _current_Z(self) -> np.ndarray:
         return self._factor.Z if self._Zp is None else np.asarray(self._Zp.value)
 
     def _solve_ipm(self, options: dict[str, Any]) -> SolveReport:
         """Solve with :func:`lowrank_ipm` and report in this problem's variables and labels."""
         Z = self._current_Z()
-        y = np.asarray(self._parameters["y"].value, dtype=float)
-        C = np.asarray(self._parameters["C"].value, dtype=float)
-        eps = float(self._parameters["epsilon"].value)
+        y = np.asarray(self._value("y"), dtype=float)
+        C = np.asarray(self._value("C"), dtype=float)
+        eps = float(self._value("epsilon"))
         t0 = time.perf_counter()
         out = lowrank_ipm(Z, y, C, eps, **options)
         total = time.perf_counter() - t0
@@ -384,7 +393,9 @@ class _SVRProblem(ConvexProblem):
             info=MappingProxyType({"ipm_polished": bool(out.get("polished", False))}),
         )
 
-    def _ipm_solution(self, out, Z, y, C, eps):  # pragma: no cover - overridden
+    def _ipm_solution(
+        self, out: Mapping[str, Any], Z: np.ndarray, y: np.ndarray, C: np.ndarray, eps: float
+    ) -> _IpmSolution:  # pragma: no cover - overridden
         raise NotImplementedError
 
     def _primal_objective(self, objective: float) -> float:
@@ -453,7 +464,9 @@ class WeightedSVRDual(_SVRProblem):
             parameters=params,
         )
 
-    def _ipm_solution(self, out, Z, y, C, eps):
+    def _ipm_solution(
+        self, out: Mapping[str, Any], Z: np.ndarray, y: np.ndarray, C: np.ndarray, eps: float
+    ) -> _IpmSolution:
         a, s = out["alpha"], out["alpha_star"]
         beta = a - s
         lin = eps * float(np.sum(a + s)) - float(y @ beta)
@@ -477,9 +490,9 @@ class WeightedSVRDual(_SVRProblem):
         beta = a - s
         w = Z.T @ beta
         f0 = Z @ w
-        C = self._parameters["C"].value
-        y = self._parameters["y"].value
-        eps = float(self._parameters["epsilon"].value)
+        C = self._value("C")
+        y = self._value("y")
+        eps = float(self._value("epsilon"))
         b, binfo = svr_bias(y - f0, a, s, C, eps, free_tol=free_tol)
         out: dict[str, Any] = {"bias": b, **binfo, "beta": beta, "w": w}
         out["primal_objective"] = self._primal_objective(float(report.objective or 0.0))
@@ -537,7 +550,9 @@ class WeightedSVRPrimal(_SVRProblem):
             parameters=params,
         )
 
-    def _ipm_solution(self, out, Z, y, C, eps):
+    def _ipm_solution(
+        self, out: Mapping[str, Any], Z: np.ndarray, y: np.ndarray, C: np.ndarray, eps: float
+    ) -> _IpmSolution:
         w, b, xi, xs = out["w"], out["b"], out["xi"], out["xi_star"]
         f = Z @ w + b
         loss = float(C @ (xi + xs))
@@ -563,9 +578,9 @@ class WeightedSVRPrimal(_SVRProblem):
         a = np.asarray(report.duals.get("upper_tube", np.zeros(0)))
         s = np.asarray(report.duals.get("lower_tube", np.zeros(0)))
         Z = self._current_Z()
-        C = self._parameters["C"].value
-        y = self._parameters["y"].value
-        eps = float(self._parameters["epsilon"].value)
+        C = self._value("C")
+        y = self._value("y")
+        eps = float(self._value("epsilon"))
         if a.size != len(y) or s.size != len(y):  # pragma: no cover - solver gave no duals
             return {"bias": float(report.primal["b"]), "bias_rule": "primal", "w": w}
         b, binfo = svr_bias(y - Z @ w, a, s, C, eps, free_tol=free_tol)

@@ -468,12 +468,14 @@ def read_table(path: str | Path, *, where: str = "", required: Sequence[str] = (
     if not path.is_file():
         raise ConfigError(f"{head}no such data file {path}")
     digest = sha256_file(path)
+    cells: Mapping[str, Any]  # strings per column for CSV, arrays for NPZ
+    lines: np.ndarray | None
     if path.suffix.lower() == ".csv":
-        names, cells, lines = _read_csv(path, head)
+        names, csv_cells, lines = _read_csv(path, head)
+        cells, n_rows = csv_cells, len(csv_cells[names[0]])
     else:
-        names, cells = _read_npz(path, head)
-        lines = None
-    n_rows = len(next(iter(cells.values())))
+        names, npz_cells = _read_npz(path, head)
+        cells, n_rows, lines = npz_cells, len(npz_cells[names[0]]), None
     table = DataTable(path, tuple(names), n_rows, digest, where, cells, lines)
     missing = [c for c in required if c not in table]
     if missing:
@@ -604,7 +606,8 @@ def write_table(
         raise ConfigError(f"{path}: data files are {' or '.join(TABLE_SUFFIXES)}")
     if not columns:
         raise ConfigError(f"{path}: no columns to write")
-    arrays = {str(k): np.asarray(v) for k, v in columns.items()}
+    # Any values: numpy's stub for savez(**kwds) also matches its keyword allow_pickle: bool
+    arrays: dict[str, Any] = {str(k): np.asarray(v) for k, v in columns.items()}
     _check_names(list(arrays), path, "")
     lengths = {k: a.shape for k, a in arrays.items()}
     if any(len(s) != 1 for s in lengths.values()) or len({s[0] for s in lengths.values()}) != 1:

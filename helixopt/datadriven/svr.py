@@ -373,15 +373,17 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
                 raise
             raise ConfigError(str(exc)) from exc
         if self.rff_omega_ is not None:
-            r = self.rff_phase_.size
-            Z = math.sqrt(2.0 / r) * np.cos(X @ self.rff_omega_ + self.rff_phase_[None, :])
-            out = Z @ self.coef_.T + self.intercept_[None, :]
+            phase, coef = self.rff_phase_, self.coef_
+            assert phase is not None and coef is not None  # fit sets the three together
+            r = phase.size
+            Z = math.sqrt(2.0 / r) * np.cos(X @ self.rff_omega_ + phase[None, :])
+            out = Z @ coef.T + self.intercept_[None, :]
         else:
             kern = Kernel(self.kernel, self.gamma_, int(self.degree), float(self.coef0))
             out = kern(X, self.support_vectors_) @ self.dual_coef_.T + self.intercept_[None, :]
         return out[:, 0] if self._y_1d else out
 
-    def __sklearn_tags__(self):  # noqa: D105
+    def __sklearn_tags__(self) -> Any:  # noqa: D105
         tags = super().__sklearn_tags__()
         tags.target_tags.multi_output = True
         tags.target_tags.single_output = True

@@ -194,7 +194,7 @@ def transfer_weights(
     radius = float(radius)
     if not (np.isfinite(radius) and radius >= 0):
         raise ConfigError(f"radius must be a finite number >= 0, got {radius!r}")
-    near = (_distances(Xo, Xn, metric) <= radius).any(axis=1)
+    near: np.ndarray = np.any(_distances(Xo, Xn, metric) <= radius, axis=1)
     w_new, w_near = alpha, 1.0 - alpha
     if balance == "count" and near.any():
         total = 0.5 * (len(Xn) + int(near.sum()))

@@ -139,7 +139,7 @@ def _read_text(path: Path, what: str) -> str:
 
 
 @functools.cache
-def _strict_loader() -> type:
+def _strict_loader() -> type[Any]:
     """A ``yaml.SafeLoader`` that refuses anchors, aliases and duplicate mapping keys.
 
     Anchors and aliases are refused while the document is composed, at the first ``&name`` or

@@ -375,13 +375,13 @@ def rotating_field(
     if b_ini is None:
         b0 = _default_b_ini(e)
     else:
-        v = np.asarray(b_ini, dtype=float)
-        if v.shape != (3,) or not np.all(np.isfinite(v)):
-            raise ConfigError(f"b_ini must be a finite 3-vector, got shape {v.shape}")
-        v = v - np.dot(v, e) * e
-        if np.linalg.norm(v) < 1e-12:
+        b = np.asarray(b_ini, dtype=float)
+        if b.shape != (3,) or not np.all(np.isfinite(b)):
+            raise ConfigError(f"b_ini must be a finite 3-vector, got shape {b.shape}")
+        b = b - np.dot(b, e) * e
+        if np.linalg.norm(b) < 1e-12:
             raise ConfigError("b_ini must not be parallel to the rotation axis")
-        b0 = v / np.linalg.norm(v)
+        b0 = b / np.linalg.norm(b)
     t = float(t0) + np.arange(int(n)) / rate
     th = 2.0 * np.pi * float(frequency) * t
     # Rodrigues on b0 ⟂ e: R b0 = cos θ b0 + sin θ (e × b0)

@@ -260,7 +260,9 @@ def _from_initial(initial: MPEMSystem, order: int, N: int) -> dict[str, Any]:
     }
 
 
-def _mpem_predict(theta: np.ndarray, shape: dict[str, Any], pts: np.ndarray, cur: np.ndarray):
+def _mpem_predict(
+    theta: np.ndarray, shape: dict[str, Any], pts: np.ndarray, cur: np.ndarray
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     K, L = shape["K"], shape["L"]
     pos = theta[: 3 * K].reshape(K, 3) * shape["len"]
     dirs = theta[3 * K : 6 * K].reshape(K, 3)

@@ -106,6 +106,8 @@ class MeasuredMatrixSystem(CoilSystem):
     column_shift: Any = field(default=None, repr=False)
     name: str = "measured actuation matrices"
     workspace_radius: float | None = None
+    _hull: Delaunay = field(init=False, repr=False)  # triangulation of the points
+    _rbf: CubicRBF = field(init=False, repr=False)  # interpolant of the stacked columns
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -212,6 +214,7 @@ class MeasuredMatrixSystem(CoilSystem):
             Bk, Jk = self._table_model(pts + self.column_shift[k], jac)
             B[..., k] = Bk[..., k]
             if J is not None:
+                assert Jk is not None  # jac=True: the table model returns its Jacobian
                 J[..., k] = Jk[..., k]
         return B, J
 
@@ -222,6 +225,7 @@ class MeasuredMatrixSystem(CoilSystem):
         if not jac:
             return B, None
         if self.gradient_matrices is None:
+            assert grad is not None  # asked for with jac and no measured gradients
             J = np.moveaxis(grad[:, : 3 * N].reshape(-1, 3, N, 3), 3, 2)
             return B, J
         g5 = val[:, 3 * N : 8 * N].reshape(-1, 5, N)

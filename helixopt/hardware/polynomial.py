@@ -74,6 +74,7 @@ class PolynomialFieldSystem(CoilSystem):
     offset_coeff: Any = field(default=None, repr=False)
     name: str = "fitted actuation-matrix polynomial"
     workspace_radius: float | None = None
+    _exps: np.ndarray = field(init=False, repr=False)  # the monomials' exponents (F, 3)
 
     def __post_init__(self) -> None:
         s = object.__setattr__

@@ -312,7 +312,7 @@ class Robot:
 
     def mobility_matrix(self) -> NDArray[np.float64]:
         """Axial mobility matrix, the paper's eq. (5): (F, T) -> (V, ω)."""
-        return np.linalg.inv(self.resistance_matrix())
+        return np.asarray(np.linalg.inv(self.resistance_matrix()), dtype=np.float64)
 
     def transverse_drag(self) -> tuple[float, float]:
         """Transverse translational drag a⊥ (N·s/m) and tumbling drag c⊥ (N·m·s)."""

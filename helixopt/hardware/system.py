@@ -216,6 +216,9 @@ class CoilSystem:
     workspace_radius: float | None = 15e-3
     workspace_box: Any = None
     limit_sources: Any = field(default=None, repr=False)
+    # derived in _init_limits: the healthy coils and the workspace box as float pairs
+    _healthy_mask: np.ndarray = field(init=False, repr=False)
+    _box_bounds: tuple[tuple[float, float], ...] | None = field(init=False, repr=False)
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -249,7 +252,14 @@ class CoilSystem:
         """Constructor keywords from ``_model_dict()`` output."""
         raise NotImplementedError
 
-    def perturbed(self, seed: int, **sigmas: float) -> CoilSystem:
+    def perturbed(
+        self,
+        seed: int,
+        *,
+        gain_sigma: float = PERTURB_GAIN_SIGMA,
+        axis_sigma: float = PERTURB_AXIS_SIGMA,
+        position_sigma: float = PERTURB_POSITION_SIGMA,
+    ) -> CoilSystem:
         """A "true" system that differs from this model by random calibration errors."""
         raise NotImplementedError
 
@@ -499,6 +509,7 @@ class CoilSystem:
         """Full gradient ``∂B_i/∂x_j`` per ampere: (3, 3, N) or (n, 3, 3, N), in T/m/A."""
         pts, single = self._points(p)
         _, J = self._field_and_jacobian(pts, jac=True)
+        assert J is not None  # jac=True: every model returns its Jacobian
         return J[0] if single else J
 
     def gradient_matrix(self, p: ArrayLike | None = None) -> np.ndarray:
@@ -532,6 +543,7 @@ class CoilSystem:
         """The five gradient entries of the background field, (5,) or (n, 5) in T/m."""
         pts, single = self._points(p)
         _, J = self._offset_model(pts, jac=True)
+        assert J is not None  # jac=True: every model returns its Jacobian
         out = np.stack([J[:, i, j] for i, j in GRADIENT_INDEX], axis=-1)
         return out[0] if single else out
 

@@ -413,7 +413,8 @@ def _basis_polys(doc: Mapping[str, Any], where: str) -> list[tuple[np.ndarray, n
         n = doc["order"]
         if n < 1:
             raise ConfigError(f"{where}.order must be >= 1, got {n}")
-        den = np.polymul([1.0, -1.0], np.r_[1.0, np.zeros(n - 1)])
+        # an ndarray from array inputs (numpy's stub says poly1d)
+        den = np.asarray(np.polymul([1.0, -1.0], np.r_[1.0, np.zeros(n - 1)]))
         return [(np.r_[1.0, np.zeros(n - i)], den) for i in range(n + 1)]
     if cls == "basis":
         _keys(doc, {"class": (str,), "elements": (list,)}, where)

@@ -98,6 +98,7 @@ def run_bundle(
         dur = float(rows[-1, 0]) if duration is None else duration
         rec = simulate(plant, rt, dur, heading=rows, config=cfg)  # type: ignore[arg-type]
     else:
+        assert path is not None  # exactly one of heading and path (checked above)
         ref = ReferencePath(read_path(path))
         dur = 3.0 * ref.length / rc.speed + 1.0 if duration is None else duration
         rec = simulate(plant, rt, dur, path=ref, config=cfg)

@@ -33,7 +33,7 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import Any, NotRequired, TypedDict
 
 import numpy as np
 
@@ -64,6 +64,16 @@ _FOUND = ("ok", "occluded", "edge")
 
 #: Slack of the camera's frame clock, s (ticks are sums of floats).
 _EDGE_S = 1e-9
+
+
+class _Geometry(TypedDict):
+    """The robot's shape as the renderer and the tracker take it (keywords, m)."""
+
+    length: float
+    radius: float
+    pitch: float
+    turns: float
+    wire_radius: NotRequired[float]
 
 
 @dataclass(frozen=True)
@@ -262,7 +272,7 @@ class _Camera:
             from helixopt.vision.tracker import RobotTracker
 
             robot = plant.robot
-            self._geom = {
+            self._geom: _Geometry = {
                 "length": float(robot.length),
                 "radius": float(robot.radius),
                 "pitch": float(robot.pitch),

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -551,7 +551,8 @@ class MicroscopeRenderer:
     ) -> NDArray[np.uint8]:
         """``img`` (the frame's window ``box``) plus the noise field ``crop``, saturated."""
         pos, neg = self._noise_window(crop, box)
-        return cv2.subtract(cv2.add(img, pos), neg)
+        # cv2 types its results MatLike: uint8 in, uint8 out
+        return cast("NDArray[np.uint8]", cv2.subtract(cv2.add(img, pos), neg))
 
     def _noise_window(
         self, crop: tuple[int, int, int], box: tuple[int, int, int, int]
@@ -567,7 +568,11 @@ class MicroscopeRenderer:
         """The whole frame with fresh noise for every pixel (``fresh_noise=True``)."""
         if self.blur > 0:
             mask = _blur_drawn(mask, self.blur)
-        frame = cv2.multiply(self._background, cv2.bitwise_not(mask), scale=_INV255)
+        # cv2 types its results MatLike: uint8 in, uint8 out
+        frame = cast(
+            "NDArray[np.uint8]",
+            cv2.multiply(self._background, cv2.bitwise_not(mask), scale=_INV255),
+        )
         if self.noise > 0:
             n = np.rint(self._rng.normal(0.0, self.noise, frame.shape))
             frame = np.clip(frame + n, 0, 255).astype(np.uint8)
@@ -593,7 +598,16 @@ class MicroscopeRenderer:
             raise ConfigError(f"{name}: absorption (column 3) must lie in (0, 1]")
         return arr
 
-    def _draw_discs(self, mask, x, y, r, absorb, center, boxes) -> None:
+    def _draw_discs(
+        self,
+        mask: NDArray[np.uint8],
+        x: ArrayLike,
+        y: ArrayLike,
+        r: ArrayLike,
+        absorb: ArrayLike,
+        center: tuple[float, float],
+        boxes: list[tuple[int, int, int, int]],
+    ) -> None:
         u, v = self.world_to_pixel(x, y, center)
         rp = np.asarray(r) / (self.um_per_px * 1e-6)
         lim = 4 * max(self.width, self.height)

@@ -163,7 +163,7 @@ def valid_pairs(data: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(data.motion_angle)[ok], np.asarray(data.command_angle)[ok]
 
 
-def angle_rmse(a: np.ndarray, b: np.ndarray) -> float:
+def angle_rmse(a: np.ndarray | float, b: np.ndarray | float) -> float:
     """Root-mean-square of the wrapped differences ``a − b``, rad."""
     return float(np.sqrt(np.mean(np.asarray(wrap_angle(a - b)) ** 2)))
 

@@ -110,9 +110,10 @@ def plot_camera_frame(record: Any, tick: int | None = None, *, ax: Any = None) -
     tick = record.n // 2 if tick is None else int(tick)
     w, h, upx = int(cfg["camera_width"]), int(cfg["camera_height"]), float(cfg["um_per_px"])
     if cfg.get("camera_center") is not None:
-        center = tuple(float(v) for v in cfg["camera_center"])
+        c = cfg["camera_center"]
     else:
-        center = tuple(0.5 * (record.path.min(axis=0) + record.path.max(axis=0)))
+        c = 0.5 * (record.path.min(axis=0) + record.path.max(axis=0))
+    center = (float(c[0]), float(c[1]))
     renderer = MicroscopeRenderer(w, h, upx, seed=int(cfg.get("seed", 0)))
     frame = renderer.render(
         float(record.x[tick]),

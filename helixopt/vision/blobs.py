@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -212,6 +212,7 @@ def split_merged(
     blobs = cv2.dilate(blobs, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (_GROW_PX, _GROW_PX)))
     rest = cv2.bitwise_and(m, cv2.bitwise_not(blobs))
     rest = cv2.morphologyEx(rest, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    rest = cast("NDArray[np.uint8]", rest)  # cv2 types its results MatLike: uint8 in, uint8 out
     sub, _ = find_candidates(
         rest, (roi[0] + x, roi[1] + y, 0, 0), shape, min_area, template.noise_area
     )

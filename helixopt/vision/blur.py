@@ -15,6 +15,7 @@ back to ``cv2.GaussianBlur``.
 from __future__ import annotations
 
 import functools
+from typing import cast
 
 import cv2
 import numpy as np
@@ -63,7 +64,8 @@ def _kernel(sigma: float) -> NDArray[np.float32] | None:
 def _separable(
     src: NDArray[np.uint8], kernel: NDArray[np.float32], dst: NDArray[np.uint8] | None
 ) -> NDArray[np.uint8]:
-    total = cv2.sepFilter2D(src, cv2.CV_32F, kernel, kernel)
+    # cv2 types its results MatLike: CV_32F makes it float32
+    total = cast("NDArray[np.float32]", cv2.sepFilter2D(src, cv2.CV_32F, kernel, kernel))
     total += _ONE2 // 2  # exact: integers below 2^24
     total *= 1.0 / _ONE2  # exact: a power of two
     np.floor(total, out=total)
@@ -94,7 +96,8 @@ def gaussian_blur_u8(
     """
     kernel = _kernel(float(sigma))
     if kernel is None:
+        # cv2 types its results MatLike; the blur of a uint8 image is uint8
         if dst is None:
-            return cv2.GaussianBlur(src, (0, 0), sigma)
-        return cv2.GaussianBlur(src, (0, 0), sigma, dst=dst)
+            return cast("NDArray[np.uint8]", cv2.GaussianBlur(src, (0, 0), sigma))
+        return cast("NDArray[np.uint8]", cv2.GaussianBlur(src, (0, 0), sigma, dst=dst))
     return _separable(src, kernel, dst)

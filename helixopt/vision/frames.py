@@ -8,7 +8,7 @@ fraction of the local light", whatever the lamp does across the frame.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -62,7 +62,8 @@ def to_gray(frame: Any) -> NDArray[np.uint8]:
         if arr.dtype != np.uint8:
             raise VisionError(f"colour frames must be uint8, got {arr.dtype}")
         code = cv2.COLOR_BGR2GRAY if arr.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
-        return cv2.cvtColor(arr, code)
+        # cv2 types its results MatLike; from a uint8 frame the grey frame is uint8
+        return cast("NDArray[np.uint8]", cv2.cvtColor(arr, code))
     if arr.ndim != 2:
         raise VisionError(
             f"frame must be a 2-D grayscale or (H, W, 3) BGR image, got shape {arr.shape}"
@@ -118,4 +119,4 @@ def darkness(
     """``255 − 255 · I / background`` in the window ``roi = (u0, v0, u1, v1)``, saturated at 0."""
     u0, v0, u1, v1 = roi
     ratio = cv2.divide(gray[v0:v1, u0:u1], bg[v0:v1, u0:u1], scale=255)
-    return cv2.bitwise_not(ratio, dst=ratio)
+    return cast("NDArray[np.uint8]", cv2.bitwise_not(ratio, dst=ratio))  # uint8 in, uint8 out

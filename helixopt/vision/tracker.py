@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -409,7 +410,7 @@ class RobotTracker:
             bw = cv2.bitwise_and(bw, cv2.threshold(dark, floor - 1, 255, cv2.THRESH_BINARY)[1])
         else:
             _, bw = cv2.threshold(dark, int(round(255 * float(self.threshold))), 255, 0)
-        return bw
+        return cast("NDArray[np.uint8]", bw)  # cv2 types its results MatLike: uint8 in, uint8 out
 
     def _score(self, c: Candidate, pred: tuple[float, float] | None) -> float:
         ra = c.area / self._area0
@@ -555,7 +556,7 @@ class RobotTracker:
         pred_px: tuple[float, float] | None,
         shape: tuple[int, int],
         refreshed: bool,
-    ) -> tuple[tuple | None, bool, bool]:
+    ) -> tuple[tuple[Candidate, NDArray[np.uint8], tuple[int, int, int, int]] | None, bool, bool]:
         """Look for the robot in the windows ``rois`` (the last is the whole frame)."""
         assert self._bg is not None
         h, w = shape

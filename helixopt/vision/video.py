@@ -92,7 +92,7 @@ def write_video(
                 size = (arr.shape[1], arr.shape[0])
                 is_color = arr.ndim == 3
                 writer = cv2.VideoWriter(
-                    str(path), cv2.VideoWriter_fourcc(*codec), fps, size, is_color
+                    str(path), cv2.VideoWriter.fourcc(*codec), fps, size, is_color
                 )
                 if not writer.isOpened():
                     raise VisionError(f"OpenCV cannot write {codec} video to {path}")
@@ -198,7 +198,9 @@ def read_track(path: str | PathLike) -> dict[str, NDArray]:
     return {c: out[c] for c in TRACK_COLUMNS}
 
 
-def _write_all(rows: list[Measurement], outs: list[Path], um_per_px: float, fps, src) -> None:
+def _write_all(
+    rows: list[Measurement], outs: list[Path], um_per_px: float, fps: float, src: Path
+) -> None:
     meta = {"um_per_px": um_per_px, "fps": fps, "source": src.name}
     for o in outs:
         _write_track(rows, o, meta)
@@ -317,12 +319,12 @@ def track_video(
         interrupted = True
     finally:
         cap.release()
-    if interrupted and rows:
-        _write_all(rows, outs, um_per_px, fps, src)
-        raise KeyboardInterrupt(f"interrupted after {len(rows)} frames; written to {outs}")
     if not rows:
         raise VisionError(f"{src} holds no decodable frame" + (f" ({error})" if error else ""))
+    assert fps is not None  # a frame was tracked, so the rate was resolved
     _write_all(rows, outs, um_per_px, fps, src)
+    if interrupted:
+        raise KeyboardInterrupt(f"interrupted after {len(rows)} frames; written to {outs}")
     counts = {s: 0 for s in STATUSES}
     for m in rows:
         counts[m.status] += 1
