@@ -36,6 +36,7 @@ The obstacle-avoiding planner of Fig. 13 is :mod:`helixopt.control.planner`.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,20 +115,24 @@ def _direction_from(
     form: str,
     speed: float | None,
     boundary: float,
+    reference: float | None = None,
 ) -> float:
+    """``n*`` at ``position``; ``reference`` replaces the segment's direction of eqs. 10, 13
+    and 17 (the look-ahead chord of :class:`PathFollower`), ``None`` keeps it."""
+    base = pp.tangent if reference is None else reference
     if form == "arctan":
         assert speed is not None
-        return wrap_angle(pp.tangent - math.atan(k * pp.distance / speed))
+        return wrap_angle(base - math.atan(k * pp.distance / speed))
     # eq. 17 as printed: t_hat + k * PD / |PD|
     pd = pp.projection - position
     norm = math.hypot(pd[0], pd[1])
     denom = max(norm, boundary)
-    vx, vy = math.cos(pp.tangent), math.sin(pp.tangent)
+    vx, vy = math.cos(base), math.sin(base)
     if denom > 0.0:
         vx += k * pd[0] / denom
         vy += k * pd[1] / denom
     if vx == 0.0 and vy == 0.0:  # k = 1 exactly opposite: fall back to the tangent
-        return pp.tangent
+        return base
     return math.atan2(vy, vx)
 
 
@@ -222,8 +227,35 @@ class GuidanceOutput:
     finished: bool
 
 
+def _length_or_none(value: float | None, name: str, *, allow_zero: bool) -> float | None:
+    if value is None:
+        return None
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        low = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{name} must be a finite length {low} (m), got {value!r}")
+    return float(value)
+
+
 class PathFollower:
     """The outer loop: measured position → desired heading, with progress and finish detection.
+
+    With ``anticipation = 0`` and no ``corner_tolerance`` this is the paper's outer loop,
+    eqs. 10–17 exactly: the projection onto the nearest segment, and ``n*`` from that segment's
+    direction and ``E_d``. Two extensions handle sharp corners:
+
+    * **corner anticipation** (``anticipation`` > 0, m of arclength): over the last
+      ``anticipation`` before a *corner* (a vertex turning by at least ``corner_angle``), the
+      segment direction of eqs. 10, 13 and 17 is led by a linear ramp of the corner's turn,
+      from 0 at ``anticipation`` before the vertex to the whole turn at it, where the next
+      segment takes over: a feedforward of the path's turn, so a heading loop that lags turns
+      at the corner instead of overshooting it. ``E_d`` (eq. 12) and the arctan correction
+      of eq. 13 are unchanged, and a finely sampled smooth curve (a few degrees a vertex) has
+      no corners, so its guidance is eqs. 10–17 as printed. Every turning vertex within
+      ``anticipation`` ahead adds its ramp.
+    * **corner rounding** (``corner_tolerance``, m): the follower tracks
+      :meth:`ReferencePath.round_corners` of the path, each corner replaced by a tangent arc
+      that stays within ``corner_tolerance`` of the vertex, and reports ``E_d`` to it.
 
     Parameters
     ----------
@@ -244,6 +276,15 @@ class PathFollower:
         (the first search is around the start); ``None`` searches the whole path each tick.
         Ties between equally near segments go to the one nearest in arclength to the last
         projection, so a closed path is started at its start, not finished at once.
+    anticipation : float, optional
+        Arclength before a corner over which the heading ramps through its turn, m (``0``,
+        the default here: eqs. 10–17 as printed; the runtime sets ``speed ×
+        guidance_anticipation``).
+    corner_angle : float, optional
+        Smallest turn of a vertex that counts as a corner, rad (default 20°).
+    corner_tolerance : float, optional
+        Round the corners within this distance of each vertex, m (``None``: the polyline as
+        given).
     """
 
     def __init__(
@@ -256,6 +297,9 @@ class PathFollower:
         boundary: float | None = None,
         finish_tolerance: float = 1e-6,
         window: float | None = None,
+        anticipation: float = 0.0,
+        corner_angle: float = math.radians(20.0),
+        corner_tolerance: float | None = None,
     ) -> None:
         if not isinstance(path, ReferencePath):
             raise ConfigError(f"path must be a ReferencePath, got {type(path).__name__}")
@@ -264,25 +308,62 @@ class PathFollower:
             raise ConfigError(f"finish_tolerance must be >= 0 (m), got {finish_tolerance!r}")
         if window is not None and not (math.isfinite(window) and window > 0):
             raise ConfigError(f"window must be > 0 (m) or None, got {window!r}")
+        ant = _length_or_none(anticipation, "anticipation", allow_zero=True)
+        if ant is None:
+            raise ConfigError("anticipation must be a finite length >= 0 (m), got None")
+        tol = _length_or_none(corner_tolerance, "corner_tolerance", allow_zero=False)
+        if isinstance(corner_angle, bool) or not (
+            isinstance(corner_angle, int | float) and 0.0 < corner_angle <= math.pi
+        ):
+            raise ConfigError(f"corner_angle must be an angle in (0, pi] rad, got {corner_angle!r}")
         self.path = path
+        #: The path the follower tracks: ``path``, or its rounded copy (``corner_tolerance``).
+        self.followed = path if tol is None else path.round_corners(tol)
         self.k = float(k)
         self.speed = speed
         self.form = form
         self.finish_tolerance = float(finish_tolerance)
         self.window = window
+        self.anticipation = ant
+        self.corner_angle = float(corner_angle)
+        self.corner_tolerance = tol
+        corner_s, corner_turn = self.followed.corners(self.corner_angle)
+        self._corner_s: list[float] = corner_s.tolist()
+        self._corner_turn: list[float] = corner_turn.tolist()
         self._hint: float | None = 0.0
 
     def reset(self) -> None:
         """Forget the last projection (the next search starts from the path's start)."""
         self._hint = 0.0
 
+    def lead(self, arclength: float) -> float:
+        """The heading lead at ``arclength`` (m): each corner's turn times its ramp, rad.
+
+        A corner at arclength ``s_c`` adds ``turn · (1 − (s_c − s) / anticipation)`` while
+        ``0 < s_c − s < anticipation``; nothing past it (the next segment's direction already
+        carries its turn) or farther ahead.
+        """
+        ell = self.anticipation
+        if ell <= 0.0:
+            return 0.0
+        cs, turns = self._corner_s, self._corner_turn
+        lead = 0.0
+        i = bisect_right(cs, arclength)
+        while i < len(cs) and cs[i] - arclength < ell:
+            lead += turns[i] * (1.0 - (cs[i] - arclength) / ell)
+            i += 1
+        return lead
+
     def __call__(self, position: ArrayLike) -> GuidanceOutput:
         """Guidance for one measured position (m)."""
         p = np.asarray(position, dtype=float)
-        pp = self.path.nearest(p, hint=self._hint, window=self.window)
+        path = self.followed
+        pp = path.nearest(p, hint=self._hint, window=self.window)
         self._hint = pp.arclength
-        heading = _direction_from(pp, p, self.k, self.form, self.speed, self._boundary)
-        length = self.path.length
+        lead = self.lead(pp.arclength)
+        reference = None if lead == 0.0 else pp.tangent + lead
+        heading = _direction_from(pp, p, self.k, self.form, self.speed, self._boundary, reference)
+        length = path.length
         finished = pp.arclength >= length - self.finish_tolerance
         return GuidanceOutput(
             heading,

@@ -339,6 +339,107 @@ class ReferencePath:
         y = np.interp(s_arr, self._cum, self.points[:, 1])
         return np.stack([x, y], axis=-1)
 
+    def corners(self, min_turn: float) -> tuple[np.ndarray, np.ndarray]:
+        """The vertices that turn by at least ``min_turn``: their arclengths and turns.
+
+        Parameters
+        ----------
+        min_turn : float
+            Smallest ``|turn|`` of a corner, rad (``> 0``). A finely sampled smooth curve turns
+            by a few degrees per vertex and has no corners.
+
+        Returns
+        -------
+        arclength : numpy.ndarray
+            Arclength of each corner from the start, m, increasing.
+        turn : numpy.ndarray
+            Signed turn at each corner, rad in (−π, π] (positive counter-clockwise).
+        """
+        if not (math.isfinite(min_turn) and min_turn > 0.0):
+            raise ConfigError(f"min_turn must be a finite angle > 0 (rad), got {min_turn!r}")
+        turn = self.turning_angles()
+        idx = np.flatnonzero(np.abs(turn) >= min_turn)
+        return self._cum[idx + 1].copy(), turn[idx].copy()
+
+    def corner_radii(self, tolerance: float) -> np.ndarray:
+        """Largest fillet radius at each interior vertex that stays within ``tolerance`` of it.
+
+        A circular arc tangent to both segments of a vertex that turns by ``Δ`` passes
+        ``r (1/cos(Δ/2) − 1)`` from the vertex (its farthest point from the polyline); the
+        radius here makes that ``tolerance``, and is capped so the arc's tangent points lie on
+        the first half of the shorter neighbouring segment.
+
+        Parameters
+        ----------
+        tolerance : float
+            Largest distance of the fillet from the vertex, m (``> 0``).
+
+        Returns
+        -------
+        numpy.ndarray
+            (k−2,) radii in m (``inf`` where the path goes straight on).
+        """
+        if not (math.isfinite(tolerance) and tolerance > 0.0):
+            raise ConfigError(f"tolerance must be a finite length > 0 (m), got {tolerance!r}")
+        turn = np.abs(self.turning_angles())
+        seg_len = np.sqrt(self._len2)
+        half = 0.5 * np.minimum(seg_len[:-1], seg_len[1:])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_tol = tolerance / (1.0 / np.cos(turn / 2.0) - 1.0)
+            r_len = half / np.tan(turn / 2.0)
+        return np.where(turn > 1e-9, np.minimum(r_tol, r_len), np.inf)
+
+    def round_corners(self, tolerance: float, *, points_per_radian: int = 24) -> ReferencePath:
+        """The path with each corner replaced by a tangent arc within ``tolerance`` of it.
+
+        Each interior vertex turning by ``Δ`` gets the arc of :meth:`corner_radii` (its
+        farthest point is ``tolerance`` from the vertex, or less where a short segment caps
+        the radius), sampled at ``points_per_radian`` points per radian of turn; the ends and
+        the straight stretches are kept. The rounded path never leaves the band of half-width
+        ``tolerance`` around the original one.
+
+        Parameters
+        ----------
+        tolerance : float
+            Largest distance from each vertex, m (``> 0``).
+        points_per_radian : int, optional
+            Arc sampling (≥ 2).
+
+        Returns
+        -------
+        ReferencePath
+        """
+        radii = self.corner_radii(tolerance)
+        ppr = positive_int(points_per_radian, "points_per_radian", minimum=2)
+        pts, seg = self.points, self._seg
+        unit = seg / np.sqrt(self._len2)[:, None]
+        out = [pts[0]]
+        for i, r in enumerate(radii):
+            v = pts[i + 1]
+            if not math.isfinite(r):
+                out.append(v)
+                continue
+            u0, u1 = unit[i], unit[i + 1]
+            delta = float(wrap_angle(math.atan2(u1[1], u1[0]) - math.atan2(u0[1], u0[0])))
+            back = r * math.tan(abs(delta) / 2.0)
+            a, b = v - back * u0, v + back * u1
+            side = 1.0 if delta > 0 else -1.0
+            normal = side * np.array([-u0[1], u0[0]])
+            centre = a + r * normal
+            phi0 = math.atan2(a[1] - centre[1], a[0] - centre[0])
+            m = max(2, int(math.ceil(abs(delta) * ppr)) + 1)
+            phis = phi0 + np.linspace(0.0, delta, m)
+            arc = centre + r * np.column_stack([np.cos(phis), np.sin(phis)])
+            arc[0], arc[-1] = a, b
+            for q in arc:
+                if np.hypot(*(q - out[-1])) > 1e-9 * max(self.length, 1e-12):
+                    out.append(q)
+        if np.hypot(*(pts[-1] - out[-1])) > 1e-9 * max(self.length, 1e-12):
+            out.append(pts[-1])
+        else:
+            out[-1] = pts[-1]
+        return ReferencePath(np.array(out))
+
     def resample(self, n: int) -> ReferencePath:
         """The same polyline resampled at ``n`` points of equal arclength (vertices may move)."""
         n = positive_int(n, "n", minimum=2)

@@ -56,6 +56,9 @@ _RUNTIME_RENAMED = {
     "speed": "speed_m_per_s",
     "finish_tolerance": "finish_tolerance_m",
     "search_window": "search_window_m",
+    "guidance_anticipation": "guidance_anticipation_s",
+    "corner_angle": "corner_angle_rad",
+    "corner_tolerance": "corner_tolerance_m",
     "gate_position_noise": "gate_position_noise_m",
 }
 RUNTIME_KEYS = {f.name: _RUNTIME_RENAMED.get(f.name, f.name) for f in fields(RuntimeConfig)}

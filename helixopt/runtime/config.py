@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
@@ -58,6 +59,17 @@ class RuntimeConfig:
         The path is finished once the projection is this close (m of arclength) to its end.
     search_window : float or None
         Half-width of the guidance's nearest-segment search, m (``None``: the whole path).
+    guidance_anticipation : float
+        Lead time of the guidance before a corner, s (default 0.3 s; ``0``: the paper's eqs.
+        10–17 exactly). Over the last ``speed × guidance_anticipation`` of arclength before a
+        vertex that turns by at least ``corner_angle``, the desired heading ramps through the
+        turn (:class:`~helixopt.control.guidance.PathFollower`), so the lagging heading loop
+        turns at the corner instead of overshooting it; smooth paths are not changed.
+    corner_angle : float
+        Smallest turn of a path vertex that counts as a corner, rad (default 20°; in (0, π]).
+    corner_tolerance : float or None
+        Round each corner with a tangent arc that stays within this distance of the vertex, m,
+        and follow the rounded path (default ``None``: follow the polyline as given).
     stale_after_s : float
         The run is *stale* (currents zero) once no position was accepted for longer than this,
         s (default 0.5 s; see the fault policy of :class:`helixopt.runtime.runtime.Runtime`).
@@ -93,6 +105,9 @@ class RuntimeConfig:
     speed: float = 38.5e-6
     finish_tolerance: float = 1e-6
     search_window: float | None = None
+    guidance_anticipation: float = 0.3
+    corner_angle: float = math.radians(20.0)
+    corner_tolerance: float | None = None
     stale_after_s: float = 0.5
     frozen_frames: int = 8
     gate_speed_factor: float = 2.0
@@ -109,6 +124,15 @@ class RuntimeConfig:
         positive(self.finish_tolerance, "finish_tolerance", allow_zero=True)
         if self.search_window is not None:
             positive(self.search_window, "search_window")
+        positive(self.guidance_anticipation, "guidance_anticipation", allow_zero=True)
+        positive(self.corner_angle, "corner_angle")
+        if self.corner_angle > math.pi:
+            raise ConfigError(
+                f"corner_angle must lie in (0, pi] rad (a vertex turns by at most pi), "
+                f"got {self.corner_angle!r}"
+            )
+        if self.corner_tolerance is not None:
+            positive(self.corner_tolerance, "corner_tolerance")
         for name in ("stale_after_s", "gate_speed_factor", "gate_position_noise", "gate_sigma"):
             positive(getattr(self, name), name)
         if self.gate_speed_factor < 1.0:

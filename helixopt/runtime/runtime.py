@@ -268,6 +268,11 @@ class Runtime:
     def follow_path(self, points_m: ArrayLike | ReferencePath, *, robot_length: float) -> None:
         """Track a path (outer loop on) from the next :meth:`step` on.
 
+        The guidance is eqs. 10–17 with the config's corner handling: the desired heading
+        ramps through each corner's turn over the last ``speed × guidance_anticipation`` before
+        it (vertices turning by ``corner_angle`` or more), and with ``corner_tolerance`` the
+        corners are rounded within it (see :class:`~helixopt.control.guidance.PathFollower`).
+
         Parameters
         ----------
         points_m : array_like (k, 2) or Path
@@ -290,6 +295,9 @@ class Runtime:
             form=cfg.guidance_form,
             finish_tolerance=cfg.finish_tolerance,
             window=window,
+            anticipation=cfg.speed * cfg.guidance_anticipation,
+            corner_angle=cfg.corner_angle,
+            corner_tolerance=cfg.corner_tolerance,
         )
         self._reset_run()
 

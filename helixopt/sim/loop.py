@@ -117,6 +117,9 @@ class LoopConfig:
         ``field_frequency`` (``max_speed · f / f_step-out``, below step-out).
     finish_tolerance : float
         Stop once the projection is this close (m of arclength) to the path's end.
+    guidance_anticipation, corner_angle, corner_tolerance : float, float, float or None
+        The guidance's corner handling (s, rad, m), as in
+        :class:`~helixopt.runtime.config.RuntimeConfig` (defaults 0.3 s, 20°, ``None``).
     stop_when_finished : bool
         End the run when the path is finished.
     camera_width, camera_height : int
@@ -158,6 +161,9 @@ class LoopConfig:
     guidance_form: str = "arctan"
     speed: float | None = None
     finish_tolerance: float = 1e-6
+    guidance_anticipation: float = RuntimeConfig.guidance_anticipation
+    corner_angle: float = RuntimeConfig.corner_angle
+    corner_tolerance: float | None = None
     stop_when_finished: bool = True
     camera_width: int = 320
     camera_height: int = 240
@@ -201,6 +207,11 @@ class LoopConfig:
             )
         if self.speed is not None:
             positive(self.speed, "speed")
+        RuntimeConfig(  # the guidance's corner settings, checked as the runtime checks them
+            guidance_anticipation=self.guidance_anticipation,
+            corner_angle=self.corner_angle,
+            corner_tolerance=self.corner_tolerance,
+        )
         for name in ("camera_width", "camera_height"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 16:
@@ -237,6 +248,9 @@ class LoopConfig:
             guidance_form=self.guidance_form,
             speed=speed,
             finish_tolerance=self.finish_tolerance,
+            guidance_anticipation=self.guidance_anticipation,
+            corner_angle=self.corner_angle,
+            corner_tolerance=self.corner_tolerance,
         )
 
     @classmethod

@@ -123,6 +123,9 @@ class StudyConfig:
         Amplitude of the sine path, m (one period over ``line_length``).
     obstacle_margin : float
         Clearance the planner must keep, m.
+    corner_segment : float
+        Segment length of the corner family's paths, m (the ``corners`` experiment,
+        :func:`helixopt.studies.protocols.corner_paths`; default 100 µm, 1.3 body lengths).
     transfer_ratios : tuple of tuple of int
         Old:new weight ratios tried (paper: 1:1, 4:6, 3:7, 1:9).
     chosen_ratio : tuple of int
@@ -173,6 +176,7 @@ class StudyConfig:
     line_length: float = 300e-6
     curve_amplitude: float = 40e-6
     obstacle_margin: float = 12e-6
+    corner_segment: float = 100e-6
     transfer_ratios: tuple[tuple[int, int], ...] = ((1, 1), (4, 6), (3, 7), (1, 9))
     chosen_ratio: tuple[int, int] = (4, 6)
     transfer_balance: str = "count"
@@ -195,6 +199,10 @@ class StudyConfig:
             raise ConfigError(f"test_fraction must lie in (0, 0.5), got {self.test_fraction}")
         if self.cv_folds < 2:
             raise ConfigError(f"cv_folds must be >= 2, got {self.cv_folds}")
+        if not (math.isfinite(self.corner_segment) and self.corner_segment > 0):
+            raise ConfigError(
+                f"corner_segment must be a finite length > 0 (m), got {self.corner_segment!r}"
+            )
         if not (math.isfinite(self.disturbance_level) and self.disturbance_level >= 0):
             raise ConfigError(
                 f"disturbance_level must be finite and >= 0, got {self.disturbance_level}"

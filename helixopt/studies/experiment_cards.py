@@ -61,6 +61,7 @@ def _config_from_reader(r: CardReader, base: StudyConfig) -> StudyConfig:
         ("line_length", "length"),
         ("curve_amplitude", "length"),
         ("obstacle_margin", "length"),
+        ("corner_segment", "length"),
     ):
         if key in r:
             changes[key] = r.quantity(key, dim)
@@ -116,6 +117,15 @@ def _loop_from_reader(r: CardReader, base: LoopConfig) -> LoopConfig:
         )
     if "guidance_gain" in r:
         changes["guidance_gain"] = r.number("guidance_gain", low=0.0)
+    if "guidance_anticipation" in r:  # "0 s": the paper's eqs. 10-17 exactly
+        changes["guidance_anticipation"] = r.quantity("guidance_anticipation", "time")
+    if "corner_angle" in r:
+        changes["corner_angle"] = r.quantity("corner_angle", "angle")
+    if "corner_tolerance" in r:
+        value = r.raw("corner_tolerance")
+        changes["corner_tolerance"] = (
+            None if value == "off" else r.quantity("corner_tolerance", "length")
+        )
     if "heading_estimator" in r:  # "kalman": its noise levels are identified by the design
         changes["heading_estimator"] = r.string("heading_estimator", choices=ESTIMATORS)
     r.finish()
@@ -136,6 +146,7 @@ STUDY_UNITS: dict[str, tuple[str, str]] = {
     "line_length": ("length", "um"),
     "curve_amplitude": ("length", "um"),
     "obstacle_margin": ("length", "um"),
+    "corner_segment": ("length", "um"),
 }
 LOOP_UNITS: dict[str, tuple[str, str]] = {
     "control_rate": ("frequency", "Hz"),
@@ -147,6 +158,9 @@ LOOP_UNITS: dict[str, tuple[str, str]] = {
     "heading_window": ("time", "s"),
     "speed": ("speed", "um/s"),
     "finish_tolerance": ("length", "um"),
+    "guidance_anticipation": ("time", "s"),
+    "corner_angle": ("angle", "deg"),
+    "corner_tolerance": ("length", "um"),
     "camera_width": ("", "px"),
     "camera_height": ("", "px"),
     "um_per_px": ("", "um/px"),

@@ -19,6 +19,7 @@ import numpy as np
 from helixopt.control.controllers import HeadingController, OpenLoop, SVRFeedforward
 from helixopt.control.paths import ReferencePath
 from helixopt.control.planner import clearance, plan_path
+from helixopt.core.exceptions import ConfigError
 from helixopt.datadriven.inverse_model import DirectionInverseMap
 from helixopt.datadriven.transfer import transfer_weights
 from helixopt.sim.loop import step_test, track_path
@@ -40,6 +41,11 @@ __all__ = [
     "run_transfer",
     "run_vision_tracking",
     "study_paths",
+    "corner_paths",
+    "smooth_paths",
+    "run_corners",
+    "CORNER_CONTROLLERS",
+    "CORNER_KEYS",
 ]
 
 
@@ -102,6 +108,150 @@ def study_paths(cfg: StudyConfig) -> dict[str, ReferencePath]:
         "curve": ReferencePath.sine(
             (-half, 0.0), (half, 0.0), cfg.curve_amplitude, periods=1.0, n=200
         ),
+    }
+
+
+def _turns(segment: float, turns_deg: Sequence[float]) -> ReferencePath:
+    """A polyline of ``len(turns_deg) + 1`` segments of ``segment`` m, turning by ``turns_deg``
+    at each vertex, centred on the dish."""
+    heading, headings = 0.0, [0.0]
+    for a in turns_deg:
+        heading += math.radians(a)
+        headings.append(heading)
+    steps = segment * np.column_stack([np.cos(headings), np.sin(headings)])
+    pts = np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)])
+    return ReferencePath.polyline(pts - pts.mean(axis=0))
+
+
+def corner_paths(cfg: StudyConfig) -> dict[str, ReferencePath]:
+    """The corner family of the ``corners`` experiment: polylines with sharp turns, m.
+
+    With ``S = cfg.corner_segment`` (100 µm by default), all centred on the dish:
+
+    ``turns_45``, ``turns_90``, ``turns_135``
+        Polylines of 4, 3 and 3 segments of length ``S`` turning ±45°, ±90°, ±135° (left,
+        then right, ...).
+    ``square``
+        A closed square of side ``S`` (four 90° turns, back to the start).
+    ``star``
+        A closed five-pointed star, points at ``S`` and inner vertices at ``S/2`` from its
+        centre (turns of 127° at the points and −55° between them).
+    ``zigzag``
+        Five segments of ``0.75 S`` at ±45° to the x axis: 90° turns back and forth.
+    """
+    s = cfg.corner_segment
+    square = np.array([[0.0, 0.0], [s, 0.0], [s, s], [0.0, s], [0.0, 0.0]]) - s / 2
+    angle = np.pi / 2 + np.arange(11) * np.pi / 5
+    radius = np.where(np.arange(11) % 2 == 0, s, s / 2)
+    z = 0.75 * s / math.sqrt(2.0)
+    zig = np.array([[i * z, z * (i % 2)] for i in range(6)])
+    return {
+        "turns_45": _turns(s, (45.0, -45.0, 45.0)),
+        "turns_90": _turns(s, (90.0, -90.0)),
+        "turns_135": _turns(s, (135.0, -135.0)),
+        "square": ReferencePath.polyline(square),
+        "star": ReferencePath.polyline(
+            np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
+        ),
+        "zigzag": ReferencePath.polyline(zig - zig.mean(axis=0)),
+    }
+
+
+def smooth_paths(cfg: StudyConfig) -> dict[str, ReferencePath]:
+    """The smooth paths beside the corner family: the study's line and curve (Figs. 11–12),
+    a half circle of radius ``line_length / 3`` and a spline through five waypoints, m."""
+    length = cfg.line_length
+    way = length * np.array([[-0.5, 0.0], [-0.25, 0.15], [0.0, -0.1], [0.25, 0.12], [0.5, 0.0]])
+    return {
+        **study_paths(cfg),
+        "arc": ReferencePath.arc((0.0, 0.0), length / 3, -np.pi / 2, np.pi / 2, n=100),
+        "spline": ReferencePath.spline(way, n=200),
+    }
+
+
+#: The controllers the ``corners`` experiment compares (names of ``Design.controllers()``).
+CORNER_CONTROLLERS = ("D2-OIC", "PID", "SVR", "open loop")
+
+#: The per-path metrics of the ``corners`` experiment.
+CORNER_KEYS = ("mean_abs_distance_um", "max_abs_distance_um", "end_error_um", "duration_s")
+
+
+def run_corners(
+    dsg: Design,
+    *,
+    controllers: Sequence[str] | Mapping[str, HeadingController] = CORNER_CONTROLLERS,
+    robot: str | None = None,
+) -> dict[str, Any]:
+    """Track the corner family and the smooth paths with each controller (issue 25).
+
+    ``controllers`` names controllers of ``dsg.controllers()`` (default: D²-OIC, PID, the
+    SVR alone and open loop), or maps names to controllers of one's own (a design variant).
+
+    Each run starts on the path's start, heading along its first segment, on the study's
+    bench (validation trial), and ends when the guidance finishes the path (or at 3× the
+    nominal travel time). The distance errors are true ones, to the path as given (also when
+    the guidance rounds the corners); the first second is skipped, as in :func:`run_tracking`.
+
+    Returns
+    -------
+    dict
+        ``metrics``: ``{controller: {path: {mean_abs_distance_um, max_abs_distance_um,
+        end_error_um (last true position to the path's end), duration_s}}}`` and
+        ``summary``: ``{controller: {family: {worst_mean_um, worst_end_um, mean_um}}}`` over
+        the ``corners`` and ``smooth`` families; ``records``: the D²-OIC runs by path;
+        ``families``: the path names of each family; ``turns_deg``: each corner path's turns.
+    """
+    cfg = dsg.config
+    robot = robot or dsg.robot
+    if isinstance(controllers, Mapping):
+        ctrls = dict(controllers)
+    else:
+        all_ctrls = dsg.controllers()
+        unknown = sorted(set(controllers) - set(all_ctrls))
+        if unknown:
+            raise ConfigError(f"controllers: unknown {unknown}; choose from {sorted(all_ctrls)}")
+        ctrls = {name: all_ctrls[name] for name in controllers}
+    families = {"corners": corner_paths(cfg), "smooth": smooth_paths(cfg)}
+    metrics: dict[str, dict[str, dict[str, float]]] = {}
+    records: dict[str, TrajectoryRecord] = {}
+    for name, ctrl in ctrls.items():
+        rows = metrics.setdefault(name, {})
+        for paths in families.values():
+            for shape, path in paths.items():
+                start = (*path.start, float(path.tangent_angles[0]))
+                plant = bench_plant(cfg, robot, start=start)
+                rec = track_path(plant, ctrl, path, config=cfg.loop)
+                m = rec.metrics(skip=1.0)
+                end = math.hypot(rec.x[-1] - path.end[0], rec.y[-1] - path.end[1])
+                rows[shape] = {
+                    "mean_abs_distance_um": m["mean_abs_distance_um"],
+                    "max_abs_distance_um": m["max_abs_distance_um"],
+                    "end_error_um": end * 1e6,
+                    "duration_s": m["duration_s"],
+                }
+                if name == "D2-OIC":
+                    records[shape] = rec
+    summary = {
+        name: {
+            fam: {
+                "worst_mean_um": max(rows[p]["mean_abs_distance_um"] for p in paths),
+                "mean_um": float(np.mean([rows[p]["mean_abs_distance_um"] for p in paths])),
+                "worst_end_um": max(rows[p]["end_error_um"] for p in paths),
+            }
+            for fam, paths in families.items()
+        }
+        for name, rows in metrics.items()
+    }
+    turns = {
+        shape: [round(math.degrees(a), 1) for a in path.turning_angles()]
+        for shape, path in families["corners"].items()
+    }
+    return {
+        "metrics": metrics,
+        "summary": summary,
+        "records": records,
+        "families": {fam: list(paths) for fam, paths in families.items()},
+        "turns_deg": turns,
     }
 
 

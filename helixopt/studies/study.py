@@ -11,6 +11,7 @@ from helixopt.sim.record import TrajectoryRecord
 from helixopt.studies.config import StudyConfig
 from helixopt.studies.design_workflow import Design, design
 from helixopt.studies.protocols import (
+    run_corners,
     run_impurities,
     run_obstacle_avoidance,
     run_step_tests,
@@ -20,9 +21,22 @@ from helixopt.studies.protocols import (
 )
 from helixopt.studies.results import jsonable
 
-__all__ = ["PARTS", "progress_printer", "run_study", "targets"]
+__all__ = ["END_LIMIT_UM", "PARTS", "progress_printer", "run_study", "targets"]
 
-PARTS = ("design", "steps", "tracking", "vision", "obstacles", "impurities", "transfer")
+PARTS = (
+    "design",
+    "steps",
+    "tracking",
+    "corners",
+    "vision",
+    "obstacles",
+    "impurities",
+    "transfer",
+)
+
+#: Issue 25's targets on every path of the ``corners`` experiment (corner family and smooth
+#: paths): mean distance error below 4 % of the 75 µm body, end reached within this, µm.
+END_LIMIT_UM = 5.0
 
 
 def run_study(
@@ -38,8 +52,9 @@ def run_study(
     cfg : StudyConfig
         Settings.
     parts : sequence of str, optional
-        Any of ``"design"``, ``"steps"``, ``"tracking"``, ``"vision"``, ``"obstacles"``,
-        ``"impurities"``, ``"transfer"`` (the design always runs).
+        Any of ``"design"``, ``"steps"``, ``"tracking"``, ``"corners"`` (the corner family and
+        the smooth paths, each controller), ``"vision"``, ``"obstacles"``, ``"impurities"``,
+        ``"transfer"`` (the design always runs).
     progress : callable, optional
         Called with a short message at each stage.
 
@@ -67,6 +82,11 @@ def run_study(
         res = run_tracking(dsg)
         metrics["tracking"] = res["metrics"]
         records.update({f"{cfg.robot}_{k}": v for k, v in res["records"].items()})
+    if "corners" in parts:
+        say("corner family and smooth paths, each controller (issue 25)")
+        res = run_corners(dsg)
+        metrics["corners"] = {k: res[k] for k in ("metrics", "summary", "families", "turns_deg")}
+        records.update({f"{cfg.robot}_corners_{k}": v for k, v in res["records"].items()})
     if "obstacles" in parts:
         say("obstacle avoidance (Fig. 13)")
         res = run_obstacle_avoidance(dsg)
@@ -103,6 +123,23 @@ def targets(metrics: Mapping[str, Any], dsg: Design) -> dict[str, Any]:
                 "value_um": m["mean_abs_distance_um"],
                 "limit_um": limit_um,
                 "met": bool(m["mean_abs_distance_um"] < limit_um),
+            }
+    if "corners" in metrics:
+        rows = metrics["corners"]["metrics"]["D2-OIC"]
+        for fam, shapes in metrics["corners"]["families"].items():
+            worst = max(shapes, key=lambda p: rows[p]["mean_abs_distance_um"])
+            far = max(shapes, key=lambda p: rows[p]["end_error_um"])
+            out[f"{dsg.robot}_{fam}_mean_distance_below_4pct"] = {
+                "value_um": rows[worst]["mean_abs_distance_um"],
+                "limit_um": limit_um,
+                "path": worst,
+                "met": bool(all(rows[p]["mean_abs_distance_um"] < limit_um for p in shapes)),
+            }
+            out[f"{dsg.robot}_{fam}_end_within_5um"] = {
+                "value_um": rows[far]["end_error_um"],
+                "limit_um": END_LIMIT_UM,
+                "path": far,
+                "met": bool(all(rows[p]["end_error_um"] < END_LIMIT_UM for p in shapes)),
             }
     if "steps" in metrics:
         st = metrics["steps"]

@@ -188,6 +188,46 @@ def _tracking(rep: Report, metrics: Mapping, records: Mapping, extras: Mapping) 
     rep.figure(_fig(plot_distance_error(recs)), "fig12_distance_error", "Distance error")
 
 
+def _corners(rep: Report, metrics: Mapping, records: Mapping, extras: Mapping) -> None:
+    c = metrics["corners"]
+    robot = metrics["design"]["robot"]
+    rep.heading(f"{robot} tracking on paths with corners and on smooth paths")
+    turns = ", ".join(
+        f"`{p}` {'/'.join(f'{a:g}' for a in sorted(set(t)))}°" for p, t in c["turns_deg"].items()
+    )
+    rep.text(
+        "Mean distance error (µm, true positions, to the path as given) of each controller with "
+        f"the same guidance; the corner family's turns: {turns}. Target: below 3 µm (4 % of "
+        "the body length) and the end reached within 5 µm."
+    )
+    ctrls = list(c["metrics"])
+    rows = []
+    for fam, shapes in c["families"].items():
+        for shape in shapes:
+            d2 = c["metrics"]["D2-OIC"][shape] if "D2-OIC" in c["metrics"] else {}
+            rows.append(
+                [f"{fam}: {shape}"]
+                + [c["metrics"][k][shape]["mean_abs_distance_um"] for k in ctrls]
+                + [d2.get("end_error_um"), d2.get("max_abs_distance_um")]
+            )
+    heads = [f"{k} mean abs E_d (µm)" for k in ctrls]
+    rep.table(rows, ["path", *heads, "D2-OIC end error (µm)", "D2-OIC max abs E_d (µm)"])
+    prefix = f"{robot}_corners_"
+    recs = {k[len(prefix) :]: v for k, v in records.items() if k.startswith(prefix)}
+    corner = [p for p in c["families"].get("corners", []) if p in recs]
+    if corner:
+        import matplotlib.pyplot as plt
+
+        cols = 3
+        nrows = -(-len(corner) // cols)
+        fig, axes = plt.subplots(nrows, cols, figsize=(11, 3.4 * nrows))
+        for ax, shape in zip(np.ravel(axes), corner, strict=False):
+            plot_tracking({shape: recs[shape]}, ax=ax)
+        for ax in np.ravel(axes)[len(corner) :]:
+            ax.set_visible(False)
+        rep.figure(fig, "corners_tracking", "D²-OIC on the corner family (dashed: the path)")
+
+
 def _vision(rep: Report, metrics: Mapping, records: Mapping, extras: Mapping) -> None:
     m = metrics["vision"]
     rep.heading("Line tracking through the camera (vision feedback)")
@@ -296,6 +336,7 @@ SECTIONS: dict[str, Section] = {
     "design": _design,
     "steps": _steps,
     "tracking": _tracking,
+    "corners": _corners,
     "vision": _vision,
     "obstacles": _obstacles,
     "impurities": _impurities,

@@ -356,7 +356,8 @@ def test_fault_settings_are_validated(changes) -> None:
 
 
 def test_dead_reckoning_turns_the_corner_of_a_path_during_a_dropout() -> None:
-    rt = _runtime(controller=OpenLoop(dt=DT))
+    # no corner lead: the turn must come from the dead reckoning alone
+    rt = _runtime(controller=OpenLoop(dt=DT), guidance_anticipation=0.0)
     corner = ReferencePath([[0.0, 0.0], [20 * UM, 0.0], [20 * UM, 60 * UM]])
     rt.follow_path(corner, robot_length=30 * UM)
     outs = _drive(rt, 25)  # last frame at 0.24 s, 9.6 µm along the first leg

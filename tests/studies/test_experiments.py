@@ -21,6 +21,7 @@ from helixopt.studies.design_workflow import Design, design
 from helixopt.studies.experiment_cards import ExperimentCard
 from helixopt.studies.protocols import run_obstacle_avoidance, run_step_tests, run_tracking
 from helixopt.studies.results import flatten_metrics, jsonable
+from helixopt.studies.study import run_study
 from helixopt.studio.cards import load_card, open_card
 
 REPO = Path(__file__).resolve().parents[2]
@@ -210,11 +211,40 @@ def test_design_study_card_is_what_the_demo_runs() -> None:
     assert set(handler.parts) == {
         "steps",
         "tracking",
+        "corners",
         "vision",
         "obstacles",
         "impurities",
         "transfer",
     }
+
+
+def test_corners_part_meets_issue_25_targets_and_is_reported(tmp_path: Path) -> None:
+    """The ``corners`` part on a fast bench: every corner and smooth path under 3 µm, the end
+    within 5 µm, for D²-OIC; all four controllers measured; the report has its section."""
+    from helixopt.studio.report import study_report
+
+    res = run_study(StudyConfig.fast(seed=1), parts=("corners",))
+    metrics = res["metrics"]
+    targets = metrics["targets"]
+    for fam in ("corners", "smooth"):
+        assert targets[f"TS_{fam}_mean_distance_below_4pct"]["met"], targets
+        assert targets[f"TS_{fam}_end_within_5um"]["met"], targets
+    c = metrics["corners"]
+    assert set(c["metrics"]) == {"D2-OIC", "PID", "SVR", "open loop"}
+    assert set(c["families"]["corners"]) == {
+        "turns_45", "turns_90", "turns_135", "square", "star", "zigzag"
+    }  # fmt: skip
+    assert {"line", "curve"} <= set(c["families"]["smooth"])
+    worst = c["summary"]["D2-OIC"]["corners"]["worst_mean_um"]
+    assert worst == pytest.approx(
+        max(c["metrics"]["D2-OIC"][p]["mean_abs_distance_um"] for p in c["families"]["corners"])
+    )
+    text = study_report(res, title="corners").write(tmp_path).read_text()
+    assert "paths with corners" in text and "open loop mean abs E_d" in text
+    assert (tmp_path / "corners_tracking.png").stat().st_size > 1000
+    card = open_card(REPO / "problems" / "corners.toml")
+    assert "corners" in card.parts and card.config.loop.corner_tolerance is None
 
 
 def test_sweep_flattening_keeps_non_finite_metrics() -> None:
