@@ -136,6 +136,11 @@ def fixed_point(name: str, system: CoilSystem) -> dict:
     out["max_dev_daqp_A"] = float(np.max(np.abs(I_daqp - cur[lim_rows])))
     qp_rows = np.flatnonzero(ref.saturated)
     out["qp_samples"] = int(len(qp_rows))
+    # how many of those QPs the compiled active set leaves to DAQP (its fallback)
+    X = np.empty((len(qp_rows), int(system.healthy.sum())))
+    settled = np.empty(len(qp_rows), dtype=bool)
+    alloc._k.solve_qp_batch(np.ascontiguousarray(target[qp_rows]), alloc._W, X, settled)
+    out["qp_left_to_daqp"] = int(np.sum(~settled))
     sat_items = [np.array(rows[i]) for i in qp_rows[:1000]]
     out["single_qp_us"] = _per_call(alloc, sat_items) * 1e6 if sat_items else float("nan")
     out["batch_us_per_sample"] = _best(lambda: alloc(B)) / len(B) * 1e6
@@ -271,7 +276,8 @@ def main() -> dict:
             f"{x['ratio_cvxpy_over_single']:.0f}"
         )
         print(
-            f"  max |ΔI|: vs cvxpy {x['max_dev_cvxpy_A']:.1e} A, vs DAQP {x['max_dev_daqp_A']:.1e}"
+            f"  QPs: {x['qp_samples']}, {x['qp_left_to_daqp']} left to DAQP; "
+            f"max |ΔI|: vs cvxpy {x['max_dev_cvxpy_A']:.1e} A, vs DAQP {x['max_dev_daqp_A']:.1e}"
             f" A, vs the reference path {x['max_dev_reference_path_A']:.1e} A; memory kept by "
             f"allocate: {m['memory_bytes_per_1e5_points'] / 1e3:.1f} kB per 10⁵ distinct points"
         )
