@@ -162,3 +162,22 @@ def test_card_sweep_keeps_runs_on_disk_and_resume_skips_them(
     assert main([*argv, "--timeout", "1"]) == 2
     with pytest.raises(ConfigError, match="resume needs"):
         sweep_module.sweep(card, runs=1, resume=True)
+
+
+def test_a_corners_card_sweeps_its_summary_and_targets(tmp_path: Path) -> None:
+    """A ``corners`` experiment through the card sweep (one fast bench): the corner family's
+    summary and its targets are sweep metrics, the per-path lists are not."""
+    import helixopt.studies.sweep as sweep_module
+
+    card = tmp_path / "corners.toml"
+    card.write_text(
+        '[card]\nkind = "experiment"\n[experiment]\nparts = ["corners"]\nfast = true\n'
+        '[study]\nseed = 1\n[sweep]\nmetrics = ["corners.summary.D2-OIC", "targets"]\n'
+    )
+    out = sweep_module.sweep(card, runs=1, n_jobs=1, progress=False)
+    agg = out["by_level"]["1"]
+    worst = agg["corners.summary.D2-OIC.corners.worst_mean_um"]
+    assert worst["n"] == 1 and 0.0 < worst["mean"] < 3.0
+    assert agg["targets.TS_corners_end_within_5um.met"]["mean"] == 1.0
+    assert agg["targets.TS_smooth_mean_distance_below_4pct.met"]["mean"] == 1.0
+    assert not any(k.startswith(("corners.families", "corners.turns_deg")) for k in agg)
