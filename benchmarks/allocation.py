@@ -46,18 +46,26 @@ FAST = os.environ.get("HELIXOPT_FAST", "") not in ("", "0")
 N_REQ = 1000 if FAST else 4000
 N_CVXPY = 40 if FAST else 200
 N_MEM = 20_000 if FAST else 100_000
-REPEAT = 3
+REPEAT = 5
 
 
-def _per_call(fn, items: list, repeat: int = REPEAT) -> float:
-    """Best-of-``repeat`` seconds per item of ``for x in items: fn(x)``."""
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for x in items:
-            fn(x)
-        best = min(best, (time.perf_counter() - t0) / len(items))
-    return float(best)
+def _per_call(fn, items: list, repeat: int = REPEAT, block: int = 100) -> float:
+    """Seconds per item of ``fn`` over ``items``, robust to a shared machine's interruptions.
+
+    The items are timed in blocks of ``block`` calls, each block ``repeat`` times; a block's
+    time is its best repeat, and the figure is the median over the blocks.
+    """
+    blocks = [items[i : i + block] for i in range(0, len(items), block)]
+    per_block = []
+    for chunk in blocks:
+        best = np.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            for x in chunk:
+                fn(x)
+            best = min(best, time.perf_counter() - t0)
+        per_block.append(best / len(chunk))
+    return float(np.median(per_block))
 
 
 def _best(fn, repeat: int = 5) -> float:
@@ -232,8 +240,8 @@ def main() -> dict:
         figures["systems"][name] = {"fixed": fix, "moving": mov, "label": system.label}
     print(
         f"requests: {N_REQ} random directions per system at 0.6–1.3 × the reach along each "
-        "(current limits, field limit, power cap); policy 'scale'; µs per call, best of "
-        f"{REPEAT}, one process"
+        "(current limits, field limit, power cap); policy 'scale'; µs per call: the median over "
+        f"blocks of 100 calls of each block's best of {REPEAT}, one process"
     )
     for name, f in figures["systems"].items():
         x, m = f["fixed"], f["moving"]
