@@ -51,7 +51,7 @@ import secrets
 import shutil
 import stat
 import sys
-from collections.abc import Collection, Iterator
+from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
 
 from helixopt.core.exceptions import ConfigError
@@ -164,7 +164,7 @@ def write_text_atomic(path: str | Path, text: str, *, encoding: str = "utf-8") -
 # ------------------------------------------------------------------------------------------------
 # Folders
 # ------------------------------------------------------------------------------------------------
-def _renameat2() -> object | None:
+def _renameat2() -> Callable[..., int] | None:
     if not sys.platform.startswith("linux"):
         return None
     try:
@@ -183,7 +183,7 @@ def _exchange(a: Path, b: Path) -> bool:
     """Swap ``a`` and ``b`` atomically; ``False`` where the system cannot (then nothing moved)."""
     if _RENAMEAT2 is None:
         return False
-    ok = _RENAMEAT2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)  # type: ignore[operator]
+    ok = _RENAMEAT2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
     if ok == 0:
         return True
     err = ctypes.get_errno()

@@ -70,8 +70,9 @@ def transfer_alpha(ratio: tuple[float, float] | float) -> float:
     if isinstance(ratio, Real) and not isinstance(ratio, bool):
         a = float(ratio)
     else:
+        pair: Any = ratio  # (old, new); anything else is refused below
         try:
-            old, new = (float(v) for v in ratio)  # type: ignore[union-attr]
+            old, new = (float(v) for v in pair)
         except (TypeError, ValueError) as exc:
             raise ConfigError(
                 f"ratio must be (old, new) or alpha in (0, 1), got {ratio!r}"

@@ -96,7 +96,7 @@ def run_bundle(
     if heading is not None:
         rows, _ = read_heading_schedule(heading)
         dur = float(rows[-1, 0]) if duration is None else duration
-        rec = simulate(plant, rt, dur, heading=rows, config=cfg)  # type: ignore[arg-type]
+        rec = simulate(plant, rt, dur, heading=rows, config=cfg)
     else:
         assert path is not None  # exactly one of heading and path (checked above)
         ref = ReferencePath(read_path(path))

@@ -344,7 +344,7 @@ def run_scenario(
         vision=vision,
         seed=seed,
     )
-    rec = track_path(plant, rt, path, config=cfg, faults=plan)  # type: ignore[arg-type]
+    rec = track_path(plant, rt, path, config=cfg, faults=plan)
     st = plan.stats
     end = np.asarray(path.points[-1])
     d = np.abs(rec.distance_error)

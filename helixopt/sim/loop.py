@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, NotRequired, TypedDict
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from helixopt.control.controllers import HeadingController
 from helixopt.control.metrics import StepMetrics, step_metrics
@@ -372,7 +373,7 @@ def simulate(
     duration: float,
     *,
     path: ReferencePath | None = None,
-    heading: float | Callable[[float], float] | None = None,
+    heading: float | Callable[[float], float] | ArrayLike | None = None,
     config: LoopConfig | None = None,
     coils: Any = None,
     progress: Callable[[float], None] | None = None,
@@ -397,8 +398,9 @@ def simulate(
         Maximum simulated time, s.
     path : ReferencePath, optional
         The path to track (outer loop on). Give exactly one of ``path`` and ``heading``.
-    heading : float or callable, optional
-        Desired heading schedule ``θ_r(t)`` in rad (outer loop off), e.g. for step tests.
+    heading : float, callable or array_like (k, 2), optional
+        Desired heading schedule ``θ_r(t)`` in rad (outer loop off), e.g. for step tests; or
+        rows ``(t_s, heading_rad)``, as :meth:`~helixopt.runtime.runtime.Runtime.follow_heading`.
     config : LoopConfig, optional
         Rates and settings (defaults: :class:`LoopConfig`).
     coils : EightCoilSystem, optional
@@ -429,7 +431,8 @@ def simulate(
         length = rt.info.get("robot_length_m", float(plant.robot.length))
         rt.follow_path(path, robot_length=length)
     else:
-        rt.follow_heading(heading)  # type: ignore[arg-type]
+        assert heading is not None  # exactly one of path and heading (checked above)
+        rt.follow_heading(heading)
     rig = _Rig(plant, rt, cfg, path, faults)
     rig.run(duration, progress)
     return rig.record()
@@ -662,7 +665,7 @@ class _Columns:
 
 def track_path(
     plant: Any,
-    controller: HeadingController,
+    controller: HeadingController | Runtime,
     path: ReferencePath,
     *,
     duration: float | None = None,
