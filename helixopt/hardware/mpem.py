@@ -166,8 +166,27 @@ def pack_sources(
     b_coeff: np.ndarray,
     a_coeff: np.ndarray,
     coil: np.ndarray,
+    charge: np.ndarray | None = None,
 ) -> np.ndarray:
-    """An MPEM calibration's sources packed for :func:`point_field` (coil ``-1``: the offset)."""
+    """Sources packed for :func:`point_field` (coil ``-1``: the background field).
+
+    Parameters
+    ----------
+    position, direction : numpy.ndarray (K, 3)
+        Source positions (m) and unit directions.
+    b_coeff, a_coeff : numpy.ndarray (K, L)
+        Exterior and interior coefficients of orders 1..L.
+    coil : numpy.ndarray of int (K,)
+        Coil of each source, ``-1`` for the background field.
+    charge : numpy.ndarray (K,), optional
+        Order-0 exterior coefficient (a magnetic charge, T·m²/A: ``B = q r / |r|³``), as the
+        eight-coil model's poles; zero by default.
+
+    Returns
+    -------
+    numpy.ndarray
+        The packed float array.
+    """
     K, L = b_coeff.shape
     return np.ascontiguousarray(
         np.concatenate(
@@ -178,6 +197,7 @@ def pack_sources(
                 np.asarray(b_coeff, dtype=float).ravel(),
                 np.asarray(a_coeff, dtype=float).ravel(),
                 np.asarray(coil, dtype=float),
+                np.zeros(K) if charge is None else np.asarray(charge, dtype=float),
             ]
         )
     )
@@ -187,7 +207,8 @@ def point_field(p0, p1, p2, S, G, off):  # type: ignore[no-untyped-def]
     """``G(p)`` (3, N, T/A) and the background field (3, T) of packed MPEM sources ``S``.
 
     The same multipole sum as :func:`multipole_field` at one point, written out per source and
-    evaluating only the orders whose coefficient is non-zero for that source. Plain Python that
+    evaluating only the orders whose coefficient is non-zero for that source (order 0, a
+    magnetic charge ``q``, gives ``B = q r / |r|³``). Plain Python that
     numba compiles (:func:`_point_field`, and inside the moving-point allocation kernels of
     :mod:`helixopt.solvers.moving_kernels`).
     """
@@ -202,6 +223,8 @@ def point_field(p0, p1, p2, S, G, off):  # type: ignore[no-untyped-def]
     aco = S[o : o + K * L].reshape((K, L))
     o += K * L
     coil = S[o : o + K]
+    o += K
+    charge = S[o : o + K]
     for i in range(3):
         off[i] = 0.0
         for j in range(G.shape[1]):
@@ -213,7 +236,8 @@ def point_field(p0, p1, p2, S, G, off):  # type: ignore[no-untyped-def]
         u0, u1, u2 = d0 * ir, d1 * ir, d2 * ir
         z0, z1, z2 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
         c = min(max(u0 * z0 + u1 * z1 + u2 * z2, -1.0), 1.0)
-        alpha = beta = 0.0
+        alpha = charge[k] * ir * ir  # order 0: m = -1, P_0 = 1, P_0' = 0
+        beta = 0.0
         p_prev, p, d_prev, dp = 1.0, c, 0.0, 1.0
         for n in range(1, L + 1):
             bc, ac = bco[k, n - 1], aco[k, n - 1]

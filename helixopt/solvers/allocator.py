@@ -52,7 +52,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from helixopt.core.exceptions import ConfigError
-from helixopt.hardware.mpem import MPEMSystem
+from helixopt.hardware.coils import EightCoilSystem
+from helixopt.hardware.mpem import MPEMSystem, pack_sources
 from helixopt.hardware.system import _WORKSPACE_RTOL, CoilSystem
 from helixopt.solvers.exact import (
     _BOX_RTOL,
@@ -323,6 +324,44 @@ def _mpem_kernels() -> ModuleType:
     return moving_kernels
 
 
+def _packed_sources(system: CoilSystem) -> np.ndarray | None:
+    """The system's field model as packed sources for the compiled ``G(p)``, or None."""
+    cls = type(system)
+    if cls._inside_extra is not CoilSystem._inside_extra:
+        return None
+    if (
+        isinstance(system, MPEMSystem)
+        and cls._model is MPEMSystem._model
+        and cls._offset_model is MPEMSystem._offset_model
+    ):
+        return pack_sources(
+            system.source_position,
+            system.source_direction,
+            system.b_coeff,
+            system.a_coeff,
+            system.source_coil,
+        )
+    if (
+        isinstance(system, EightCoilSystem)
+        and cls._model is EightCoilSystem._model
+        and cls._offset_model is CoilSystem._offset_model
+    ):
+        # two charges per coil, +q at the pole plane and -q a core length behind (coils.py)
+        poles = np.asarray(system._poles, dtype=float)  # (2, N, 3)
+        n = system.n_coils
+        q = np.concatenate([system.charges, -np.asarray(system.charges)])
+        K = 2 * n
+        return pack_sources(
+            poles.reshape(K, 3),
+            np.tile([0.0, 0.0, 1.0], (K, 1)),
+            np.zeros((K, 1)),
+            np.zeros((K, 1)),
+            np.tile(np.arange(n), 2),
+            charge=q,
+        )
+    return None
+
+
 class MovingPointAllocator:
     """Minimum-power currents for a field requested at a point that changes every sample.
 
@@ -374,23 +413,10 @@ class MovingPointAllocator:
         )
         self._n = system.n_coils
         self._zero = np.zeros(3)
-        # an MPEM calibration with the base class's workspace and model: G(p) in the kernel
-        cls = type(system)
-        self._mk: ModuleType | None = None
-        if (
-            isinstance(system, MPEMSystem)
-            and cls._inside_extra is CoilSystem._inside_extra
-            and cls._model is MPEMSystem._model
-            and cls._offset_model is MPEMSystem._offset_model
-        ):
-            self._mk = _mpem_kernels()
-            self._S = self._mk.pack_sources(
-                system.source_position,
-                system.source_direction,
-                system.b_coeff,
-                system.a_coeff,
-                system.source_coil,
-            )
+        # a field model the kernel evaluates itself (an MPEM calibration, the eight-coil model's
+        # magnetic charges), with the base class's workspace: G(p) in the same compiled call
+        self._S = _packed_sources(system)
+        self._mk: ModuleType | None = None if self._S is None else _mpem_kernels()
         self._warm()
 
     def _warm(self) -> None:

@@ -1,10 +1,11 @@
-"""Compiled moving-point kernels of an MPEM calibration: ``G(p)`` and the allocation in one call.
+"""Compiled moving-point kernels: ``G(p)`` of packed sources and the allocation in one call.
 
 :func:`mpem_field` is :func:`helixopt.hardware.mpem.point_field`, the multipole sum at one point
-written out per source (only the orders whose coefficient is non-zero), compiled;
-:func:`alloc_mpem` checks the workspace, evaluates ``G(p)`` and the background field and
-allocates (:func:`helixopt.solvers.active_set._moving_one`) without leaving the compiled code.
-Imports numba.
+written out per source (only the orders whose coefficient is non-zero; order 0 is a magnetic
+charge, which is how the eight-coil model's poles are packed), compiled; :func:`alloc_mpem`
+checks the workspace, evaluates ``G(p)`` and the background field and allocates
+(:func:`helixopt.solvers.active_set._moving_one`) without leaving the compiled code. Imports
+numba.
 """
 
 from __future__ import annotations

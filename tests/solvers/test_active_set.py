@@ -203,24 +203,29 @@ def test_property_limits_always_hold(name: str, v: tuple, mag: float, q: tuple) 
     assert np.linalg.norm(field) <= system.max_field * (1 + 1e-9)
 
 
-def test_mpem_kernel_field_equals_the_model() -> None:
+@pytest.mark.parametrize("name", ["synthetic", "octomag", "eight", "eight_perturbed_failed"])
+def test_compiled_field_equals_the_model(name: str) -> None:
+    """G(p) evaluated in the moving-point kernel: MPEM orders 1-3 with a background field, and
+    the eight-coil model's magnetic charges (order 0)."""
     from helixopt.solvers import moving_kernels as mk
+    from helixopt.solvers.allocator import _packed_sources
 
-    system = SYSTEMS["synthetic"]  # orders 1-3 and a background field
-    S = mk.pack_sources(
-        system.source_position,
-        system.source_direction,
-        system.b_coeff,
-        system.a_coeff,
-        system.source_coil,
-    )
+    if name == "eight_perturbed_failed":
+        system = EightCoilSystem().perturbed(3).with_failed([4])
+    else:
+        system = SYSTEMS[name]
+    S = _packed_sources(system)
+    assert S is not None
+    h = system.healthy
     G, off = np.empty((3, system.n_coils)), np.empty(3)
     for p in np.random.default_rng(2).uniform(-6e-3, 6e-3, (20, 3)):
         mk.mpem_field(p, S, G, off)
         ref, ref_off = system.field_matrix(p), system.offset_field(p)
         # the sources of one coil partly cancel: round-off relative to the largest entry
-        np.testing.assert_allclose(G, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
-        np.testing.assert_allclose(off, ref_off, rtol=0, atol=1e-12 * np.abs(ref_off).max())
+        np.testing.assert_allclose(G[:, h], ref[:, h], rtol=0, atol=1e-12 * np.abs(ref).max())
+        if system.has_offset:
+            scale = np.abs(ref_off).max()
+            np.testing.assert_allclose(off, ref_off, rtol=0, atol=1e-12 * scale)
 
 
 def test_constant_memory_over_distinct_points() -> None:
