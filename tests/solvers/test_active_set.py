@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 from helixopt.convex.allocation import CoilAllocation
 from helixopt.core.exceptions import OutOfReachError
 from helixopt.hardware.coils import EightCoilSystem
+from helixopt.hardware.matrix import MeasuredMatrixSystem
 from helixopt.hardware.system import CoilSystem
 from helixopt.solvers import active_set
 from helixopt.solvers.allocator import Allocator, allocate
@@ -46,7 +47,23 @@ def _systems() -> dict[str, CoilSystem]:
         "navion": navion,  # 3 coils and its own 1500 W cap
         "navion_capped": navion.replace(max_power=400.0),
         "synthetic": CoilSystem.from_file(SYNTHETIC, max_current="5 A", max_field="40 mT"),
+        "measured": _measured(
+            CoilSystem.from_file(SYNTHETIC, max_current="5 A", max_field="40 mT")
+        ),
     }
+
+
+def _measured(model: CoilSystem) -> CoilSystem:
+    """Measured matrices (with a background field) on a grid, from a calibration (5 A, 40 mT)."""
+    g = np.linspace(-8e-3, 8e-3, 5)
+    pts = np.array([[x, y, z] for x in g for y in g for z in g])
+    return MeasuredMatrixSystem(
+        points=pts,
+        field_matrices=model.field_matrix(pts),
+        offset_fields=model.offset_field(pts),
+        max_current=5.0,
+        max_field=40e-3,
+    )
 
 
 SYSTEMS = _systems()
@@ -111,7 +128,9 @@ def test_equals_independent_cvxpy_qp_and_coil_allocation(name: str) -> None:
             assert np.all(batch[:, list(system.failed)] == 0.0)
 
 
-@pytest.mark.parametrize("name", ["eight", "eight_failed", "octomag", "navion_capped", "synthetic"])
+@pytest.mark.parametrize(
+    "name", ["eight", "eight_failed", "octomag", "navion_capped", "synthetic", "measured"]
+)
 def test_moving_point_equals_independent_cvxpy_qp(name: str) -> None:
     system = SYSTEMS[name]
     rng = np.random.default_rng(5)
