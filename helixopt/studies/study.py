@@ -133,12 +133,14 @@ def targets(metrics: Mapping[str, Any], dsg: Design) -> dict[str, Any]:
                 "value_um": rows[worst]["mean_abs_distance_um"],
                 "limit_um": limit_um,
                 "path": worst,
+                "family": fam,
                 "met": bool(all(rows[p]["mean_abs_distance_um"] < limit_um for p in shapes)),
             }
             out[f"{dsg.robot}_{fam}_end_within_5um"] = {
                 "value_um": rows[far]["end_error_um"],
                 "limit_um": END_LIMIT_UM,
                 "path": far,
+                "family": fam,
                 "met": bool(all(rows[p]["end_error_um"] < END_LIMIT_UM for p in shapes)),
             }
     if "steps" in metrics:

@@ -104,7 +104,9 @@ def headline_table(metrics: Mapping[str, Any]) -> str:
     -------
     str
         Columns metric, D²-OIC, PID, SVR, target, met: one row per step metric (D²-OIC against
-        the hand-tuned PID and the SVR alone) and per tracking target (mean distance error).
+        the hand-tuned PID and the SVR alone) and per tracking target (mean distance error; for
+        the corner family and the smooth paths of the ``corners`` part, the worst path's mean
+        distance error and end error).
     """
     rows = [["metric", "D²-OIC", "PID", "SVR", "target", "met"]]
     for name, v in metrics.get("targets", {}).items():
@@ -120,10 +122,19 @@ def headline_table(metrics: Mapping[str, Any]) -> str:
         else:
             target = f"<= {format_cell(v['paper_um'])} um (paper)"
         label = name.split("_mean_distance")[0].split("_at_or_below")[0]
-        rows.append(
-            [f"{label} mean |E_d| (um)", _cell(v["value_um"]), "–", "–", target]
-            + ["yes" if v["met"] else "NO"]
-        )
+        peers = ["–", "–"]
+        if "family" in v:  # a path family of the corners part: its worst path, each controller
+            end = "_end_within" in name
+            key = "worst_end_um" if end else "worst_mean_um"
+            summary = metrics.get("corners", {}).get("summary", {})
+            peers = [
+                _cell(summary.get(c, {}).get(v["family"], {}).get(key)) for c in ("PID", "SVR")
+            ]
+            what = "worst end error (um)" if end else "worst mean |E_d| (um)"
+            label = f"{name.split('_end_within')[0]} {what}" if end else f"{label} {what}"
+        else:
+            label = f"{label} mean |E_d| (um)"
+        rows.append([label, _cell(v["value_um"]), *peers, target, "yes" if v["met"] else "NO"])
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
