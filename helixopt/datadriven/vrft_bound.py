@@ -140,6 +140,14 @@ class DeltaBound:
     _cache: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
+    def at_peak(self) -> tuple[float, float]:
+        """(|δ̂_L|, band) at the frequency where their sum, and so the bound, peaks."""
+        if self.profile.shape[1] == 0:
+            return self.estimate, self.noise
+        k = int(np.argmax(self.profile[0] + self.profile[1]))
+        return float(self.profile[0, k]), float(self.profile[1, k])
+
+    @property
     def scaling(self) -> tuple[tuple[int, float], ...]:
         """(samples, noise band) on the prefixes N/4 and N/2 and the whole record, measured
         on first use (the prefixes' simulations cost about a third of the bound)."""

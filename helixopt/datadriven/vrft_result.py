@@ -176,8 +176,11 @@ class VRFTCertificate:
                 v = v.tolist()
             out[f_.name] = list(v) if isinstance(v, tuple) else v
         if b is not None:
+            e_pk, b_pk = b.at_peak
             out["bound"] = {
                 "estimate": b.estimate,
+                "estimate_at_peak": e_pk,
+                "noise_band_at_peak": b_pk,
                 "noise_band": b.noise,
                 "fir_tail": b.tail if math.isfinite(b.tail) else None,
                 "fir_length": b.fir_length,
@@ -197,9 +200,12 @@ class VRFTCertificate:
         b = self.bound
         parts = []
         if b is not None:
+            e_pk, b_pk = b.at_peak
+            src = "the repeat" if b.noise_source == "repeat" else "the residuals"
             parts = [
-                f"  bound parts    estimate {f(b.estimate)} + noise {f(b.noise)} (κ {b.kappa:.2f},"
-                f" {b.noise_source}) + FIR tail {f(b.tail)}, ℓ = {b.fir_length}",
+                f"  bound          |δ̂| {e_pk:.4f} + band {b_pk:.4f} + FIR tail {b.tail:.4f} at its"
+                f" peak ω (FIR of {b.fir_length} taps; band up to ±{b.noise:.4f}, κ {b.kappa:.2f},"
+                f" noise from {src})",
             ]
         return "\n".join(
             [
