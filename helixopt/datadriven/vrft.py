@@ -646,13 +646,16 @@ def _delta_figures(data: VRFTData, assembly: VRFTAssembly, theta: np.ndarray) ->
     band = dmodel.band_scale(grid, confidence) * dmodel.noise_level(theta)
     delta_hinf = float(dense.max())
     upper = float(np.max(on_grid + band))
-    bound, tol = None, 0.0
+    bound, tol, note = None, 0.0, None
     if stab is not None and stab.calibrated:
         tol = DEFAULTS.binding_tol * max(stab.delta_n, 1.0)  # the solver's tolerance
-        bound = delta_bound(
-            data.u, data.y, data.reference_model, data.basis, theta, ell,
-            confidence=confidence, y_repeat=data.y_repeat, draws=DEFAULTS.draws,
-        )  # fmt: skip
+        try:
+            bound = delta_bound(
+                data.u, data.y, data.reference_model, data.basis, theta, ell,
+                confidence=confidence, y_repeat=data.y_repeat, draws=DEFAULTS.draws,
+            )  # fmt: skip
+        except ConfigError as exc:  # the design stands; the certificate says why it cannot
+            note = str(exc)
     return dict(
         delta_hinf=delta_hinf,
         delta_grid_max=float(on_grid.max()),
@@ -669,7 +672,10 @@ def _delta_figures(data: VRFTData, assembly: VRFTAssembly, theta: np.ndarray) ->
         small_gain_upper=bool(max(upper, delta_hinf) < 1.0),
         bound=bound,
         upper_bound=None if bound is None else bound.upper,
-        certified=None if bound is None else bool(bound.upper <= stab.delta_n + tol),  # type: ignore[union-attr]
+        certified=(False if note else None)
+        if bound is None
+        else bool(bound.upper <= stab.delta_n + tol),  # type: ignore[union-attr]
+        bound_note=note,
     )
 
 

@@ -90,6 +90,9 @@ class VRFTCertificate:
     bound : DeltaBound or None
         The bound's parts (estimate, noise band, tail, FIR length, the band's measured
         scaling with N).
+    bound_note : str or None
+        Why there is no bound although one was asked for (the data cannot support the
+        certificate's longer FIR); ``certified`` is then False.
     """
 
     delta_hinf: float | None
@@ -117,6 +120,7 @@ class VRFTCertificate:
     upper_bound: float | None = None
     certified: bool | None = None
     bound: DeltaBound | None = field(default=None, repr=False, compare=False)
+    bound_note: str | None = None
 
     def required_length(self, confidence: float | None = None) -> float | None:
         """Samples an experiment like this one would need to certify this θ at ``confidence``
@@ -131,7 +135,8 @@ class VRFTCertificate:
         """One line: certified or not at the stated confidence, the bound and the estimate."""
         if self.certified is None or self.bound is None or self.delta_n is None:
             est = "n/a" if self.delta_hinf is None else f"{self.delta_hinf:.4g}"
-            return f"not certified (no calibrated bound); estimate ‖δ̂‖∞ = {est}"
+            why = f": {self.bound_note}" if self.bound_note else ""
+            return f"not certified (no calibrated bound{why}); estimate ‖δ̂‖∞ = {est}"
         c = f"{self.bound.confidence:.0%}"
         up = self.bound.upper
         ub = f"{up:.4g}" if math.isfinite(up) else "unbounded (FIR tail does not decay)"

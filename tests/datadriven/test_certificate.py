@@ -195,3 +195,18 @@ def test_required_length_closed_form_and_its_reasons() -> None:
     assert b.required_length(0.55) is None  # 0.6 = estimate + tail > δ_N
     assert "reach δ_N" in b.length_limit(0.55)
     assert b.required_length(1.0) == 1000.0  # already within
+
+
+def test_a_bound_the_data_cannot_support_leaves_the_design_uncertified(monkeypatch) -> None:
+    """The design stands; the certificate says not certified, and why (nothing dropped)."""
+    import helixopt.datadriven.vrft as vrft_mod
+
+    def refuse(*args, **kwargs):
+        raise ConfigError("u is not exciting enough for the certificate's FIR of 600 taps")
+
+    monkeypatch.setattr(vrft_mod, "delta_bound", refuse)
+    res, _ = _design(5)
+    c = res.certificate
+    assert c.certified is False and c.bound is None and "600 taps" in c.bound_note
+    assert c.headline().startswith("not certified (no calibrated bound: u is not exciting")
+    assert certificate_dict(c)["certified"] is False
