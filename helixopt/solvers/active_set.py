@@ -8,16 +8,18 @@ Its dual in the field multiplier ``ν`` (3 numbers) is concave and piecewise qua
 
     d(ν) = min_{|I| <= I_max} Σ R_k I_k² - νᵀ(G I - b),  attained at  I_k(ν) = clip(g_kᵀν / 2R_k),
 
-and is maximised by a semismooth Newton method (the primal-dual active-set method of
-Hintermüller, Ito & Kunisch, SIAM J. Optim. 13(3), 2002) safeguarded by an Armijo line search on
-``d``. A step solves the 3×3 system ``(Σ_free g_k g_kᵀ / 2R_k) Δν = b - G I(ν)`` over the coils
-not at a limit, starting from the least-norm multiplier. When a full step leaves the set of coils
-at a limit unchanged, the new point maximises ``d`` (``d`` is quadratic on that set's region,
-which is convex), so ``G I(ν) = b``: the currents ``I(ν)`` satisfy their box exactly and, with
-the field rows met, they are *the* solution of the strictly convex QP (zero duality gap). A
-solution is accepted only when its field residual is below 1e-10 mT (relative to 1 mT); the
-caller falls back to DAQP otherwise. The power cap ``Σ R_k I_k² <= P_max`` never moves the
-minimiser (the objective is the power); it only decides what is within reach.
+and is maximised by a semismooth Newton method (the primal-dual active-set method of Hintermüller,
+Ito & Kunisch, SIAM J. Optim. 13(3), 2002) with an exact line search on ``d`` (piecewise quadratic
+along the step: its breakpoints are where a coil reaches or leaves a limit). A step solves the 3×3
+system ``(Σ_free g_k g_kᵀ / 2R_k) Δν = b - G I(ν)`` over the coils not at a limit, starting from
+the least-norm multiplier (a small regularisation when those coils span fewer than three
+directions). When the set of coils at a limit is right, the step lands on the maximiser of ``d``
+(``d`` is quadratic on that set's region, which is convex), so ``G I(ν) = b``: the currents
+``I(ν)`` satisfy their box exactly and, with the field rows met, they are *the* solution of the
+strictly convex QP (zero duality gap). A solution is accepted only when its field residual is below
+1e-10 mT (relative to 1 mT); the caller falls back to DAQP otherwise. The power cap ``Σ R_k I_k² <=
+P_max`` never moves the minimiser (the objective is the power); it only decides what is within
+reach.
 
 Everything one sample needs — the least-norm fast path, the reach along the request (facets of
 the reachable zonotope, the field limit and the power cap), the ``"scale"`` policy and the QP —
@@ -85,9 +87,11 @@ _MAX_ITER = 60
 
 # -- the QP ----------------------------------------------------------------------------------------
 @njit(**_JIT)
-def _clip(Gh, R, imax, n0, n1, n2, x, pat):  # pragma: no cover - numba
+def _clip(Gh, R, imax, n0, n1, n2, x, pat, yv):  # pragma: no cover - numba
+    """``I(ν)`` into ``x``, the coils at a limit (±1, 0 free) into ``pat``, ``g_kᵀν / 2R_k``."""
     for k in range(Gh.shape[1]):
         y = (Gh[0, k] * n0 + Gh[1, k] * n1 + Gh[2, k] * n2) / (2.0 * R[k])
+        yv[k] = y
         if y > imax[k]:
             x[k] = imax[k]
             pat[k] = 1.0
@@ -110,17 +114,11 @@ def _residual(Gh, x, b0, b1, b2):  # pragma: no cover - numba
 
 
 @njit(**_JIT)
-def _dual(Gh, R, x, n0, n1, n2, b0, b1, b2):  # pragma: no cover - numba
-    s = n0 * b0 + n1 * b1 + n2 * b2
-    for k in range(Gh.shape[1]):
-        g = Gh[0, k] * n0 + Gh[1, k] * n1 + Gh[2, k] * n2
-        s += (R[k] * x[k] - g) * x[k]
-    return s
+def _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2, rcond):  # pragma: no cover - numba
+    """Solve the symmetric positive semi-definite 3×3 system by its adjugate (ok flag first).
 
-
-@njit(**_JIT)
-def _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2):  # pragma: no cover - numba
-    """Solve the symmetric positive semi-definite 3×3 system by its adjugate (ok flag first)."""
+    Refused (ok False) when ``det <= rcond · trace³``.
+    """
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
@@ -129,7 +127,7 @@ def _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2):  # pragma: no cover - num
     c22 = a00 * a11 - a01 * a01
     det = a00 * c00 + a01 * c01 + a02 * c02
     tr = a00 + a11 + a22
-    if not det > 1e-12 * tr * tr * tr:
+    if not det > rcond * tr * tr * tr:
         return False, 0.0, 0.0, 0.0
     return (
         True,
@@ -137,6 +135,48 @@ def _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2):  # pragma: no cover - num
         (c01 * r0 + c11 * r1 + c12 * r2) / det,
         (c02 * r0 + c12 * r1 + c22 * r2) / det,
     )
+
+
+@njit(**_JIT)
+def _line_search(R, imax, yv, sv, x, slope0):  # pragma: no cover - numba
+    """The exact maximiser ``t >= 0`` of ``d(ν + tΔ)``, piecewise quadratic in ``t``.
+
+    ``yv`` = ``g_kᵀν / 2R_k``, ``sv`` = ``g_kᵀΔ / 2R_k``, ``x`` = ``I(ν)``; ``slope0`` =
+    ``Δᵀ(b - G I(ν))``, the slope at ``t = 0`` (formed from the residual: ``Δ`` can be large
+    along directions the free coils do not span, and ``Δᵀb - Σ_k g_kᵀΔ I_k`` would cancel).
+    Between two breakpoints (a coil reaching or leaving a limit) the slope
+    ``slope0 - Σ_k 2 R_k s_k (I_k(t) - I_k(0))`` falls linearly with the free coils' curvature
+    ``Σ_free 2 R_k s_k²``; the walk stops where it crosses zero. -1 if it never does.
+    """
+    m = yv.shape[0]
+    tp = 0.0
+    for _ in range(2 * m + 1):
+        tn = np.inf
+        for k in range(m):
+            if sv[k] != 0.0:
+                t = (imax[k] - yv[k]) / sv[k]
+                if tp < t < tn:
+                    tn = t
+                t = (-imax[k] - yv[k]) / sv[k]
+                if tp < t < tn:
+                    tn = t
+        tm = tp + 1.0 if tn == np.inf else 0.5 * (tp + tn)
+        g = slope0
+        c = 0.0
+        for k in range(m):
+            y = yv[k] + tp * sv[k]
+            xk = min(max(y, -imax[k]), imax[k])
+            g -= 2.0 * R[k] * sv[k] * (xk - x[k])
+            if abs(yv[k] + tm * sv[k]) < imax[k]:
+                c += 2.0 * R[k] * sv[k] * sv[k]
+        if g <= 0.0:
+            return tp
+        if c > 0.0 and tp + g / c <= tn:
+            return tp + g / c
+        if tn == np.inf:
+            return -1.0  # d grows without bound along Δ: the request is beyond reach
+        tp = tn
+    return tp
 
 
 @njit(**_JIT)
@@ -159,12 +199,12 @@ def qp_box(Gh, R, imax, b0, b1, b2, Minv, x, work):  # pragma: no cover - numba
     """
     m = Gh.shape[1]
     pat = work[0:m]
-    xt = work[m : 2 * m]
-    pt = work[2 * m : 3 * m]
+    yv = work[m : 2 * m]
+    sv = work[2 * m : 3 * m]
     n0 = 2.0 * (Minv[0, 0] * b0 + Minv[0, 1] * b1 + Minv[0, 2] * b2)
     n1 = 2.0 * (Minv[1, 0] * b0 + Minv[1, 1] * b1 + Minv[1, 2] * b2)
     n2 = 2.0 * (Minv[2, 0] * b0 + Minv[2, 1] * b1 + Minv[2, 2] * b2)
-    _clip(Gh, R, imax, n0, n1, n2, x, pat)
+    _clip(Gh, R, imax, n0, n1, n2, x, pat, yv)
     r0, r1, r2 = _residual(Gh, x, b0, b1, b2)
     tol = _RESID_TOL * max(1.0, abs(b0), abs(b1), abs(b2))
     trace = 0.0
@@ -185,39 +225,20 @@ def qp_box(Gh, R, imax, b0, b1, b2, Minv, x, work):  # pragma: no cover - numba
                 a11 += g1 * g1 * w
                 a12 += g1 * g2 * w
                 a22 += g2 * g2 * w
-        ok, d0, d1, d2 = _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2)
+        ok, d0, d1, d2 = _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2, 1e-12)
         if not ok:  # too few free coils to span the field: a regularised (ascent) step
-            ok, d0, d1, d2 = _solve3(a00 + lam, a01, a02, a11 + lam, a12, a22 + lam, r0, r1, r2)
+            ok, d0, d1, d2 = _solve3(
+                a00 + lam, a01, a02, a11 + lam, a12, a22 + lam, r0, r1, r2, 0.0
+            )
             if not ok:
                 return False
-        slope = r0 * d0 + r1 * d1 + r2 * d2
-        f0 = _dual(Gh, R, x, n0, n1, n2, b0, b1, b2)
-        slack = 1e-13 * (abs(f0) + 1.0)
-        t = 1.0
-        accepted = False
-        m0, m1, m2 = n0, n1, n2
-        for _ls in range(60):
-            m0, m1, m2 = n0 + t * d0, n1 + t * d1, n2 + t * d2
-            _clip(Gh, R, imax, m0, m1, m2, xt, pt)
-            if t == 1.0:
-                same = True
-                for k in range(m):
-                    if pt[k] != pat[k]:
-                        same = False
-                        break
-                if same:  # the region's maximiser: accept the full step
-                    accepted = True
-                    break
-            if _dual(Gh, R, xt, m0, m1, m2, b0, b1, b2) >= f0 + 1e-4 * t * slope - slack:
-                accepted = True
-                break
-            t *= 0.5
-        if not accepted:
-            return False
-        n0, n1, n2 = m0, m1, m2
         for k in range(m):
-            x[k] = xt[k]
-            pat[k] = pt[k]
+            sv[k] = (Gh[0, k] * d0 + Gh[1, k] * d1 + Gh[2, k] * d2) / (2.0 * R[k])
+        t = _line_search(R, imax, yv, sv, x, d0 * r0 + d1 * r1 + d2 * r2)
+        if not t > 0.0:
+            break  # no ascent left (round-off) or beyond reach
+        n0, n1, n2 = n0 + t * d0, n1 + t * d1, n2 + t * d2
+        _clip(Gh, R, imax, n0, n1, n2, x, pat, yv)
         r0, r1, r2 = _residual(Gh, x, b0, b1, b2)
     return max(abs(r0), abs(r1), abs(r2)) <= tol
 

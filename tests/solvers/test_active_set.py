@@ -265,3 +265,33 @@ def test_constant_memory_over_distinct_points() -> None:
         tracemalloc.stop()
     grown = sum(s.size_diff for s in end.compare_to(start, "filename"))
     assert grown < 64_000, f"memory grew by {grown} B over {len(P) - 500} distinct points"
+
+
+def test_compiled_qp_settles_requests_at_the_zonotope_boundary() -> None:
+    """Requests within 1e-6 of the reach, where most coils sit at a limit and the free ones span
+    fewer than three directions: the compiled QP settles every one (before the exact line search
+    it left up to 3 % of them to DAQP) and equals DAQP."""
+    rng = np.random.default_rng(42)
+    for i in range(3):
+        system = EightCoilSystem(
+            resistance=rng.uniform(0.3, 3, 8), max_current=rng.uniform(2, 10, 8)
+        )
+        if i == 1:
+            system = system.with_failed(list(rng.choice(8, 2, replace=False)))
+        if i == 2:
+            system = system.with_failed([int(rng.integers(8))])
+        ref = Allocator(system, policy="scale", batch_method="daqp")
+        fast = Allocator(system, policy="scale")
+        d = rng.normal(size=(3000, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        frac = np.concatenate([rng.uniform(0.5, 1.5, 1500), 1 + rng.normal(0, 1e-6, 1500)])
+        B = d * (ref._reach_box(d) * frac)[:, None]
+        B *= np.minimum(1, system.max_field * 1.5 / np.linalg.norm(B, axis=1))[:, None]
+        res = ref.solve(B)
+        sat = res.saturated
+        E = np.ascontiguousarray(B[sat] * res.scale[sat, None])
+        X = np.empty((len(E), len(fast._healthy)))
+        ok = np.empty(len(E), dtype=bool)
+        fast._k.solve_qp_batch(E, fast._W, X, ok)
+        assert sat.sum() > 1000 and ok.all(), f"system {i}: {int((~ok).sum())} not settled"
+        np.testing.assert_allclose(X, res.currents[sat][:, fast._healthy], atol=1e-9, rtol=0)
