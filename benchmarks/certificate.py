@@ -111,7 +111,9 @@ def _merge(files: list[str], seeds: int) -> int:
         result["infeasible"] = seeds * len(parts) - result["true"].size
         table = coverage_table(result)
         _row(f"{plant} N={n} {regime}", table, 0.0)
-        figures.append({"plant": plant, "n": n, "regime": regime, **table})
+        figures.append(
+            {"plant": plant, "n": n, "regime": regime, "seeds": seeds * len(parts), **table}
+        )
     _close(figures, seeds * len(files))
     return 0
 
