@@ -168,9 +168,13 @@ def test_cli_demo_fast_writes_metrics_report_and_trajectories(
     assert float(jitter[2]) == pytest.approx(expected["PID"], rel=1e-2)
     assert jitter[-1] == ("yes" if expected["met"] else "NO")
     metrics = json.loads((out / "metrics.json").read_text())
-    assert {"design", "steps", "tracking", "vision", "obstacles", "impurities", "transfer"} <= set(
-        metrics
-    )
+    parts = {"design", "steps", "tracking", "corners", "vision", "obstacles", "impurities"}
+    assert parts | {"transfer"} <= set(metrics)
+    corner_rows = [line for line in printed if line.startswith("TS_corners")]
+    assert [r.split(" (um)")[0] for r in corner_rows] == [
+        "TS_corners worst mean |E_d|",
+        "TS_corners worst end error",
+    ]
     assert metrics["vision"]["frames"] > 50 and metrics["vision"]["mean_abs_distance_um"] < 3.0
     assert set(metrics["transfer"]["ratios"]) == {"1:1", "4:6", "3:7", "1:9"}
     # the lab workflow crossed the file boundary: bundles written, loaded back, logs evaluated
