@@ -100,15 +100,20 @@ def show(title: str, table: dict[str, dict[str, float]]) -> None:
 # ## 1. The paper's guidance and the default guidance, on the design benches
 
 # %%
-guidance = {"eqs. 10-17 (anticipation 0)": {"guidance_anticipation": 0.0}, "default": {}}
-guidance_rows: dict[str, list[dict]] = {name: [] for name in guidance}
+CONTROLLERS = ("D2-OIC", "PID", "SVR", "open loop")
+guidance_rows: dict[str, list[dict]] = {}
 for seed in SEEDS:
-    for name, loop in guidance.items():
-        res = run_corners(with_guidance(designed(seed), **loop), controllers=("D2-OIC",))
-        guidance_rows[name].append(res["metrics"]["D2-OIC"])
+    plain = run_corners(with_guidance(designed(seed), guidance_anticipation=0.0),
+                        controllers=("D2-OIC",))  # fmt: skip
+    guidance_rows.setdefault("D2-OIC, eqs. 10-17 (anticipation 0)", []).append(
+        plain["metrics"]["D2-OIC"]
+    )
+    led = run_corners(designed(seed), controllers=CONTROLLERS)
+    for name in CONTROLLERS:
+        guidance_rows.setdefault(f"{name}, default guidance", []).append(led["metrics"][name])
 guidance_table = {name: path_means(rows) for name, rows in guidance_rows.items()}
 for name, table in guidance_table.items():
-    show(f"D2-OIC, {name}, benches {SEEDS}", table)
+    show(f"{name}, benches {SEEDS}", table)
 
 # %% [markdown]
 # ## 2. The design chosen over the step metrics and both path families
