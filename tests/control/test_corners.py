@@ -196,3 +196,15 @@ def test_the_papers_form_alone_misses_the_corner_target(fast_runs: dict[str, lis
     assert max(plain[p] for p in corners) > 3.0
     for shape in fast_runs["default"][0]["families"]["smooth"]:  # no corners: the same runs
         assert led[shape] == pytest.approx(plain[shape], rel=1e-9)
+
+
+def test_a_bundle_written_before_the_corner_settings_is_refused_with_the_fix() -> None:
+    """Old bundles lack the three guidance keys: refused, naming them and how to fix."""
+    from helixopt.runtime.bundle_checks import RUNTIME_KEYS, _check_runtime
+
+    new = ("guidance_anticipation", "corner_angle", "corner_tolerance")
+    written = {RUNTIME_KEYS[k]: v for k, v in RuntimeConfig().to_dict().items() if k not in new}
+    with pytest.raises(ConfigError, match=r"corner_angle_rad.*re-run `helixopt design`"):
+        _check_runtime(written, "manifest.runtime")
+    full = {RUNTIME_KEYS[k]: v for k, v in RuntimeConfig().to_dict().items()}
+    assert _check_runtime(full, "manifest.runtime") == RuntimeConfig()
