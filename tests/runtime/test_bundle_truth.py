@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -143,7 +144,7 @@ def test_inspect_describes_a_valid_bundle(bundle, tmp_path, capsys):
     folder = bundle.write(tmp_path / "b")
     assert main(["inspect", str(folder)]) == 0
     out = capsys.readouterr().out
-    assert "max current 8 A per coil, max field 30 mT" in out
+    assert re.search(r"max current 8 A per coil \(.+\), max field 30 mT \(.+\)", out)
     assert "v_f = 38.5 um/s" in out and "theta = [0.8, -0.98, 0.22]" in out
 
 
