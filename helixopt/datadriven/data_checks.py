@@ -4,7 +4,7 @@ Two faults every rig produces pass every format check and still spoil a design:
 
 - **A frozen tracker.** A tracker that loses the robot and keeps reporting its last position
   writes rows of the exact same ``(x, y)``. A swimming robot never repeats its position to the
-  last bit over :data:`FROZEN_REPEATS` frames (at 38 µm/s and 30 fps it moves 1.3 µm, more than
+  last bit over :data:`FROZEN_FRAMES` frames (at 38 µm/s and 30 fps it moves 1.3 µm, more than
   a pixel, between frames), so such a run is a freeze: :func:`find_frozen` marks its copies
   (every row but the first, the last real detection) for exclusion, with a
   :class:`FrozenTrackerWarning` that names the time spans; a set left with fewer than two points
@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike
 from helixopt.core.exceptions import ConfigError
 
 __all__ = [
-    "FROZEN_REPEATS",
+    "FROZEN_FRAMES",
     "MIN_KEPT_FRACTION",
     "FrozenTrackerWarning",
     "FrozenSpan",
@@ -41,8 +41,9 @@ __all__ = [
     "check_schedule_manifest",
 ]
 
-#: Consecutive rows of the exact same position that mark a frozen tracker.
-FROZEN_REPEATS = 5
+#: Consecutive frames of the exact same position that mark a frozen tracker: in a design's
+#: trajectory, and the runtime's default ``frozen_frames`` (``helixopt.runtime.RuntimeConfig``).
+FROZEN_FRAMES = 8
 
 #: Smallest fraction of a trajectory's rows that must be left after the frozen rows go.
 MIN_KEPT_FRACTION = 0.5
@@ -73,7 +74,7 @@ class FrozenSpan:
 
 
 def frozen_runs(
-    x: ArrayLike, y: ArrayLike, *, repeats: int = FROZEN_REPEATS
+    x: ArrayLike, y: ArrayLike, *, repeats: int = FROZEN_FRAMES
 ) -> list[tuple[int, int]]:
     """Runs of at least ``repeats`` consecutive rows with the exact same ``(x, y)``.
 
@@ -110,7 +111,7 @@ def find_frozen(
     x: ArrayLike,
     y: ArrayLike,
     *,
-    repeats: int = FROZEN_REPEATS,
+    repeats: int = FROZEN_FRAMES,
     min_kept: float = MIN_KEPT_FRACTION,
     where: str = "trajectory",
 ) -> tuple[np.ndarray, list[FrozenSpan]]:

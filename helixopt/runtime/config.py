@@ -9,6 +9,7 @@ from typing import Any
 
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError
+from helixopt.datadriven.data_checks import FROZEN_FRAMES
 from helixopt.runtime.heading import ESTIMATORS
 from helixopt.solvers.allocator import POLICIES
 
@@ -109,7 +110,7 @@ class RuntimeConfig:
     corner_angle: float = math.radians(20.0)
     corner_tolerance: float | None = None
     stale_after_s: float = 0.5
-    frozen_frames: int = 8
+    frozen_frames: int = FROZEN_FRAMES
     gate_speed_factor: float = 2.0
     gate_position_noise: float = 1.5e-6
     gate_sigma: float = 6.0

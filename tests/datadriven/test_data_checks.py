@@ -15,7 +15,7 @@ from helixopt.datadriven.acquisition import (
     dataset_from_schedule,
 )
 from helixopt.datadriven.data_checks import (
-    FROZEN_REPEATS,
+    FROZEN_FRAMES,
     FrozenTrackerWarning,
     check_schedule_manifest,
     find_frozen,
@@ -32,14 +32,14 @@ def _walk(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def test_runs_of_one_exact_position_are_found_and_short_repeats_are_not() -> None:
     t, x, y = _walk(100)
-    x[10:16], y[10:16] = x[10], y[10]  # 6 equal rows: frozen
+    x[10:19], y[10:19] = x[10], y[10]  # 9 equal rows: frozen
     x[40:43], y[40:43] = x[40], y[40]  # 3 equal rows: a pixel-quantised pause, kept
     x[70:], y[70:] = x[70], y[70]  # frozen to the end
-    assert frozen_runs(x, y) == [(10, 16), (70, 100)]
+    assert frozen_runs(x, y) == [(10, 19), (70, 100)]
     x2 = x.copy()
-    x2[12] += 1e-12  # one bit of motion breaks the run: two runs of 2 and 3 rows
+    x2[14] += 1e-12  # one bit of motion breaks the run: two runs of 4 rows
     assert frozen_runs(x2, y) == [(70, 100)]
-    assert frozen_runs(x, y, repeats=3)[:2] == [(10, 16), (40, 43)]
+    assert frozen_runs(x, y, repeats=3)[:2] == [(10, 19), (40, 43)]
     with pytest.raises(ConfigError, match="repeats must be an integer >= 2"):
         frozen_runs(x, y, repeats=1)
 
@@ -53,7 +53,7 @@ def test_a_freeze_is_excluded_with_a_warning_naming_its_time_span() -> None:
         copies, spans = find_frozen(t, x, y, where="traj.csv")
     assert copies.sum() == 149 and spans[0].rows == 150
     assert not copies[60] and copies[61] and copies[209] and not copies[210]
-    assert frozen_runs(x[~copies], y[~copies], repeats=FROZEN_REPEATS) == []
+    assert frozen_runs(x[~copies], y[~copies], repeats=FROZEN_FRAMES) == []
 
 
 def test_a_mostly_frozen_trajectory_stops_the_design() -> None:
