@@ -226,15 +226,24 @@ def qp_box(Gh, R, imax, b0, b1, b2, Minv, x, work):  # pragma: no cover - numba
                 a12 += g1 * g2 * w
                 a22 += g2 * g2 * w
         ok, d0, d1, d2 = _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2, 1e-12)
+        regularised = not ok
         if not ok:  # too few free coils to span the field: a regularised (ascent) step
             ok, d0, d1, d2 = _solve3(
                 a00 + lam, a01, a02, a11 + lam, a12, a22 + lam, r0, r1, r2, 0.0
             )
             if not ok:
                 return False
+        same = True  # does the full step keep every coil on its side of its limits?
         for k in range(m):
             sv[k] = (Gh[0, k] * d0 + Gh[1, k] * d1 + Gh[2, k] * d2) / (2.0 * R[k])
-        t = _line_search(R, imax, yv, sv, x, d0 * r0 + d1 * r1 + d2 * r2)
+            y = yv[k] + sv[k]
+            side = 1.0 if y > imax[k] else (-1.0 if y < -imax[k] else 0.0)
+            if side != pat[k]:
+                same = False
+        if same and not regularised:
+            t = 1.0  # then the full step is the region's maximiser (d is quadratic there)
+        else:
+            t = _line_search(R, imax, yv, sv, x, d0 * r0 + d1 * r1 + d2 * r2)
         if not t > 0.0:
             break  # no ascent left (round-off) or beyond reach
         n0, n1, n2 = n0 + t * d0, n1 + t * d1, n2 + t * d2
