@@ -124,8 +124,11 @@ for name, res in (("unconstrained", plain), ("stability-constrained", safe)):
 
 # %% [markdown]
 # The certificate of the unconstrained design already warns (‖δ̂‖∞ ≥ 1); the constrained
-# design gives up a little VRFT cost for a certified margin. Closed-loop poles are checked
-# with python-control on the true plant, which the tuner never saw.
+# design gives up a little VRFT cost to bring the estimate to δ_N. Each certificate leads with
+# its 95 % statement: an estimate at the bound is *not* certified at 95 %, since the calibrated
+# upper bound (noise, FIR truncation, the choice of θ from the same data) lies above δ_N; a
+# design with `Stability(robust=True)` constrains that bound instead. Closed-loop poles are
+# checked with python-control on the true plant, which the tuner never saw.
 
 # %%
 t_end = 0.4 if FAST else 0.6

@@ -25,4 +25,6 @@ def test_vrft_constrained_notebook_runs(tmp_path: Path, run_notebook) -> None:
     assert safe["delta_hinf_estimate"] <= summary["delta_n"] + 0.01
     assert "stability" in safe["binding"]
     assert safe["cost"] >= plain["cost"]
-    assert "small gain holds True" in proc.stdout
+    # each certificate leads with its 95 % statement; the estimate is labelled as one
+    assert "not certified at 95%: ‖δ(θ)‖∞ ≤" in proc.stdout
+    assert "small gain (est) True" in proc.stdout and "small gain (est) False" in proc.stdout
