@@ -325,9 +325,14 @@ class Bundle:
                 f"feedback     VRFT theta = {[round(v, 4) for v in fb['theta']]}, authority {lim}"
             )
         cert = m["certificate"] or {}
+        if cert.get("headline"):  # the 95 % statement first, the point estimate as one
+            lines.append(f"certificate  {cert['headline']}")
         keys = [k for k in ("delta_hinf", "delta_n", "small_gain") if k in cert]
         if keys:
-            lines.append("certificate  " + ", ".join(f"{k} = {cert[k]}" for k in keys))
+            est = ", ".join(f"{k} = {cert[k]}" for k in keys).replace(
+                "small_gain", "small_gain (est)"
+            )
+            lines.append(("             " if cert.get("headline") else "certificate  ") + est)
         prov = m["provenance"]
         lines.append(f"provenance   helixopt {prov['helixopt_version']}")
         for role, f in sorted(prov["data_files"].items()):

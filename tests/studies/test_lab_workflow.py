@@ -27,6 +27,7 @@ from helixopt.sim.loop import LoopConfig
 from helixopt.sim.plant import Plant
 from helixopt.studies import lab_workflow as lw
 from helixopt.studio.cli import main
+from helixopt.studio.lab_commands import inspect_bundle
 
 CARD = """\
 [card]
@@ -105,6 +106,10 @@ def test_bench_steps_1_to_7_meet_the_line_target(bench):
     stage2 = Runtime.load(d / "d2/bundle")
     assert type(stage2.controller).__name__ == "D2OIC"
     assert main(["inspect", str(d / "d2/bundle")]) == 0
+    # inspect leads the certificate with its 95 % statement, the point estimate labelled
+    cert_lines = [ln for ln in inspect_bundle(d / "d2/bundle").splitlines() if "δ_N" in ln]
+    assert cert_lines and "certified at 95%" in cert_lines[0]
+    assert "small_gain (est)" in inspect_bundle(d / "d2/bundle")
     # no temporary file is left looking complete
     assert not [p for p in d.rglob("*") if ".partial" in p.name]
 
