@@ -23,7 +23,7 @@ default). The ``stability`` option adds the data-driven small-gain condition of 
 Karimi & Bonvin (2011): with ε(θ) = M u − C(θ)(1 − M) y = δ(θ) u (noise aside), where
 δ(θ) = M − C(θ)(1 − M) G, the closed-loop sensitivity is S = (1 − M)/(1 − δ); for a stable
 plant and ‖δ‖∞ < 1 the loop is stable. δ̂(θ) is an FIR of length ℓ fitted by least squares
-from u to ε (affine in θ), and |δ̂(e^{jω_k}, θ)| ≤ δ_N < 1 is imposed on a frequency grid.
+from u to ε (affine in θ), and ``|δ̂(e^{jω_k}, θ)|`` ≤ δ_N < 1 is imposed on a frequency grid.
 The fit uses every row (the data start from rest, so u is known to be 0 before it) and ℓ is
 chosen from the data by the Bayesian information criterion, up to min(N/2, 512). The
 certificate's headline is ``certified``: a calibrated upper bound on the true ‖δ(θ̂)‖∞
@@ -736,9 +736,9 @@ def vrft(
         spike that can dominate the fit.
     stability : float or Stability, optional
         δ_N ∈ (0, 1) (or a :class:`Stability` with ℓ and the grid): impose the data-driven
-        small-gain constraint |δ̂(e^{jω}, θ)| ≤ δ_N.
+        small-gain constraint ``|δ̂(e^{jω}, θ)|`` ≤ δ_N.
     bounds : VRFTBounds, optional
-        Gain boxes, controller-zero radius and |C(e^{jω})| limits.
+        Gain boxes, controller-zero radius and ``|C(e^{jω})|`` limits.
     solver : str, optional
         cvxpy solver (default ``"CLARABEL"``; ``"OSQP"`` works without cone constraints).
 

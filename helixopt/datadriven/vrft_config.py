@@ -48,7 +48,7 @@ class VRFTDefaults:
         Relative singular-value threshold for rank-deficient regressors: σ_min/σ_max of Φ
         below it is an :class:`~helixopt.core.exceptions.ExcitationError`.
     excitation_tol : float
-        Relative threshold of the input's excitation tests: a spread below it times max |u|
+        Relative threshold of the input's excitation tests: a spread below it times max ``|u|``
         is a constant input, and σ_min/σ_max below it of the matrix of the input's length-p
         windows (p parameters) is an input not persistently exciting of order p.
     binding_tol : float
@@ -86,7 +86,7 @@ class Stability:
     Parameters
     ----------
     delta_n : float
-        Bound δ_N ∈ (0, 1) on |δ̂(e^{jω}, θ)| over the grid; 1 − δ_N is the robustness margin
+        Bound δ_N ∈ (0, 1) on ``|δ̂(e^{jω}, θ)|`` over the grid; 1 − δ_N is the robustness margin
         left for the FIR estimation error.
     fir_length : int, optional
         Length ℓ (samples) of the FIR estimate δ̂, 2 ≤ ℓ ≤ N/2. Default: chosen from the data
@@ -99,7 +99,7 @@ class Stability:
     freqs : array_like, optional
         Explicit grid in rad/s (in [0, π/dt]); overrides ``n_freq``.
     robust : bool, optional
-        Impose |δ̂(e^{jω_k}, θ)| + κ √(θᵀΣ(ω_k)θ) + τ ≤ δ_N instead of |δ̂| ≤ δ_N: the
+        Impose ``|δ̂(e^{jω_k}, θ)|`` + κ √(θᵀΣ(ω_k)θ) + τ ≤ δ_N instead of ``|δ̂|`` ≤ δ_N: the
         calibrated noise band of :mod:`~helixopt.datadriven.vrft_bound` (uniform over the
         grid and over θ at ``confidence``, so it covers the θ the solve picks) and the FIR
         truncation bound τ beyond ℓ at the unconstrained fit. Still convex (a sum of two
@@ -195,13 +195,13 @@ class VRFTBounds:
         Bounds on θ (scalar → all parameters); ±inf entries mean no bound. Units: those of
         the controller gains (input units per output unit).
     zero_radius : float, optional
-        Extended PID class only: all controller zeros in |z| ≤ ``zero_radius`` (≤ 1). Exact
+        Extended PID class only: all controller zeros in ``|z|`` ≤ ``zero_radius`` (≤ 1). Exact
         for order 1 and 2 (the stability triangle), a sufficient (Rouché) condition for
         order ≥ 3.
     gain_sign : {1, -1}, optional
         Sign of the leading gain χ₀ assumed by ``zero_radius`` (default +1).
     magnitude : sequence of (float, float), optional
-        Pairs (ω in rad/s, c): |C(e^{jω dt})| ≤ c. ω must lie in (0, π/dt] when the class
+        Pairs (ω in rad/s, c): ``|C(e^{jω dt})|`` ≤ c. ω must lie in (0, π/dt] when the class
         contains an integrator.
 
     Raises
@@ -311,7 +311,7 @@ def bound_vector(v: Any, p: int, name: str, default: float) -> np.ndarray:
 
 
 def magnitude_limits(bnd: VRFTBounds, basis: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """The |C(e^{jω})| ≤ c limits as (ω·dt, c) arrays, checked against the Nyquist frequency."""
+    """The ``|C(e^{jω})|`` ≤ c limits as (ω·dt, c) arrays, checked against the Nyquist frequency."""
     mag = list(bnd.magnitude)
     if not mag:
         return np.zeros(0), np.zeros(0)

@@ -34,7 +34,7 @@ class VRFTCertificate:
         points); the small-gain condition asks for < 1. ``None`` when the data are too short
         for an FIR.
     delta_grid_max : float or None
-        max_k |δ̂(e^{jω_k}, θ)| on the constraint grid.
+        max_k ``|δ̂(e^{jω_k}, θ)|`` on the constraint grid.
     delta_n : float or None
         The imposed bound δ_N (``None`` without the stability constraint).
     fir_length : int or None
@@ -44,7 +44,7 @@ class VRFTCertificate:
     grid : numpy.ndarray
         Grid frequencies in rad/s (empty without an FIR).
     delta_on_grid : numpy.ndarray
-        |δ̂(e^{jω_k dt}, θ)| on the grid.
+        ``|δ̂(e^{jω_k dt}, θ)|`` on the grid.
     binding : tuple of str
         Labels of the constraints that bind at the solution.
     binding_freqs : numpy.ndarray
@@ -68,10 +68,10 @@ class VRFTCertificate:
         How ℓ was chosen: ``"bic"`` (from the data) or ``"given"``.
     noise_band : float or None
         max over the grid of the FIR noise band b(ω, θ) at ``confidence``: with white
-        Gaussian residuals, |δ̂ − δ_ℓ| ≤ b at each grid frequency with that probability
+        Gaussian residuals, ``|δ̂ − δ_ℓ|`` ≤ b at each grid frequency with that probability
         (δ_ℓ the best ℓ-tap FIR; the truncation beyond ℓ is not covered, see ``fir_tail``).
     delta_upper : float or None
-        max over the grid of |δ̂| + b: the upper confidence edge of ‖δ̂‖∞ on the grid.
+        max over the grid of ``|δ̂|`` + b: the upper confidence edge of ‖δ̂‖∞ on the grid.
     confidence : float or None
         Level of the band.
     robust : bool
