@@ -18,7 +18,8 @@ from numpy.typing import ArrayLike
 
 from helixopt.core.checks import positive_int
 from helixopt.core.exceptions import ConfigError, TimebaseError
-from helixopt.datadriven.vrft_signals import Poly, poly_equal, tf_polys
+from helixopt.core.polynomials import basis_sum
+from helixopt.datadriven.vrft_signals import Poly, tf_polys
 
 __all__ = ["ExtendedPID", "LinearBasis"]
 
@@ -63,22 +64,7 @@ class Basis:
         theta = np.asarray(theta, dtype=float).reshape(-1)
         if theta.size != self.n_params:
             raise ConfigError(f"theta needs {self.n_params} entries, got {theta.size}")
-        polys = self.polys()
-        # common denominator: product of the distinct denominators
-        dens: list[Poly] = []
-        for _, d in polys:
-            if not any(poly_equal(d, e) for e in dens):
-                dens.append(d)
-        den = np.array([1.0])
-        for d in dens:
-            den = np.polymul(den, d)
-        num = np.zeros(1)
-        for th, (n, d) in zip(theta, polys, strict=True):
-            rest = np.array([1.0])
-            for e in dens:
-                if not poly_equal(d, e):
-                    rest = np.polymul(rest, e)
-            num = np.polyadd(num, th * np.polymul(n, rest))
+        num, den = basis_sum(self.polys(), theta)  # over the distinct denominators' product
         return control.tf(num, den, dt)
 
 

@@ -39,11 +39,6 @@ def trim(p: ArrayLike) -> Poly:
     return p[nz[0] :] if nz.size else np.zeros(1)
 
 
-def poly_equal(a: Poly, b: Poly) -> bool:
-    """Whether two polynomials have the same coefficients (to rounding)."""
-    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-12, atol=1e-14))
-
-
 def tf_polys(g: control.TransferFunction) -> tuple[Poly, Poly]:
     """Numerator and denominator of a SISO transfer function, leading zeros dropped."""
     num, den = control.tfdata(g)

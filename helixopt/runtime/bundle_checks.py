@@ -9,7 +9,7 @@ heading controller of a validated manifest.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -18,6 +18,7 @@ import numpy as np
 from helixopt.control.controllers import D2OIC, HeadingController, SVRFeedforward
 from helixopt.core.exceptions import ConfigError
 from helixopt.core.jsonio import jsonable
+from helixopt.core.polynomials import basis_sum
 from helixopt.hardware.system import CoilSystem
 from helixopt.runtime.config import RuntimeConfig
 from helixopt.runtime.feedforward import KernelDirectionMap
@@ -393,7 +394,7 @@ def _check_feedback(fb: Mapping[str, Any], config: RuntimeConfig, where: str) ->
         raise ConfigError(
             f"{where}.theta has {theta.size} entries but the basis has {len(polys)} elements"
         )
-    num, den = _basis_controller(polys, theta)
+    num, den = basis_sum(polys, theta)  # as LinearBasis.controller does
     z = np.exp(1j * _CHECK_W)
     if a[0] == 0 or np.any(np.polyval(a, z) == 0):
         raise ConfigError(f"{where}.a is not a usable denominator: {fb['a']}")
@@ -435,31 +436,6 @@ def _basis_polys(doc: Mapping[str, Any], where: str) -> list[tuple[np.ndarray, n
             raise ConfigError(f"{where}.elements must not be empty")
         return out
     raise ConfigError(f"{where}.class must be 'extended_pid' or 'basis', got {cls!r}")
-
-
-def _basis_controller(
-    polys: Sequence[tuple[np.ndarray, np.ndarray]], theta: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """C(z, θ) = Σ θ_i β_i(z) over the distinct denominators (as ``Basis.controller``)."""
-
-    def same(p: np.ndarray, q: np.ndarray) -> bool:
-        return p.shape == q.shape and bool(np.allclose(p, q, rtol=1e-12, atol=1e-15))
-
-    dens: list[np.ndarray] = []
-    for _, d in polys:
-        if not any(same(d, e) for e in dens):
-            dens.append(d)
-    den = np.array([1.0])
-    for d in dens:
-        den = np.polymul(den, d)
-    num = np.zeros(1)
-    for th, (n, d) in zip(theta, polys, strict=True):
-        rest = np.array([1.0])
-        for e in dens:
-            if not same(d, e):
-                rest = np.polymul(rest, e)
-        num = np.polyadd(num, th * np.polymul(n, rest))
-    return num, den
 
 
 def _check_certificate(m: Mapping[str, Any], where: str) -> None:

@@ -22,11 +22,12 @@ import pytest
 from helixopt.control.controllers import LinearController
 from helixopt.core.atomic import exchange_supported
 from helixopt.core.exceptions import ConfigError
+from helixopt.core.polynomials import basis_sum
 from helixopt.datadriven.vrft import ExtendedPID, LinearBasis
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.hardware.robot import TS
 from helixopt.runtime.bundle import MAX_ARRAYS_BYTES, Bundle, load_bundle
-from helixopt.runtime.bundle_checks import _basis_controller, _basis_polys
+from helixopt.runtime.bundle_checks import _basis_polys
 from helixopt.runtime.feedforward import KernelDirectionMap
 from helixopt.runtime.runtime import Runtime, RuntimeConfig
 from helixopt.studio.cli import main
@@ -171,7 +172,7 @@ def test_the_feedback_is_recomputed_like_the_vrft_basis(feedback_tf):
             import control
 
             basis = LinearBasis([control.tf(e["num"], e["den"], True) for e in doc["elements"]])
-        num, den = _basis_controller(polys, theta)
+        num, den = basis_sum(polys, theta)
         ref = basis.controller(theta, DT)
         z = np.exp(1j * np.linspace(0.05, 3.0, 16))
         np.testing.assert_allclose(np.polyval(num, z) / np.polyval(den, z), ref(z), rtol=1e-12)
