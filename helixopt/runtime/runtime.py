@@ -265,7 +265,9 @@ class Runtime:
         return cls(b.coils(), b.controller(), b.config(), info=info, **kwargs)
 
     # -- what to follow ------------------------------------------------------------------------
-    def follow_path(self, points_m: ArrayLike | ReferencePath, *, robot_length: float) -> None:
+    def follow_path(
+        self, points_m: ArrayLike | ReferencePath, *, robot_length: float | None = None
+    ) -> None:
         """Track a path (outer loop on) from the next :meth:`step` on.
 
         The guidance is eqs. 10–17 with the config's corner handling: the desired heading
@@ -277,13 +279,22 @@ class Runtime:
         ----------
         points_m : array_like (k, 2) or Path
             The path's points, m.
-        robot_length : float
+        robot_length : float, optional
             Body length, m (sets the guidance's search window with :data:`SEARCH_HORIZON_S`).
+            Default: the bundle's robot (:meth:`load`); a runtime built in code needs it unless
+            ``config.search_window`` is set.
         """
         path = points_m if isinstance(points_m, ReferencePath) else ReferencePath(points_m)
         cfg = self.config
         window = cfg.search_window
         if window is None:
+            if robot_length is None:
+                robot_length = self.info.get("robot_length_m")
+            if robot_length is None:
+                raise ConfigError(
+                    "follow_path needs robot_length (m) for the guidance's search window: this "
+                    "runtime was not loaded from a bundle, which records its robot"
+                )
             length = positive(robot_length, "robot_length")
             window = SEARCH_BODY_LENGTHS * length + cfg.speed * SEARCH_HORIZON_S
         self._path = path

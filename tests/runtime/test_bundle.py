@@ -92,6 +92,22 @@ def test_loaded_bundle_gives_the_in_memory_currents_on_a_recorded_run(
     )
 
 
+def test_follow_path_defaults_to_the_bundles_robot(bundle, tmp_path):
+    bundle.write(tmp_path / "b")
+    path = [[0.0, 0.0], [120e-6, 0.0]]
+    a, b = Runtime.load(tmp_path / "b"), Runtime.load(tmp_path / "b")
+    a.follow_path(path)  # the bundle records its robot's length
+    b.follow_path(path, robot_length=bundle.robot_length)
+    for i in range(30):
+        pos = (1e-6 * i, 0.2e-6) if i % 3 == 0 else None
+        np.testing.assert_array_equal(
+            a.step(0.01 * i, pos).currents, b.step(0.01 * i, pos).currents
+        )
+    in_code = Runtime(EightCoilSystem(), bundle.controller(), bundle.config())
+    with pytest.raises(ConfigError, match="follow_path needs robot_length"):
+        in_code.follow_path(path)
+
+
 def test_currents_respect_the_limits_and_have_one_row_per_field_sample(bundle):
     coils = EightCoilSystem(max_current=0.5)
     rt = Runtime(coils, bundle.controller(), RuntimeConfig(allocation_policy="scale"))
