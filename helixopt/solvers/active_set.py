@@ -114,10 +114,10 @@ def _residual(Gh, x, b0, b1, b2):  # pragma: no cover - numba
 
 
 @njit(**_JIT)
-def _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2, rcond):  # pragma: no cover - numba
-    """Solve the symmetric positive semi-definite 3×3 system by its adjugate (ok flag first).
+def _adjugate3(a00, a01, a02, a11, a12, a22, rcond):  # pragma: no cover - numba
+    """Adjugate and determinant of a symmetric 3×3 matrix, and whether it is invertible.
 
-    Refused (ok False) when ``det <= rcond · trace³``.
+    Refused (first value False) when ``det <= rcond · trace³`` (or not finite).
     """
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
@@ -127,7 +127,17 @@ def _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2, rcond):  # pragma: no cove
     c22 = a00 * a11 - a01 * a01
     det = a00 * c00 + a01 * c01 + a02 * c02
     tr = a00 + a11 + a22
-    if not det > rcond * tr * tr * tr:
+    return det > rcond * tr * tr * tr, det, c00, c01, c02, c11, c12, c22
+
+
+@njit(**_JIT)
+def _solve3(a00, a01, a02, a11, a12, a22, r0, r1, r2, rcond):  # pragma: no cover - numba
+    """Solve the symmetric positive semi-definite 3×3 system by its adjugate (ok flag first).
+
+    Refused (ok False) when ``det <= rcond · trace³``.
+    """
+    ok, det, c00, c01, c02, c11, c12, c22 = _adjugate3(a00, a01, a02, a11, a12, a22, rcond)
+    if not ok:
         return False, 0.0, 0.0, 0.0
     return (
         True,
@@ -626,15 +636,8 @@ def _prepare(Gh, R, Minv):  # pragma: no cover - numba
         a11 += g1 * g1 * w
         a12 += g1 * g2 * w
         a22 += g2 * g2 * w
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    tr = a00 + a11 + a22
-    if not det > 1e-12 * tr * tr * tr:
+    ok, det, c00, c01, c02, c11, c12, c22 = _adjugate3(a00, a01, a02, a11, a12, a22, 1e-12)
+    if not ok:
         return False
     Minv[0, 0], Minv[0, 1], Minv[0, 2] = c00 / det, c01 / det, c02 / det
     Minv[1, 0], Minv[1, 1], Minv[1, 2] = c01 / det, c11 / det, c12 / det
