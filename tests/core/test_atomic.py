@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import tempfile
 import textwrap
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -176,18 +174,13 @@ def _writer(out: Path, tag: str, n: int, ready: str = "-") -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", _WRITER, str(out), tag, str(n), ready])
 
 
-def test_a_killed_writer_leaves_the_old_folder_whole(tmp_path):
+def test_a_killed_writer_leaves_the_old_folder_whole(tmp_path, kill_when_ready):
     out = tmp_path / "out"
     with replace_folder(out, owned=OWNED) as tmp:
         _fill(tmp, "old")
     ready = tmp_path / "ready"
     proc = _writer(out, "k", 1, str(ready))
-    deadline = time.monotonic() + 60
-    while not ready.exists() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert ready.exists(), "the writer never got halfway"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
+    kill_when_ready(proc, ready, "the writer")
     assert [(out / n).read_text() for n in OWNED] == ["old", "old"]
     # the dead writer's complete-but-unswapped folder is left hidden beside it, never read
     assert [n for n in _hidden(tmp_path) if ".helixopt-new-" in n]

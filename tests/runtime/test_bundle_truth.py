@@ -6,13 +6,11 @@ from __future__ import annotations
 import io
 import json
 import re
-import signal
 import subprocess
 import sys
 import tempfile
 import textwrap
 import threading
-import time
 import zipfile
 from pathlib import Path
 
@@ -320,17 +318,12 @@ _KILLED = textwrap.dedent(
 )
 
 
-def test_a_killed_writer_leaves_the_old_bundle_loadable(bundle, tmp_path):
+def test_a_killed_writer_leaves_the_old_bundle_loadable(bundle, tmp_path, kill_when_ready):
     folder = bundle.write(tmp_path / "out" / "bundle")
     src = _other(bundle).write(tmp_path / "src")
     ready = tmp_path / "ready"
     proc = subprocess.Popen([sys.executable, "-c", _KILLED, str(src), str(folder), str(ready)])
-    deadline = time.monotonic() + 60
-    while not ready.exists() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert ready.exists(), "the writer never got halfway"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
+    kill_when_ready(proc, ready, "the writer")
     b = load_bundle(folder)
     assert b.manifest["arrays_sha256"] == bundle.manifest["arrays_sha256"]
     Runtime.load(folder)
@@ -454,16 +447,13 @@ _KILLED_DESIGN = textwrap.dedent(
 )
 
 
-def test_a_killed_design_leaves_the_old_bundle_with_its_own_report(bundle, tmp_path):
+def test_a_killed_design_leaves_the_old_bundle_with_its_own_report(
+    bundle, tmp_path, kill_when_ready
+):
     out = tmp_path / "d1"
     _design_out(out, bundle, "A")
     src = _other(bundle).write(tmp_path / "src")
     ready = tmp_path / "ready"
     proc = subprocess.Popen([sys.executable, "-c", _KILLED_DESIGN, str(src), str(out), str(ready)])
-    deadline = time.monotonic() + 60
-    while not ready.exists() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert ready.exists(), "the design never got halfway"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
+    kill_when_ready(proc, ready, "the design")
     assert _tags(out) == (bundle.manifest["arrays_sha256"], "A", "report A\n")
