@@ -7,6 +7,7 @@ from pathlib import Path
 import cvxpy as cp
 import numpy as np
 import pytest
+from allocation_peer import cvxpy_allocation
 from scipy.optimize import linprog
 
 import helixopt
@@ -21,23 +22,6 @@ SYNTHETIC = (
     Path(__file__).resolve().parents[1] / "hardware" / "data" / "synthetic_order3_offset.yaml"
 )
 P = np.array([2e-3, -1e-3, 1e-3])
-
-
-def _independent_qp(system: CoilSystem, B: np.ndarray, p: np.ndarray) -> np.ndarray | None:
-    """min Σ R I² s.t. G I + B_off = B, |I| <= I_max, failed = 0, Σ R I² <= P_max (SI units)."""
-    n = system.n_coils
-    cur = cp.Variable(n)
-    G = system.field_matrix(p) * 1e3  # mT/A
-    off = system.offset_field(p) * 1e3
-    R = np.asarray(system.resistance)
-    cons = [G @ cur + off == B * 1e3, cp.abs(cur) <= system.max_current]
-    if system.failed:
-        cons.append(cur[list(system.failed)] == 0)
-    if system.max_power is not None:
-        cons.append(cp.sum(cp.multiply(R, cp.square(cur))) <= system.max_power)
-    prob = cp.Problem(cp.Minimize(cp.sum(cp.multiply(R, cp.square(cur)))), cons)
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    return None if prob.status not in ("optimal", "optimal_inaccurate") else cur.value
 
 
 def _independent_scale(system: CoilSystem, B: np.ndarray, p: np.ndarray) -> float:
@@ -88,7 +72,7 @@ def test_allocate_equals_an_independent_cvxpy_qp(name: str) -> None:
     out = helixopt.allocate(system, B, p=P)
     saturated = 0
     for b, cur in zip(B, out, strict=True):
-        ref = _independent_qp(system, b, P)
+        ref = cvxpy_allocation(system, b, P)
         assert ref is not None
         np.testing.assert_allclose(cur, ref, atol=1e-6)
         # forward field of the returned currents equals the request, offset included
@@ -116,7 +100,7 @@ def test_scale_policy_beyond_reach_matches_independent_lp(name: str) -> None:
         assert res.scale[k] == pytest.approx(s_ref * (1 - SCALE_BACKOFF), rel=1e-7)
         # at the scaled target the power cap is active to 2e-7; the least power there is the
         # same with or without the cap, so the peer solves it without the (degenerate) cone
-        ref = _independent_qp(system.replace(max_power=None), res.scale[k] * b, P)
+        ref = cvxpy_allocation(system.replace(max_power=None), res.scale[k] * b, P)
         np.testing.assert_allclose(res.currents[k], ref, atol=1e-6)
         if system.max_power is not None:
             assert system.power(res.currents[k]) <= system.max_power * (1 + 1e-9)

@@ -12,9 +12,9 @@ import tracemalloc
 from pathlib import Path
 from types import SimpleNamespace
 
-import cvxpy as cp
 import numpy as np
 import pytest
+from allocation_peer import cvxpy_allocation
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -71,20 +71,10 @@ POINT = np.array([2e-3, -1e-3, 1e-3])
 
 
 def _cvxpy_qp(system: CoilSystem, b: np.ndarray, p: np.ndarray | None) -> np.ndarray:
-    """min Σ R I² s.t. G I + B_off = b, |I| <= I_max, failed = 0, Σ R I² <= P_max (Clarabel)."""
-    cur = cp.Variable(system.n_coils)
-    G = system.field_matrix(p) * 1e3
-    off = system.offset_field(p) * 1e3
-    R = np.asarray(system.resistance)
-    cons = [G @ cur + off == b * 1e3, cp.abs(cur) <= system.max_current]
-    if system.failed:
-        cons.append(cur[list(system.failed)] == 0)
-    if system.max_power is not None:
-        cons.append(cp.sum(cp.multiply(R, cp.square(cur))) <= system.max_power)
-    prob = cp.Problem(cp.Minimize(cp.sum(cp.multiply(R, cp.square(cur)))), cons)
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
-    assert prob.status in ("optimal", "optimal_inaccurate"), prob.status
-    return np.asarray(cur.value)
+    """The independent cvxpy QP (Clarabel at 1e-11); it must be feasible."""
+    ref = cvxpy_allocation(system, b, p, tol=1e-11)
+    assert ref is not None, "the independent QP is infeasible"
+    return np.asarray(ref)
 
 
 def _requests(system: CoilSystem, p: np.ndarray | None, n: int, lo: float, hi: float, seed: int):
