@@ -71,11 +71,14 @@ __all__ = [
     "Design3D",
     "acquire3d",
     "collect_vrft3d",
+    "direction_schedule_rows",
+    "vrft_signals3d",
     "tune_loops3d",
     "design3d",
     "controllers3d",
     "paths",
     "path_metrics",
+    "position_metrics",
     "run_experiments",
     "metrics_table",
     "summary",
@@ -226,8 +229,12 @@ def acquire3d(plant: Plant3D, study: Study3D, *, trial: int = 0) -> dict[str, ND
     }
 
 
-def _direction_schedule(study: Study3D) -> Callable[[float], NDArray[np.float64]]:
-    """Piecewise-constant desired directions: azimuth random steps, elevation alternating."""
+def direction_schedule_rows(study: Study3D) -> NDArray[np.float64]:
+    """The VRFT experiment's desired directions: rows ``(t_s, azimuth_rad, elevation_rad)``.
+
+    Azimuth in random steps within ± ``vrft_step``, elevation alternating in sign, each row held
+    until the next (the last starts at or after ``vrft_duration``); what the rig plays as a file.
+    """
     rng = np.random.default_rng([study.seed, 77])
     times, az, el = [0.0], [0.0], [0.0]
     sign = 1.0
@@ -236,8 +243,14 @@ def _direction_schedule(study: Study3D) -> Callable[[float], NDArray[np.float64]
         az.append(az[-1] + float(rng.uniform(-study.vrft_step, study.vrft_step)))
         sign = -sign
         el.append(sign * float(rng.uniform(0.1, 1.0)) * study.vrft_step)
-    t_arr = np.asarray(times)
-    table = [direction_from_angles(a, e) for a, e in zip(az, el, strict=True)]
+    return np.column_stack([times, az, el])
+
+
+def _direction_schedule(study: Study3D) -> Callable[[float], NDArray[np.float64]]:
+    """Piecewise-constant desired directions (:func:`direction_schedule_rows`, held)."""
+    rows = direction_schedule_rows(study)
+    t_arr = rows[:, 0]
+    table = [direction_from_angles(a, e) for a, e in rows[:, 1:]]
 
     def schedule(t: float) -> NDArray[np.float64]:
         return table[int(np.searchsorted(t_arr, t, side="right")) - 1]
@@ -265,13 +278,34 @@ def collect_vrft3d(
         recs.append(
             run_directions(plant, ff, schedule, study.vrft_duration, study.loop, trial=trial)
         )
-    first = max(int(np.flatnonzero(np.isfinite(r.motion[:, 0]))[0]) for r in recs)
+    return vrft_signals3d(recs[0].desired, [r.motion for r in recs])
+
+
+def vrft_signals3d(
+    desired: NDArray[np.float64], motions: Sequence[NDArray[np.float64]]
+) -> dict[str, NDArray[np.float64]]:
+    """The two loops' VRFT signals of two runs on one direction schedule.
+
+    Parameters
+    ----------
+    desired : numpy.ndarray (n, 3)
+        The desired directions, tick by tick.
+    motions : two numpy.ndarray (n, 3)
+        The measured motion directions of the run and of its repeat (NaN before an estimate).
+
+    Returns
+    -------
+    dict
+        ``r_az``, ``y_az``, ``iv_az``, ``r_el``, ``y_el``, ``iv_el`` (rad, unwrapped), from the
+        first tick with a motion estimate in both runs.
+    """
+    first = max(int(np.flatnonzero(np.isfinite(m[:, 0]))[0]) for m in motions)
     out: dict[str, NDArray[np.float64]] = {}
-    des = recs[0].desired[first:]
+    des = desired[first:]
     r_az = np.unwrap(np.arctan2(des[:, 1], des[:, 0]))
     r_el = np.arcsin(np.clip(des[:, 2], -1, 1))
-    for k, rec in enumerate(recs):
-        mot = rec.motion[first:]
+    for k, motion in enumerate(motions):
+        mot = motion[first:]
         y_az = r_az + np.asarray(wrap_angle(np.arctan2(mot[:, 1], mot[:, 0]) - r_az))
         y_el = np.arcsin(np.clip(mot[:, 2], -1, 1))
         out["y_az" if k == 0 else "iv_az"] = y_az
@@ -404,13 +438,27 @@ def paths() -> dict[str, Path3D]:
 
 def path_metrics(record: Record3D, path: Path3D, body_length: float) -> dict[str, float]:
     """Mean and max 3-D distance, altitude error and end gap, in µm and body lengths."""
+    return position_metrics(
+        record.position, path, body_length, finished=record.finished, duration=record.t[-1]
+    )
+
+
+def position_metrics(
+    positions: NDArray[np.float64],
+    path: Path3D,
+    body_length: float,
+    *,
+    finished: bool,
+    duration: float,
+) -> dict[str, float]:
+    """:func:`path_metrics` of positions (n, 3), m: the one definition (``evaluate`` too)."""
     d, alt = [], []
-    for p in record.position:
+    for p in positions:
         foot, _, dist, _ = path.nearest(p)
         d.append(dist)
         alt.append(abs(p[2] - foot[2]))
     da, za = np.asarray(d), np.asarray(alt)
-    end = float(np.linalg.norm(record.position[-1] - path.end))
+    end = float(np.linalg.norm(positions[-1] - path.end))
     um = 1e6
     return {
         "mean_um": float(da.mean()) * um,
@@ -421,8 +469,8 @@ def path_metrics(record: Record3D, path: Path3D, body_length: float) -> dict[str
         "mean_bl": float(da.mean()) / body_length,
         "max_bl": float(da.max()) / body_length,
         "end_gap_bl": end / body_length,
-        "finished": float(record.finished),
-        "duration_s": float(record.t[-1]),
+        "finished": float(finished),
+        "duration_s": float(duration),
     }
 
 
