@@ -481,8 +481,14 @@ def run_experiments(
     *,
     plant_options: dict[str, Any] | None = None,
     progress: Callable[[str], None] | None = None,
+    path_names: Sequence[str] | None = None,
+    controller_names: Sequence[str] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[tuple[str, int], Design3D]]:
     """Every (coil system, bench seed): design from data, then every path × controller.
+
+    ``path_names`` and ``controller_names`` keep those of :func:`paths` and
+    :func:`controllers3d` (default all, in their order); without ``"D2-OIC-3D"`` no design is
+    run.
 
     Returns
     -------
@@ -495,15 +501,19 @@ def run_experiments(
     say = progress or (lambda _m: None)
     rows: list[dict[str, Any]] = []
     designs: dict[tuple[str, int], Design3D] = {}
+    chosen = {p: paths()[p] for p in (path_names or paths())}
     for sname, system in systems.items():
         for seed in seeds:
             plant = Plant3D(coils=system, seed=seed, **(plant_options or {}))
-            say(f"{sname} bench {seed}: design")
-            design = design3d(plant, dataclasses.replace(st, seed=seed))
-            designs[(sname, seed)] = design
+            design = None
+            if controller_names is None or "D2-OIC-3D" in controller_names:
+                say(f"{sname} bench {seed}: design")
+                design = design3d(plant, dataclasses.replace(st, seed=seed))
+                designs[(sname, seed)] = design
             ctrls = controllers3d(plant, design, st)
-            for pname, path in paths().items():
-                for cname, ctl in ctrls.items():
+            for pname, path in chosen.items():
+                for cname in controller_names or ctrls:
+                    ctl = ctrls[cname]
                     rec = track_path3d(plant, ctl, path, st.loop, trial=3)
                     m = path_metrics(rec, path, plant.robot.length)
                     rows.append(
