@@ -20,6 +20,13 @@ The fault policy is the 2-D runtime's, carried to 3-D (the same
 reasons, the same dead reckoning and stale rules, the same coil-trip re-planning): see
 :class:`Runtime3D`.
 
+Besides a path (:meth:`Runtime3D.follow_path`), the runtime plays the lab workflow's two
+protocols (:mod:`helixopt.runtime.modes3d`) with the same fault policy and run log: a direction
+schedule with the bundle's controller (:meth:`Runtime3D.follow_directions`, the VRFT
+experiment: the feedforward alone) and an acquisition schedule without a bundle
+(:meth:`Runtime3D.for_acquisition`, :meth:`Runtime3D.play_acquisition`: each set's field
+command, allocated at the measured position, after a homing phase whose ticks the log flags).
+
 The field generator and the zero-gradient allocation are :mod:`helixopt.runtime.field3d`'s, the
 same objects the simulator's 3-D loop uses.
 """
@@ -39,9 +46,17 @@ from helixopt.control.guidance3d import Path3D, PathFollower3D, check_in_workspa
 from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.system import CoilSystem
 from helixopt.runtime.bundle3d import RuntimeConfig3D, load_bundle3d
+from helixopt.runtime.bundle_checks import _check_coils
 from helixopt.runtime.field3d import FieldAllocator3D, RotatingField3D
 from helixopt.runtime.heading import STATUSES, PositionGate
 from helixopt.runtime.log import current_columns, write_log
+from helixopt.runtime.modes3d import (
+    HOME_TOLERANCE,
+    AcquisitionSchedule3D,
+    DirectionSchedule3D,
+    NoController3D,
+    read_acquisition3d,
+)
 from helixopt.runtime.runtime import DEAD_RECKONING_AFTER_S, coil_indices
 
 __all__ = [
@@ -138,8 +153,9 @@ class Runtime3D:
     ----------
     coils : CoilSystem
         The coil system the currents are allocated on (its workspace bounds the positions).
-    controller : Feedforward3D or D2OIC3D
-        ``reset()`` and ``command(t, desired, motion) -> (axis, frequency)``.
+    controller : Feedforward3D or D2OIC3D or None
+        ``reset()`` and ``command(t, desired, motion) -> (axis, frequency)``; None for a
+        runtime that plays an acquisition schedule only.
     config : RuntimeConfig3D
         Rates, field, guidance and fault settings.
     chirality : int
@@ -170,6 +186,7 @@ class Runtime3D:
         chirality: int,
         info: Mapping[str, Any] | None = None,
     ) -> None:
+        controller = NoController3D() if controller is None else controller
         if not isinstance(config, RuntimeConfig3D):
             raise ConfigError(f"config must be a RuntimeConfig3D, got {type(config).__name__}")
         if not isinstance(coils, CoilSystem):
@@ -206,6 +223,9 @@ class Runtime3D:
         self._trips: list[dict[str, Any]] = []
         self._follower: PathFollower3D | None = None
         self._path: Path3D | None = None
+        self._mode: str | None = None
+        self._directions: DirectionSchedule3D | None = None
+        self._acquisition: AcquisitionSchedule3D | None = None
         self._reset_run()
 
     # -- loading -------------------------------------------------------------------------------
@@ -236,6 +256,34 @@ class Runtime3D:
         except ConfigError as exc:  # e.g. zero_gradient on fewer than 8 coils
             raise ConfigError(f"{Path(bundle) / 'manifest.json'}: {exc}") from None
 
+    @classmethod
+    def for_acquisition(cls, folder: str | Path) -> Runtime3D:
+        """The runtime that plays an acquisition folder (``schedule.csv`` + ``manifest.json``).
+
+        The manifest gives the coil system, the robot's handedness and the runtime settings;
+        :meth:`play_acquisition` is called with the schedule.
+
+        Raises
+        ------
+        ConfigError
+            A missing file, a schedule that is not its manifest's, a bad coil system.
+        """
+        schedule, doc = read_acquisition3d(folder)
+        where = str(Path(folder) / "manifest.json")
+        for key in ("n_coils", "coil_system", "robot", "runtime"):
+            if key not in doc:
+                raise ConfigError(f"{where}: lacks {key!r}; write it again")
+        coils = _check_coils(doc, where)
+        config = RuntimeConfig3D.from_dict(doc["runtime"], where=f"{where}.runtime")
+        robot = doc["robot"]
+        if not isinstance(robot, Mapping) or robot.get("chirality") not in (1, -1):
+            raise ConfigError(f"{where}.robot.chirality must be 1 or -1")
+        info = {"acquisition": str(folder), "robot": robot.get("name"),
+                "schedule_sha256": doc.get("schedule_sha256")}  # fmt: skip
+        rt = cls(coils, None, config, chirality=int(robot["chirality"]), info=info)
+        rt.play_acquisition(schedule)
+        return rt
+
     # -- what to follow ------------------------------------------------------------------------
     def follow_path(self, points_m: ArrayLike | Path3D) -> None:
         """Track a 3-D path from the next :meth:`step` on.
@@ -254,6 +302,7 @@ class Runtime3D:
         path = points_m if isinstance(points_m, Path3D) else _as_path(points_m)
         check_in_workspace(path, self.coils, name="follow_path: points_m")
         cfg = self.config
+        self._mode, self._directions, self._acquisition = "path", None, None
         self._path = path
         self._follower = PathFollower3D(
             path,
@@ -263,6 +312,43 @@ class Runtime3D:
             window=cfg.search_window,
             lookahead=cfg.lookahead,
         )
+        self._reset_run()
+
+    def follow_directions(self, schedule: DirectionSchedule3D | ArrayLike | str | Path) -> None:
+        """Steer by a schedule of desired directions (no path) from the next :meth:`step` on.
+
+        Parameters
+        ----------
+        schedule : DirectionSchedule3D, array_like (k, 3) or path
+            Rows ``(t_s, azimuth_rad, elevation_rad)`` held row to row on the schedule's clock
+            (0 at the first step), the last marking the end (:attr:`finished` then); or the
+            CSV ``helixopt protocol vrft`` wrote for a 3-D bundle.
+        """
+        if isinstance(schedule, str | Path):
+            schedule = DirectionSchedule3D.read(schedule)
+        elif not isinstance(schedule, DirectionSchedule3D):
+            schedule = DirectionSchedule3D(schedule)
+        self._mode, self._directions, self._acquisition = "directions", schedule, None
+        self._follower, self._path = None, None
+        self._reset_run()
+
+    def play_acquisition(self, schedule: AcquisitionSchedule3D | str | Path) -> None:
+        """Play an acquisition schedule (see :mod:`helixopt.runtime.modes3d`) from the next step.
+
+        Each set: homing to its ``home`` (a plain position feedback, the log's ``homing``
+        column 1), then the set's propulsion axis and frequency, allocated at the measured
+        position. The controller is not used. :attr:`finished` after the last set.
+
+        Parameters
+        ----------
+        schedule : AcquisitionSchedule3D or path
+            The schedule, or its ``schedule.csv`` (read without its manifest; use
+            :meth:`for_acquisition` on the folder to have it checked).
+        """
+        if not isinstance(schedule, AcquisitionSchedule3D):
+            schedule = AcquisitionSchedule3D.read(schedule)
+        self._mode, self._directions, self._acquisition = "acquisition", None, schedule
+        self._follower, self._path = None, None
         self._reset_run()
 
     def _reset_run(self) -> None:
@@ -285,6 +371,9 @@ class Runtime3D:
         self._status: list[tuple[str, str]] = []
         self._rows: list[list[float]] = []
         self._currents: list[NDArray[np.float64]] = []
+        self._t0: float | None = None
+        self._phase: list[tuple[int, int]] = []
+        self._home_axis: NDArray[np.float64] | None = None
 
     @property
     def path(self) -> Path3D | None:
@@ -317,6 +406,9 @@ class Runtime3D:
         cur = np.array(self._currents, dtype=float).reshape(n, self.n_coils)
         for k, name in enumerate(current_columns(self.n_coils)):
             out[name] = cur[:, k]
+        if self._mode == "acquisition":  # which set, and the homing ticks the design skips
+            ph = np.array(self._phase, dtype=np.int64).reshape(n, 2)
+            out["set"], out["homing"] = ph[:, 0], ph[:, 1]
         out["status"] = np.array([p[0] for p in self._status], dtype=object)
         # a log's text cells hold no comma: a coil list [0, 1] is written [0; 1]
         out["reason"] = np.array([p[1].replace(",", ";") for p in self._status], dtype=object)
@@ -330,7 +422,7 @@ class Runtime3D:
             "field_rate_Hz": self.config.field_rate,
             "n_coils": self.n_coils,
             "controller": type(self.controller).__name__,
-            "mode": "path",
+            "mode": self._mode,
             "bundle": self.info,
             "status_counts": self.status_counts(),
             "coil_trips": list(self._trips),
@@ -409,14 +501,18 @@ class Runtime3D:
         Raises
         ------
         ConfigError
-            No path; ``t_s`` not finite or before the last tick; ``position_m`` not three
-            numbers. Nothing changes then.
+            Nothing to follow; ``t_s`` not finite or before the last tick; ``position_m`` not
+            three numbers. Nothing changes then.
         """
-        follower = self._follower
-        if follower is None:
-            raise ConfigError("call follow_path() before step()")
+        if self._mode is None:
+            raise ConfigError(
+                "call follow_path(), follow_directions() or play_acquisition() before step()"
+            )
         t, pos = self._check_inputs(t_s, position_m)
         self._t_last = t
+        if self._t0 is None:
+            self._t0 = t
+        follower = self._follower
         verdict = self._gate.judge(t, pos)
         accepted = verdict.position
         if verdict.restart:
@@ -426,22 +522,33 @@ class Runtime3D:
             p = np.array(accepted, dtype=float)
             self._p, self._t_fix, self._predicted = p, t, None
             motion = self._motion.update(t, accepted)  # type: ignore[arg-type]
-            g = follower(p)
-            self._desired, self._distance, self._finished = g.direction, g.distance, g.finished
-        elif verdict.status != "stale" and self._dead_reckoning(follower, t):
+            if follower is not None:
+                g = follower(p)
+                self._desired, self._distance = g.direction, g.distance
+                self._finished = g.finished
+        elif (
+            follower is not None and verdict.status != "stale" and self._dead_reckoning(follower, t)
+        ):
             motion = self._desired  # the predicted motion: no error
         status, reason = verdict.status, verdict.reason
         n = self.config.samples_per_period
-        if status == "stale":
+        cfg = self.config
+        command: tuple[Any, ...] | None = ()
+        if self._mode != "path":
+            command, note = self._schedule_command(t - self._t0)
+            if note:
+                reason = f"{reason}; {note}" if reason else note
+        if status == "stale" or command is None:
             currents = np.zeros((n, self.n_coils))
             axis, freq = _NAN3, math.nan
         else:
-            axis, freq = self.controller.command(t, self._desired, motion)
+            if command:  # the acquisition's field command
+                axis, freq, magnitude = command
+            else:
+                axis, freq = self.controller.command(t, self._desired, motion)
+                magnitude = cfg.field_magnitude
             axis = np.asarray(axis, dtype=float)
-            cfg = self.config
-            B = self._gen.samples(
-                self.chirality * axis, freq, cfg.field_magnitude, n, 1.0 / cfg.field_rate
-            )
+            B = self._gen.samples(self.chirality * axis, freq, magnitude, n, 1.0 / cfg.field_rate)
             where = self._p if self._predicted is None else self._predicted[0]
             if self._trip_allocator is None:
                 currents = self.allocator(where, B)
@@ -460,6 +567,41 @@ class Runtime3D:
             currents, self._desired, axis, float(freq), mot, self._distance, self._finished,
             peak, status, reason,
         )  # fmt: skip
+
+    def _schedule_command(self, ts: float) -> tuple[tuple[Any, ...] | None, str]:
+        """A schedule's command at ``ts`` s on its clock: ``()`` (the controller on the held
+        desired direction), ``(axis, frequency, field)`` (an acquisition's), or None (zero
+        currents: the schedule ended, or no position yet to home from); and a note."""
+        if self._mode == "directions":
+            sch = self._directions
+            assert sch is not None
+            if ts >= sch.duration - 1e-9:
+                self._finished = True
+                return None, "the direction schedule ended"
+            self._desired = sch(ts)
+            return (), ""
+        acq = self._acquisition
+        assert acq is not None
+        phase = acq.phase(ts)
+        if phase is None:
+            self._phase.append((-1, 0))
+            self._finished = True
+            return None, "the acquisition schedule ended"
+        k, homing = phase
+        self._phase.append((k, int(homing)))
+        c = acq.columns
+        if not homing:
+            self._home_axis = None
+            self._desired = np.array(c["axis"][k], dtype=float)
+            return (self._desired, float(c["frequency_Hz"][k]), float(c["field_T"][k])), ""
+        if self._t_fix is None:
+            return None, "homing: no position yet"
+        d = c["home"][k] - self._p  # plain position feedback: swim towards the home
+        dist = float(np.linalg.norm(d))
+        if self._home_axis is None or (dist >= HOME_TOLERANCE and dist > 0.0):
+            self._home_axis = d / dist if dist > 0.0 else np.array(c["axis"][k], dtype=float)
+        self._desired = self._home_axis
+        return (self._home_axis, float(c["home_frequency_Hz"][k]), float(c["field_T"][k])), ""
 
     def _dead_reckoning(self, follower: PathFollower3D, t: float) -> bool:
         """As 2-D: after :data:`DEAD_RECKONING_AFTER_S` without a frame, run the guidance on
