@@ -1,9 +1,14 @@
-"""Experiment cards (``kind = "experiment"``, ``problems/*.toml``): a study described in TOML.
+"""Study cards (``problems/*.toml``): a 2-D experiment or the 3-D study described in TOML.
 
-:class:`ExperimentCard` validates the card's tables into a
+:class:`ExperimentCard` (``kind = "experiment"``) validates the card's tables into a
 :class:`~helixopt.studies.config.StudyConfig` (quantities with units: ``"60 s"``, ``"300 um"``)
 and runs the study; writing the report is the studio's
 (:class:`helixopt.studio.demo.ExperimentReportCard`, the handler ``helixopt run`` opens).
+
+:class:`ThreeDCard` (``kind = "three_d"``) validates a 3-D card into a
+:class:`~helixopt.studies.three_d.Study3D`, the benches, coil systems, paths and controllers;
+running it (the Monte Carlo over benches and its report) is
+:class:`helixopt.studies.sweep3d.ThreeDReportCard`'s.
 """
 
 from __future__ import annotations
@@ -15,12 +20,27 @@ from typing import Any
 
 from helixopt.core.cards import Card, CardReader, describe_settings
 from helixopt.core.exceptions import ConfigError
+from helixopt.datadriven.inverse_map3d import Grid3D
+from helixopt.datadriven.vrft import Stability
 from helixopt.runtime.heading import ESTIMATORS
 from helixopt.sim.loop import LoopConfig
+from helixopt.sim.loop3d import LoopConfig3D
 from helixopt.studies.config import TRANSFER_BALANCES, VRFT_MODES, StudyConfig
 from helixopt.studies.study import PARTS, run_study
+from helixopt.studies.three_d import Study3D
+from helixopt.studies.three_d import paths as paths3d
 
-__all__ = ["ExperimentCard", "LOOP_UNITS", "STUDY_UNITS"]
+__all__ = [
+    "CONTROLLERS_3D",
+    "DISTURBANCES_3D",
+    "ExperimentCard",
+    "LOOP3D_UNITS",
+    "LOOP_UNITS",
+    "STUDY3D_UNITS",
+    "STUDY_UNITS",
+    "SYSTEMS_3D",
+    "ThreeDCard",
+]
 
 
 def _config_from_reader(r: CardReader, base: StudyConfig) -> StudyConfig:
@@ -243,3 +263,274 @@ class ExperimentCard:
             ``metrics`` (JSON-safe), ``records`` and ``extras``; nothing is written.
         """
         return run_study(self.config, parts=self.parts, progress=progress)
+
+
+#: The 3-D card's coil systems, by name (each bench is drawn on each: the Plant3D of that seed).
+SYSTEMS_3D: tuple[str, ...] = ("octomag", "eight coils")
+#: The 3-D card's controllers (:func:`helixopt.studies.three_d.controllers3d`).
+CONTROLLERS_3D: tuple[str, ...] = ("open loop", "oracle", "PID", "D2-OIC-3D")
+#: The 3-D card's bench presets (:class:`helixopt.sim.plant3d.Disturbances3D`).
+DISTURBANCES_3D: tuple[str, ...] = ("bench", "ideal")
+
+STUDY3D_UNITS: dict[str, tuple[str, str]] = {
+    "frequencies": ("frequency", "Hz"),
+    "hold": ("time", "s"),
+    "settle": ("time", "s"),
+    "home_frequency": ("frequency", "Hz"),
+    "vrft_duration": ("time", "s"),
+    "vrft_hold": ("time", "s"),
+    "vrft_step": ("angle", "deg"),
+    "reference_time_constant": ("time", "s"),
+    "feedback_limit": ("angle", "deg"),
+}
+LOOP3D_UNITS: dict[str, tuple[str, str]] = {
+    "control_rate": ("frequency", "Hz"),
+    "field_rate": ("frequency", "Hz"),
+    "camera_fps": ("frequency", "Hz"),
+    "field_magnitude": ("magnetic_flux_density", "mT"),
+    "speed": ("speed", "um/s"),
+    "position_noise": ("length", "um"),
+    "direction_window": ("time", "s"),
+    "finish_tolerance": ("length", "um"),
+    "search_window": ("length", "um"),
+    "lookahead": ("time", "s"),
+    "guidance_gain": ("", "1/s"),
+}
+_STUDY3D_TIMES = ("hold", "settle", "vrft_duration", "reference_time_constant")
+_LOOP3D_QUANTITIES = tuple((k, d) for k, (d, _) in LOOP3D_UNITS.items() if d)
+
+
+def _names(
+    r: CardReader, key: str, choices: tuple[str, ...], default: tuple[str, ...]
+) -> tuple[str, ...]:
+    """A non-empty list of distinct names among ``choices``."""
+    value = r.raw(key, list(default))
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{r.where}: {key}: expected a non-empty list of names from {choices}")
+    bad = [v for v in value if v not in choices]
+    if bad or len(set(value)) != len(value):
+        what = f"unknown {bad}" if bad else "a name given twice"
+        raise ConfigError(f"{r.where}: {key}: {what}; choose from {list(choices)}")
+    return tuple(value)
+
+
+def _positive_list(r: CardReader, key: str, default: tuple[float, ...]) -> tuple[float, ...]:
+    vals = r.raw(key, list(default))
+    if (
+        not isinstance(vals, list)
+        or not vals
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in vals)
+    ):
+        raise ConfigError(f"{r.where}: {key}: expected a non-empty list of positive numbers")
+    return tuple(float(v) for v in vals)
+
+
+def _off_or_number(r: CardReader, key: str, default: float | None, **bounds: float) -> Any:
+    if key in r and r.raw(key) == "off":
+        return None
+    return r.number(key, default, **bounds)
+
+
+def _study3d_from_reader(r: CardReader, base: Study3D) -> Study3D:
+    """``[study]`` of a 3-D card: the :class:`~helixopt.studies.three_d.Study3D` fields."""
+    ch: dict[str, Any] = {}
+    if "n_axes" in r:
+        ch["n_axes"] = r.integer("n_axes", low=8)
+    if "frequencies" in r:
+        freqs = r.quantities("frequencies", "frequency")
+        if freqs.ndim != 1 or freqs.size == 0 or not (freqs > 0).all():
+            raise ConfigError(f"{r.where}: frequencies: expected a list of positive frequencies")
+        ch["frequencies"] = tuple(float(f) for f in freqs)
+    for key in _STUDY3D_TIMES:
+        if key in r:
+            ch[key] = r.quantity(key, "time")
+            if ch[key] <= 0:
+                raise ConfigError(f"{r.where}: {key}: must be > 0, got {r.raw(key)!r}")
+    if "home_frequency" in r:
+        ch["home_frequency"] = r.quantity("home_frequency", "frequency")
+    if "vrft_hold" in r:
+        lo, hi = (float(v) for v in r.quantities("vrft_hold", "time", length=2))
+        if not 0 < lo <= hi:
+            raise ConfigError(f"{r.where}: vrft_hold: expected [low, high] with 0 < low <= high")
+        ch["vrft_hold"] = (lo, hi)
+    for key in ("vrft_step", "feedback_limit"):
+        if key in r:
+            ch[key] = r.quantity(key, "angle")
+    if "vrft_order" in r:
+        ch["vrft_order"] = r.integer("vrft_order", low=0)
+    if "reference_delay" in r:
+        ch["reference_delay"] = r.integer("reference_delay", low=0)
+    if "vrft_max_gain" in r:
+        ch["vrft_max_gain"] = _off_or_number(r, "vrft_max_gain", None, low=0.0)
+    if "vrft_zero_radius" in r:
+        ch["vrft_zero_radius"] = _off_or_number(r, "vrft_zero_radius", None, low=0.0, high=1.0)
+    st = base.stability
+    if st is not None and not isinstance(st, Stability):
+        st = Stability(float(st), robust=False)
+    delta = _off_or_number(r, "stability", st.delta_n if st is not None else None)
+    robust = r.boolean("robust", st.robust if st is not None else False)
+    if delta is None and "robust" in r:
+        raise ConfigError(f'{r.where}: robust: needs stability = δ_N, not "off"')
+    if delta is not None and not 0.0 < delta < 1.0:
+        raise ConfigError(f"{r.where}: stability: δ_N must lie in (0, 1), got {delta}")
+    ch["stability"] = None if delta is None else Stability(delta, robust=robust)
+    g = base.grid
+    ch["grid"] = Grid3D(
+        C=_positive_list(r, "svr_C", g.C),
+        gamma=_positive_list(r, "svr_gamma", g.gamma),
+        epsilon=_positive_list(r, "svr_epsilon", g.epsilon),
+        folds=r.integer("cv_folds", g.folds, low=2),
+        seed=g.seed,
+    )
+    pid = dict(base.pid)
+    for key in ("kp", "ki", "kd"):
+        if f"pid_{key}" in r:
+            pid[key] = r.number(f"pid_{key}", low=0.0)
+    ch["pid"] = pid
+    if ch.get("settle", base.settle) >= ch.get("hold", base.hold):
+        raise ConfigError(f"{r.where}: settle: must be shorter than hold")
+    r.finish()
+    return dataclasses.replace(base, **ch)
+
+
+def _loop3d_from_reader(r: CardReader, base: LoopConfig3D) -> LoopConfig3D:
+    """``[loop]`` of a 3-D card: the :class:`~helixopt.sim.loop3d.LoopConfig3D` fields."""
+    ch: dict[str, Any] = {}
+    for key, dim in _LOOP3D_QUANTITIES:
+        if key in r:
+            ch[key] = r.quantity(key, dim)
+    if "guidance_gain" in r:
+        ch["guidance_gain"] = r.number("guidance_gain", low=0.0)
+    if "zero_gradient" in r:
+        ch["zero_gradient"] = r.boolean("zero_gradient")
+    if "seed" in r:
+        ch["seed"] = r.integer("seed", low=0)
+    r.finish()
+    try:
+        return dataclasses.replace(base, **ch)
+    except ConfigError as exc:  # the cross-checks (rates, positivity) name the field
+        raise ConfigError(f"{r.where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class ThreeDCard:
+    """Handler of ``kind = "three_d"`` cards: the 3-D study over benches (Monte Carlo).
+
+    Card layout::
+
+        [card]         kind = "three_d", name, description
+        [experiment]   fast = true, systems = ["eight coils"], paths = ["level", "helix"],
+                       controllers = ["open loop", "oracle", "PID", "D2-OIC-3D"]
+        [monte_carlo]  benches = 6, first_seed = 0, success_end_gap = "5 um", jobs = 1
+        [bench]        disturbances = "bench"
+        [study]        Study3D fields with units ("0.6 s", "20 deg"), svr_C, cv_folds, pid_kp …
+        [loop]         LoopConfig3D fields with units ("100 Hz", "120 um/s")
+
+    Every setting the run uses is an attribute here, and :meth:`settings` lists them for
+    ``inspect`` and for the run's ``metrics.json`` alike.
+    """
+
+    card: Card
+    study: Study3D
+    systems: tuple[str, ...]
+    paths: tuple[str, ...]
+    controllers: tuple[str, ...]
+    benches: int = 1
+    first_seed: int = 0
+    success_end_gap: float = 5e-6
+    jobs: int = 1
+    disturbances: str = "bench"
+    fast: bool = False
+
+    @classmethod
+    def from_card(cls, card: Card) -> ThreeDCard:
+        """Validate every table of the card (unknown keys refused) and build the settings."""
+        r = card.reader()
+        exp = r.table("experiment", None)
+        fast = exp.boolean("fast", False)
+        systems = _names(exp, "systems", SYSTEMS_3D, ("eight coils",))
+        names = _names(exp, "paths", tuple(paths3d()), tuple(paths3d()))
+        ctrls = _names(exp, "controllers", CONTROLLERS_3D, CONTROLLERS_3D)
+        exp.finish()
+        mc = r.table("monte_carlo", None)
+        benches = mc.integer("benches", 1, low=1)
+        first_seed = mc.integer("first_seed", 0, low=0)
+        gap = mc.quantity("success_end_gap", "length", 5e-6)
+        if gap <= 0:
+            raise ConfigError(f"{mc.where}: success_end_gap: must be > 0")
+        jobs = mc.integer("jobs", 1)
+        if jobs == 0 or jobs < -1:
+            raise ConfigError(f"{mc.where}: jobs: a positive count of processes, or -1 (all)")
+        mc.finish()
+        bench = r.table("bench", None)
+        disturbances = bench.string("disturbances", "bench", choices=DISTURBANCES_3D)
+        bench.finish()
+        base = Study3D.fast() if fast else Study3D()
+        loop = _loop3d_from_reader(r.table("loop", None), base.loop)
+        study = _study3d_from_reader(r.table("study", None), dataclasses.replace(base, loop=loop))
+        r.finish()
+        return cls(card, study, systems, names, ctrls, benches, first_seed, gap, jobs,
+                   disturbances, fast)  # fmt: skip
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        """The bench seeds: ``first_seed`` … ``first_seed + benches - 1``."""
+        return tuple(range(self.first_seed, self.first_seed + self.benches))
+
+    def settings(self) -> dict[str, dict[str, Any]]:
+        """Every setting the run uses, by card table (SI values; the study's own fields)."""
+        st = self.study
+        stab = st.stability if isinstance(st.stability, Stability | None) else None
+        study = {
+            f.name: getattr(st, f.name)
+            for f in dataclasses.fields(st)
+            if f.name not in ("grid", "stability", "pid", "loop", "seed")
+        }
+        study.update(
+            stability=None if stab is None else stab.delta_n,
+            robust=None if stab is None else stab.robust,
+            svr_C=st.grid.C,
+            svr_gamma=st.grid.gamma,
+            svr_epsilon=st.grid.epsilon,
+            cv_folds=st.grid.folds,
+            **{f"pid_{k}": v for k, v in sorted(st.pid.items())},
+        )
+        return {
+            "experiment": {
+                "fast": self.fast,
+                "systems": list(self.systems),
+                "paths": list(self.paths),
+                "controllers": list(self.controllers),
+            },
+            "monte_carlo": {
+                "benches": self.benches,
+                "first_seed": self.first_seed,
+                "success_end_gap": self.success_end_gap,
+                "jobs": self.jobs,
+            },
+            "bench": {"disturbances": self.disturbances},
+            "study": study,
+            "loop": {f.name: getattr(st.loop, f.name) for f in dataclasses.fields(st.loop)},
+        }
+
+    def inspect(self) -> str:
+        """What will run: the benches, systems, paths, controllers and every study setting."""
+        s, data = self.settings(), self.card.data
+        lines = [
+            f"3-D card {self.card.name!r}: {self.benches} bench(es) (seeds {list(self.seeds)}) "
+            f"× {len(self.systems)} coil system(s) × {len(self.paths)} path(s) × "
+            f"{len(self.controllers)} controller(s)"
+        ]
+        units = {
+            "experiment": {},
+            "monte_carlo": {"success_end_gap": ("length", "um")},
+            "bench": {},
+            "study": STUDY3D_UNITS,
+            "loop": LOOP3D_UNITS,
+        }
+        for table, values in s.items():
+            lines.append(f"  [{table}]")
+            lines += describe_settings(
+                values.items(), written=data.get(table, {}), units=units[table], indent="    "
+            )
+        return "\n".join(lines)

@@ -5,6 +5,12 @@ and a disturbance-level grid, in parallel with joblib (``loky`` processes on thi
 ``dask`` back end of a ``distributed.Client`` when a scheduler address is given), and aggregates
 each metric over seeds with a Student-t confidence interval.
 
+A 3-D card (``kind = "three_d"``) is swept over benches by :func:`sweep_benches3d`: each run is
+one bench (a seed) on every coil system of the card, designed from its own data and run on
+every path with every controller by :func:`~helixopt.studies.three_d.run_experiments`;
+:func:`monte_carlo3d` reports the mean, std and worst over benches, the success rate and how
+often D²-OIC-3D beats PID and the oracle.
+
 Examples
 --------
 >>> def run(seed, level):
@@ -32,19 +38,28 @@ from helixopt.core.cards import Card, load_card
 from helixopt.core.checks import positive
 from helixopt.core.exceptions import ConfigError, HelixoptError
 from helixopt.core.jsonio import dumps, jsonable
+from helixopt.hardware.calibration import load_system
+from helixopt.hardware.coils import EightCoilSystem
 from helixopt.studies.config import StudyConfig
-from helixopt.studies.experiment_cards import ExperimentCard
+from helixopt.studies.experiment_cards import SYSTEMS_3D, ExperimentCard, ThreeDCard
 from helixopt.studies.results import flatten_metrics
 from helixopt.studies.study import run_study
+from helixopt.studies.three_d import Study3D, run_experiments
 
 __all__ = [
     "CONNECT_TIMEOUT_S",
+    "KEY_SEP",
+    "MC_METRICS",
     "RUNS_FILE",
     "SweepError",
     "aggregate",
     "confidence_interval",
+    "monte_carlo3d",
+    "monte_carlo_table",
+    "rows_from_runs",
     "run_sweep",
     "sweep",
+    "sweep_benches3d",
 ]
 
 RunFunction = Callable[[int, float], Mapping[str, float]]
@@ -325,6 +340,54 @@ def _load_runs(path: Path, fingerprint: str) -> list[dict[str, Any]]:
     return rows
 
 
+def _kept_sweep(
+    fn: RunFunction,
+    *,
+    seeds: Sequence[int],
+    levels: Sequence[float],
+    fingerprint: str,
+    out_dir: str | Path | None,
+    resume: bool,
+    **options: Any,
+) -> dict[str, Any]:
+    """:func:`run_sweep` keeping each finished run in ``out_dir``/:data:`RUNS_FILE`.
+
+    With ``resume`` the runs kept there by a sweep of the same ``fingerprint`` are not run
+    again; a :class:`SweepError` says how many runs were kept.
+    """
+    if resume and out_dir is None:
+        raise ConfigError("resume needs the output folder of the sweep to resume (--out DIR)")
+    runs_path = None if out_dir is None else Path(out_dir) / RUNS_FILE
+    done: list[dict[str, Any]] = []
+    if runs_path is not None:
+        runs_path.parent.mkdir(parents=True, exist_ok=True)
+        if resume:
+            done = _load_runs(runs_path, fingerprint)
+        else:
+            runs_path.write_text("")
+    kept = [len(done)]
+
+    def keep(row: dict[str, Any]) -> None:
+        kept[0] += 1
+        if runs_path is not None:
+            with runs_path.open("a", encoding="utf-8") as f:
+                f.write(dumps({"card": fingerprint, **row}) + "\n")
+
+    try:
+        result = run_sweep(fn, seeds=seeds, levels=levels, done=done, on_row=keep, **options)
+    except SweepError as exc:
+        where = f"kept in {runs_path}; rerun with --resume" if runs_path else "not kept (no --out)"
+        total = len(seeds) * len(levels)
+        raise SweepError(f"{exc}; {kept[0]} of {total} runs {where}") from None
+    return jsonable(result)
+
+
+def _runs_count(runs: object) -> int:
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise ConfigError(f"runs must be a positive integer, got {runs!r}")
+    return runs
+
+
 def sweep(
     card: str | Path | Card,
     *,
@@ -336,12 +399,13 @@ def sweep(
     resume: bool = False,
     connect_timeout: float = CONNECT_TIMEOUT_S,
 ) -> dict[str, Any]:
-    """Monte Carlo over seeds (benches) and disturbance levels of an experiment card.
+    """Monte Carlo over seeds (benches) and disturbance levels of an experiment or 3-D card.
 
     Parameters
     ----------
     card : path or Card
-        An experiment card.
+        An experiment card, or a 3-D card (``kind = "three_d"``: ``runs`` benches, in place of
+        its ``[monte_carlo] benches``; see :func:`sweep_benches3d`).
     runs : int
         Seeds per disturbance level.
     n_jobs : int, optional
@@ -360,7 +424,8 @@ def sweep(
     Returns
     -------
     dict
-        Per level: mean, std, 95 % CI per metric, and the runs.
+        Per level: mean, std, 95 % CI per metric, and the runs; for a 3-D card the
+        ``monte_carlo`` statistics of :func:`monte_carlo3d`.
 
     Raises
     ------
@@ -369,51 +434,251 @@ def sweep(
         how many runs were kept for ``resume``.
     """
     loaded = card if isinstance(card, Card) else load_card(card)
+    options = dict(n_jobs=n_jobs, scheduler=scheduler, progress=progress)
+    options["connect_timeout"] = connect_timeout
+    if loaded.kind == "three_d":
+        out = sweep_benches3d(
+            ThreeDCard.from_card(loaded), benches=_runs_count(runs), out_dir=out_dir,
+            resume=resume, **options,
+        )  # fmt: skip
+        if out_dir is not None:
+            write_text_atomic(Path(out_dir) / "sweep.json", dumps(out, indent=2) + "\n")
+        return {"monte_carlo": out["monte_carlo"], "backend": out["backend"], "runs": runs}
     if loaded.kind != "experiment":
         raise ConfigError(
-            f'helixopt sweep needs an experiment card (kind = "experiment"), got {loaded.kind!r}'
+            'helixopt sweep needs an experiment card (kind = "experiment") or a 3-D card '
+            f'(kind = "three_d"), got {loaded.kind!r}'
         )
     handler = ExperimentCard.from_card(loaded)
-    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-        raise ConfigError(f"runs must be a positive integer, got {runs!r}")
-    if resume and out_dir is None:
-        raise ConfigError("resume needs the output folder of the sweep to resume (--out DIR)")
+    _runs_count(runs)
     base = handler.config
     fn = functools.partial(_sweep_run, base, handler.parts, handler.sweep_metrics)
-    fingerprint = _fingerprint(handler)
-    runs_path = None if out_dir is None else Path(out_dir) / RUNS_FILE
-    done: list[dict[str, Any]] = []
-    if runs_path is not None:
-        runs_path.parent.mkdir(parents=True, exist_ok=True)
-        if resume:
-            done = _load_runs(runs_path, fingerprint)
-        else:
-            runs_path.write_text("")
-    kept = [len(done)]
-
-    def keep(row: dict[str, Any]) -> None:
-        kept[0] += 1
-        if runs_path is not None:
-            with runs_path.open("a", encoding="utf-8") as f:
-                f.write(dumps({"card": fingerprint, **row}) + "\n")
-
-    try:
-        result = run_sweep(
-            fn,
-            seeds=range(base.seed, base.seed + runs),
-            levels=handler.sweep_levels,
-            n_jobs=n_jobs,
-            scheduler=scheduler,
-            progress=progress,
-            done=done,
-            on_row=keep,
-            connect_timeout=connect_timeout,
-        )
-    except SweepError as exc:
-        where = f"kept in {runs_path}; rerun with --resume" if runs_path else "not kept (no --out)"
-        total = runs * len(handler.sweep_levels)
-        raise SweepError(f"{exc}; {kept[0]} of {total} runs {where}") from None
-    result = jsonable(result)
+    result = _kept_sweep(
+        fn, seeds=range(base.seed, base.seed + runs), levels=handler.sweep_levels,
+        fingerprint=_fingerprint(handler), out_dir=out_dir, resume=resume, **options,
+    )  # fmt: skip
     if out_dir is not None:
         write_text_atomic(Path(out_dir) / "sweep.json", dumps(result, indent=2) + "\n")
     return {"by_level": result["by_level"], "backend": result["backend"], "runs": runs}
+
+
+# --- the 3-D study over benches (kind = "three_d" cards) -------------------------------------
+
+#: Joins the parts of a 3-D bench run's flat metric keys: ``system|path|controller|metric``
+#: (``system|design|score`` for the design's scores).
+KEY_SEP = "|"
+_ROW_KEYS = ("system", "seed", "path", "controller")
+#: The Monte Carlo statistics of :func:`monte_carlo3d`, per path and controller.
+MC_METRICS = ("mean_um", "end_gap_um", "altitude_mean_um", "max_um", "mean_bl")
+
+
+def _system3d(name: str) -> Any:
+    """A 3-D card's coil system by name (built in each worker, not pickled)."""
+    if name == "octomag":
+        return load_system("octomag")
+    if name == "eight coils":
+        return EightCoilSystem()
+    raise ConfigError(f"no 3-D coil system named {name!r}; choose from {list(SYSTEMS_3D)}")
+
+
+def _design_scores(design: Any) -> dict[str, float]:
+    cv, az, el = design.scores["cv_rmse_deg"], design.azimuth_loop, design.elevation_loop
+
+    def flag(cert: Any) -> float:
+        return math.nan if cert.certified is None else float(cert.certified)
+
+    return {
+        "cv_azimuth_deg": float(cv["azimuth"]),
+        "cv_elevation_deg": float(cv["elevation"]),
+        "cv_frequency_hz": float(design.scores["cv_rmse"]["frequency"]),
+        "certified_azimuth": flag(az.certificate),
+        "certified_elevation": flag(el.certificate),
+    }
+
+
+def _bench_run3d(
+    study: Study3D,
+    systems: tuple[str, ...],
+    path_names: tuple[str, ...],
+    controllers: tuple[str, ...],
+    disturbances: str,
+    seed: int,
+    level: float,
+) -> dict[str, float]:
+    """One bench (``seed``) on every system: :func:`~helixopt.studies.three_d.run_experiments`,
+    its rows and design scores flattened to ``system|path|controller|metric`` keys."""
+    if level != 1.0:
+        raise ConfigError(f"a 3-D sweep has no disturbance levels (got level {level})")
+    flat: dict[str, float] = {}
+    for sname in systems:
+        rows, designs = run_experiments(
+            {sname: _system3d(sname)}, [seed], study, plant_options={"disturbances": disturbances},
+            path_names=path_names, controller_names=controllers,
+        )  # fmt: skip
+        for row in rows:
+            head = KEY_SEP.join((sname, row["path"], row["controller"]))
+            flat.update({f"{head}{KEY_SEP}{k}": float(v) for k, v in row.items()
+                         if k not in _ROW_KEYS})  # fmt: skip
+        for design in designs.values():
+            scores = _design_scores(design)
+            flat.update({KEY_SEP.join((sname, "design", k)): v for k, v in scores.items()})
+    return flat
+
+
+def rows_from_runs(
+    runs: Sequence[Mapping[str, Any]],
+) -> tuple[list[dict[str, Any]], dict[str, dict[str, float]]]:
+    """The rows of :func:`~helixopt.studies.three_d.run_experiments` back from a 3-D sweep's runs.
+
+    Returns
+    -------
+    rows : list of dict
+        ``system``, ``seed``, ``path``, ``controller`` and the path metrics, bench by bench.
+    designs : dict
+        ``"system|seed"`` → the design's CV errors and certificate flags.
+    """
+    rows: dict[tuple[str, int, str, str], dict[str, Any]] = {}
+    designs: dict[str, dict[str, float]] = {}
+    for run in runs:
+        seed = int(run["seed"])
+        for key, value in run["metrics"].items():
+            parts = key.split(KEY_SEP)
+            if len(parts) == 3 and parts[1] == "design":
+                designs.setdefault(f"{parts[0]}{KEY_SEP}{seed}", {})[parts[2]] = float(value)
+                continue
+            if len(parts) != 4:
+                raise ConfigError(f"not a 3-D sweep metric: {key!r}")
+            system, path, ctrl, metric = parts
+            row = rows.setdefault((system, seed, path, ctrl), dict(zip(_ROW_KEYS,
+                                  (system, seed, path, ctrl), strict=True)))  # fmt: skip
+            row[metric] = float(value)
+    return list(rows.values()), designs
+
+
+def monte_carlo3d(rows: Sequence[Mapping[str, Any]], success_end_gap: float) -> dict[str, Any]:
+    """Statistics over benches (and coil systems) of the 3-D study, per path and controller.
+
+    Parameters
+    ----------
+    rows : sequence of Mapping
+        :func:`~helixopt.studies.three_d.run_experiments`' rows (or :func:`rows_from_runs`').
+    success_end_gap : float
+        A run succeeds when its end gap is at most this, m (5 µm: issue 26's target).
+
+    Returns
+    -------
+    dict
+        ``by_path[path][controller]``: for each of :data:`MC_METRICS` the ``mean``, ``std``
+        (ddof 1), ``worst`` (largest) and 95 % CI over the runs, ``success_rate`` and ``n``;
+        ``wins[path]``: over the (system, bench) pairs, how often D²-OIC-3D's mean 3-D error is
+        below PID's, the oracle's, and both (where those controllers ran).
+    """
+    gap_um = positive(success_end_gap, "success_end_gap") * 1e6
+    by_path: dict[str, dict[str, Any]] = {}
+    for path in dict.fromkeys(r["path"] for r in rows):
+        for ctrl in dict.fromkeys(r["controller"] for r in rows if r["path"] == path):
+            sel = [r for r in rows if (r["path"], r["controller"]) == (path, ctrl)]
+            agg = aggregate({m: r[m] for m in MC_METRICS} for r in sel)
+            entry: dict[str, Any] = {
+                m: {"mean": a["mean"], "std": a["std"], "worst": a["max"],
+                    "ci_low": a["ci_low"], "ci_high": a["ci_high"]}
+                for m, a in agg.items()
+            }  # fmt: skip
+            entry["success_rate"] = float(np.mean([r["end_gap_um"] <= gap_um for r in sel]))
+            entry["n"] = len(sel)
+            by_path.setdefault(path, {})[ctrl] = entry
+    wins: dict[str, dict[str, int]] = {}
+    for path in by_path:
+        mean = {(r["system"], r["seed"], r["controller"]): r["mean_um"]
+                for r in rows if r["path"] == path}  # fmt: skip
+        benches = sorted({(s, b) for s, b, c in mean if c == "D2-OIC-3D"})
+        count = {"benches": len(benches)}
+        for name, rivals in (("beats_pid", ("PID",)), ("beats_oracle", ("oracle",)),
+                             ("beats_both", ("PID", "oracle"))):  # fmt: skip
+            if all((b[0], b[1], c) in mean for b in benches for c in rivals):
+                count[name] = sum(all(mean[(*b, "D2-OIC-3D")] < mean[(*b, c)] for c in rivals)
+                                  for b in benches)  # fmt: skip
+        if benches:
+            wins[path] = count
+    return {"by_path": by_path, "wins": wins, "success_end_gap_um": gap_um}
+
+
+def monte_carlo_table(mc: Mapping[str, Any]) -> str:
+    """A text table of :func:`monte_carlo3d` (µm): mean ± std and worst, success, wins."""
+    head = (
+        f"{'path':<14}{'controller':<12}{'mean±std':>13}{'worst':>7}{'end':>7}{'w.end':>7}"
+        f"{'alt':>7}{'succ':>6}"
+    )
+    lines = [head, "-" * len(head)]
+    for path, ctrls in mc["by_path"].items():
+        for ctrl, m in ctrls.items():
+            d, e, a = m["mean_um"], m["end_gap_um"], m["altitude_mean_um"]
+            lines.append(
+                f"{path:<14}{ctrl:<12}{d['mean']:7.2f}±{d['std']:<5.2f}{d['worst']:7.2f}"
+                f"{e['mean']:7.2f}{e['worst']:7.2f}{a['mean']:7.2f}{m['success_rate']:6.0%}"
+            )
+    for path, w in mc["wins"].items():
+        rivals = {"beats_pid": "PID", "beats_oracle": "the oracle", "beats_both": "both"}
+        told = ", ".join(f"below {rivals[k]} on {v}" for k, v in w.items() if k in rivals)
+        lines.append(f"{path}: D2-OIC-3D's mean error {told or 'alone'} of {w['benches']} benches")
+    return "\n".join(lines)
+
+
+def _fingerprint3d(handler: ThreeDCard) -> str:
+    what = (handler.study, handler.systems, handler.paths, handler.controllers,
+            handler.disturbances)  # fmt: skip
+    return hashlib.sha256(repr(what).encode()).hexdigest()[:16]
+
+
+def sweep_benches3d(
+    handler: ThreeDCard,
+    *,
+    benches: int | None = None,
+    n_jobs: int | None = None,
+    scheduler: str | None = None,
+    out_dir: str | Path | None = None,
+    progress: bool = False,
+    resume: bool = False,
+    connect_timeout: float = CONNECT_TIMEOUT_S,
+) -> dict[str, Any]:
+    """The 3-D study over benches: each bench designs from its own data on every coil system.
+
+    Each bench is one run of :func:`run_sweep` (local processes or a Dask cluster), drawn as
+    :func:`~helixopt.studies.three_d.run_experiments` draws it (``Plant3D(coils, seed)``).
+
+    Parameters
+    ----------
+    handler : ThreeDCard
+        The validated 3-D card.
+    benches : int, optional
+        Bench count (default the card's ``[monte_carlo] benches``); seeds from ``first_seed``.
+    n_jobs : int, optional
+        Local processes (default the card's ``jobs``).
+    scheduler, out_dir, progress, resume, connect_timeout :
+        As in :func:`sweep` (each bench kept in ``out_dir``/:data:`RUNS_FILE` as it ends).
+
+    Returns
+    -------
+    dict
+        ``settings`` (:meth:`ThreeDCard.settings`, with the bench count run), ``rows``,
+        ``designs``, ``monte_carlo`` (:func:`monte_carlo3d`), ``backend``.
+    """
+    count = handler.benches if benches is None else _runs_count(benches)
+    fn = functools.partial(_bench_run3d, handler.study, handler.systems, handler.paths,
+                           handler.controllers, handler.disturbances)  # fmt: skip
+    result = _kept_sweep(
+        fn, seeds=range(handler.first_seed, handler.first_seed + count), levels=(1.0,),
+        fingerprint=_fingerprint3d(handler), out_dir=out_dir, resume=resume,
+        n_jobs=handler.jobs if n_jobs is None else n_jobs, scheduler=scheduler,
+        progress=progress, connect_timeout=connect_timeout,
+    )  # fmt: skip
+    rows, designs = rows_from_runs(result["runs"])
+    settings = handler.settings()
+    settings["monte_carlo"]["benches"] = count
+    return jsonable({
+        "settings": settings,
+        "rows": rows,
+        "designs": designs,
+        "monte_carlo": monte_carlo3d(rows, handler.success_end_gap),
+        "backend": result["backend"],
+    })  # fmt: skip

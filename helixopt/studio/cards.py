@@ -24,6 +24,7 @@ HANDLERS: dict[str, str] = {
     "experiment": "helixopt.studio.demo:ExperimentReportCard",
     "lab": "helixopt.lab.design:LabDesignCard",
     "svr": "helixopt.cards.svr_card:SVRCard",
+    "three_d": "helixopt.studies.sweep3d:ThreeDReportCard",
     "vrft": "helixopt.cards.vrft_card:VRFTCard",
 }
 
