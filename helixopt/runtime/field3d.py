@@ -109,8 +109,12 @@ class FieldAllocator3D:
                 f"the system has {int(system.healthy.sum())}; use zero_gradient=False"
             )
         self._imin = float(system.max_current.min()) * (1 + 1e-9)
+        #: Per coil, the largest current allowed (the coil's limit plus 1e-9 relative), A.
+        self.limit = np.asarray(system.max_current, dtype=float) * (1 + 1e-9)
         self._p: NDArray[np.float64] | None = None
         self._map: NDArray[np.float64] | None = None
+        #: Where the zero-gradient map was built (NaN before the first build), m.
+        self.built_at = np.full(3, np.nan)
 
     def _build(self, p: NDArray[np.float64]) -> None:
         s = self.system
@@ -127,6 +131,38 @@ class FieldAllocator3D:
         full[h] = ((W[:, None] * A.T) @ np.linalg.inv(M))[:, :3]
         self._map = full.T.copy()
         self._p = p.copy()
+        self.built_at[:] = p
+
+    def cached_map(self) -> NDArray[np.float64]:
+        """The zero-gradient map (3, N) last built, at :attr:`built_at` (zeros before any)."""
+        if self._map is None:
+            return np.zeros((3, self.system.n_coils))
+        return self._map
+
+    def linear_map(self, p: ArrayLike) -> NDArray[np.float64]:
+        """The zero-gradient allocation at ``p``: currents ``B @ map`` (map (3, N), A/T).
+
+        The map is rebuilt once ``p`` lies more than :data:`ALLOCATION_REFRESH` from the point
+        it was built at (as :meth:`__call__` does); the array returned is the allocator's own
+        (do not modify it).
+
+        Raises
+        ------
+        ConfigError
+            Without ``zero_gradient`` (the plain allocation is not linear in ``B``), or rank
+            deficient rows at ``p``.
+        """
+        if not self.zero_gradient:
+            raise ConfigError(
+                "linear_map needs zero_gradient=True (the plain allocation is not a fixed "
+                "linear map of the field); call the allocator instead"
+            )
+        pos = p if type(p) is np.ndarray else np.asarray(p, dtype=float)
+        q = self._p
+        if q is None or math.dist(pos, q) > ALLOCATION_REFRESH:
+            self._build(np.asarray(pos, dtype=float))
+        assert self._map is not None
+        return self._map
 
     def __call__(self, p: ArrayLike, B: ArrayLike) -> NDArray[np.float64]:
         """Currents (k, N) A for the field samples ``B`` (k, 3) T at the point ``p`` (m).

@@ -1,8 +1,10 @@
 """Compiled integrators of the 3-D bench (:mod:`helixopt.sim.plant3d`): layout and kernels.
 
 ``S`` holds the state, ``P`` the parameters (the index constants below). :func:`kernels`
-compiles the averaged and the rotation-resolved kernel with numba on first use; the functions
-stay plain Python for readers and tests.
+compiles the averaged and the rotation-resolved kernel with numba on first use, and
+:func:`drive_kernel` the 3-D loop's tick in one call (the field samples of
+:class:`~helixopt.runtime.field3d.RotatingField3D`, their zero-gradient currents and the averaged
+model); the functions stay plain Python for readers and tests.
 """
 
 from __future__ import annotations
@@ -13,7 +15,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["kernels"]
+from helixopt.runtime.field3d import _samples_kernel
+
+__all__ = ["STALE_FIELD", "STALE_MAP", "drive_kernel", "kernels"]
 
 # ---------------------------------------------------------------- state and parameter layout
 _T, _P, _E, _WF, _BF, _BP, _HAVE, _PH, _VF, _OU, _SO, _FL, _CE, _WM = (
@@ -324,14 +328,95 @@ def _resolved_kernel(
         S[_Q + i] = Q[i]
 
 
+def _far(x: Any, y: Any, z: Any, at: Any, reach: Any) -> Any:  # pragma: no cover - numba
+    """``(x, y, z)`` lies more than ``reach`` from ``at`` (or ``at`` is NaN: never set)."""
+    dx, dy, dz = x - at[0], y - at[1], z - at[2]
+    return not math.sqrt(dx * dx + dy * dy + dz * dz) <= reach
+
+
+def _drive_kernel(
+    b: Any,
+    ax: Any,
+    ay: Any,
+    az: Any,
+    cycles: Any,
+    magnitude: Any,
+    px: Any,
+    py: Any,
+    pz: Any,
+    map_at: Any,
+    map_reach: Any,
+    cmap: Any,
+    limit: Any,
+    field_at: Any,
+    field_reach: Any,
+    B: Any,
+    cur: Any,
+    F: Any,
+    N: Any,
+    n0: Any,
+    sigma: Any,
+    S: Any,
+    P: Any,
+) -> Any:  # pragma: no cover - numba
+    """One tick of the 3-D loop: field samples, their currents, the averaged model.
+
+    First the two caches: :data:`STALE_MAP` is returned (nothing done) when the measured
+    position ``(px, py, pz)`` lies more than ``map_reach`` from ``map_at``, where the allocation
+    map was built, and :data:`STALE_FIELD` when the robot lies more than ``field_reach`` from
+    ``field_at``, where ``F`` was evaluated. Then the samples ``B`` (k, 3) rotating about
+    ``(ax, ay, az)`` from the last field direction ``b``
+    (:func:`~helixopt.runtime.field3d._samples_kernel`, ``b`` updated), their currents
+    ``cur = B @ cmap`` (k, n) by the allocation map ``cmap`` (3, n), and, when every current is
+    within its ``limit`` (n,), the averaged model over them (:func:`_averaged_kernel`).
+
+    Returns the index ``k · n + c`` of the first current beyond its limit or NaN (nothing
+    integrated; ``B`` and ``b`` are updated), or −1.
+    """
+    if _far(px, py, pz, map_at, map_reach):
+        return STALE_MAP
+    if _far(S[_P], S[_P + 1], S[_P + 2], field_at, field_reach):
+        return STALE_FIELD
+    _samples_kernel(b, ax, ay, az, cycles, magnitude, B)
+    nc = cmap.shape[1]
+    for k in range(B.shape[0]):
+        b0, b1, b2 = B[k, 0], B[k, 1], B[k, 2]
+        for c in range(nc):
+            cur[k, c] = b0 * cmap[0, c] + b1 * cmap[1, c] + b2 * cmap[2, c]
+    for k in range(B.shape[0]):
+        for c in range(nc):
+            if not abs(cur[k, c]) <= limit[c]:  # beyond the limit, or NaN
+                return k * nc + c
+    _averaged_kernel(cur, F, N, n0, sigma, S, P)
+    return -1
+
+
+#: :func:`_drive_kernel`'s codes: the allocation map, or the true field, must be rebuilt.
+STALE_MAP, STALE_FIELD = -2, -3
+
+_HELPERS = ("_wobble", "_filter_sample", "_turn_axis", "_field_at", "_rates", "_rotate")
+
+
 @functools.cache
 def kernels() -> tuple[Any, Any]:
     """The two kernels compiled by numba (first call), their helpers first."""
     from numba import njit
 
     g = globals()
-    for name in ("_wobble", "_filter_sample", "_turn_axis", "_field_at", "_rates", "_rotate"):
+    for name in _HELPERS:
         g[name] = njit(cache=True, nogil=True)(g[name])
-    avg = njit(cache=True, nogil=True)(_averaged_kernel)
+    g["_averaged_kernel"] = avg = njit(cache=True, nogil=True)(g["_averaged_kernel"])
     res = njit(cache=True, nogil=True)(_resolved_kernel)
     return avg, res
+
+
+@functools.cache
+def drive_kernel() -> Any:
+    """:func:`_drive_kernel` compiled by numba (first call; compiles :func:`kernels` first)."""
+    from numba import njit
+
+    kernels()
+    g = globals()
+    for name in ("_samples_kernel", "_far"):
+        g[name] = njit(cache=True, nogil=True)(g[name])
+    return njit(cache=True, nogil=True)(_drive_kernel)

@@ -66,6 +66,11 @@ class LoopConfig3D:
         Guidance finish rule and search half-width, m.
     lookahead : float
         The guidance's tangent look-ahead, s (:class:`PathFollower3D`).
+    exact_field : bool
+        Each tick by its separate steps (:meth:`RotatingField3D.samples`, the
+        :class:`FieldAllocator3D`, ``plant.apply_currents``) instead of
+        :meth:`~helixopt.sim.plant3d.Plant3D.apply_rotating_field`'s one compiled call (equal
+        within floating-point rounding, tested; the reference of ``benchmarks/loop.py``).
     seed : int
         Seed of the camera noise.
     """
@@ -82,6 +87,7 @@ class LoopConfig3D:
     finish_tolerance: float = 1e-6
     search_window: float = 40e-6
     lookahead: float = 0.0
+    exact_field: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -185,11 +191,18 @@ class Camera3D:
         return self._v
 
     def _ls(self, n: int) -> NDArray[np.float64]:
-        tm = sum(self._t) / n
-        ts = [t - tm for t in self._t]
-        den = sum(t * t for t in ts)
-        P = self._p
-        return np.array([sum(t * p[i] for t, p in zip(ts, P, strict=True)) / den for i in range(3)])
+        tm = 0.0
+        for t in self._t:
+            tm += t
+        tm /= n
+        den = sx = sy = sz = 0.0
+        for t, p in zip(self._t, self._p, strict=True):  # sequential sums, in frame order
+            d = t - tm
+            den += d * d
+            sx += d * p[0]
+            sy += d * p[1]
+            sz += d * p[2]
+        return np.array([sx / den, sy / den, sz / den])
 
 
 def _direction(v: NDArray[np.float64] | None) -> NDArray[np.float64] | None:
@@ -214,6 +227,39 @@ def _tick_currents(
     """The period's currents: the field rotating about ``chirality · axis`` at the robot."""
     B = gen.samples(chirality * axis, frequency, cfg.field_magnitude, n, 1.0 / cfg.field_rate)
     return alloc(p, B)
+
+
+Drive = Callable[[NDArray[np.float64], NDArray[np.float64], float], NDArray[np.float64]]
+
+
+def _driver(plant: Any, gen: RotatingField3D, alloc: FieldAllocator3D, cfg: LoopConfig3D) -> Drive:
+    """``drive(p, axis, f) → position``: one tick's field, currents and plant step.
+
+    On a :class:`~helixopt.sim.plant3d.Plant3D` the tick is
+    :meth:`~helixopt.sim.plant3d.Plant3D.apply_rotating_field` (one compiled call with the
+    zero-gradient allocation in the averaged mode); on any other bench it is
+    :func:`_tick_currents` then ``apply_currents``.
+    """
+    from helixopt.sim.plant3d import Plant3D
+
+    spp = int(round(cfg.field_rate / cfg.control_rate))
+    dtf = 1.0 / cfg.field_rate
+    chi = plant.robot.chirality
+    mag = cfg.field_magnitude
+    if isinstance(plant, Plant3D) and not cfg.exact_field:
+        apply = plant.apply_rotating_field
+
+        def drive(p: NDArray[np.float64], axis: NDArray[np.float64], f: float) -> Any:
+            apply(gen, alloc, p, chi * axis, f, mag, spp, dtf)
+            return plant.position
+
+        return drive
+
+    def drive_any(p: NDArray[np.float64], axis: NDArray[np.float64], f: float) -> Any:
+        cur = _tick_currents(gen, alloc, p, axis, f, cfg, spp, chi)
+        return plant.apply_currents(cur, dtf).position
+
+    return drive_any
 
 
 def track_path3d(
@@ -265,21 +311,22 @@ def track_path3d(
     controller.reset()
     T = max_time if max_time is not None else 2.0 * path.length / cfg.speed + 2.0
     n_ticks = int(math.ceil(T * cfg.control_rate))
-    spp = int(round(cfg.field_rate / cfg.control_rate))
-    dtf = 1.0 / cfg.field_rate
     cam = Camera3D(cfg, trial)
-    gen = RotatingField3D()
-    alloc = FieldAllocator3D(plant.coils, zero_gradient=cfg.zero_gradient)
-    chi = plant.robot.chirality
+    drive = _driver(
+        plant,
+        RotatingField3D(),
+        FieldAllocator3D(plant.coils, zero_gradient=cfg.zero_gradient),
+        cfg,
+    )
     cols = {k: np.full((n_ticks, 3), np.nan) for k in ("pos", "meas", "des", "mot", "axis")}
     freq = np.full(n_ticks, np.nan)
     tt = np.zeros(n_ticks)
     finished = False
     i = 0
-    state = plant.state
+    position = plant.state.position
     for i in range(n_ticks):
         t = i / cfg.control_rate
-        cam.capture(t, state.position)
+        cam.capture(t, position)
         meas = cam.position
         assert meas is not None
         g = follower(meas)
@@ -287,7 +334,7 @@ def track_path3d(
             finished = True
             tt[i], cols["pos"][i], cols["meas"][i], cols["des"][i] = (
                 t,
-                state.position,
+                position,
                 meas,
                 g.direction,
             )
@@ -296,10 +343,9 @@ def track_path3d(
             break
         motion = _direction(cam.velocity())
         axis, f = controller.command(t, g.direction, motion)
-        cur = _tick_currents(gen, alloc, meas, axis, f, cfg, spp, chi)
-        state = plant.apply_currents(cur, dtf)
+        position = drive(meas, axis, f)
         tt[i] = t
-        cols["pos"][i] = state.position
+        cols["pos"][i] = position
         cols["meas"][i] = meas
         cols["des"][i] = g.direction
         if motion is not None:
@@ -350,12 +396,10 @@ def run_schedule(
         The camera frames of each set.
     """
     cfg = LoopConfig3D() if config is None else config
-    spp = int(round(cfg.field_rate / cfg.control_rate))
-    dtf = 1.0 / cfg.field_rate
     cam = Camera3D(cfg, trial)
     gen = RotatingField3D()
     alloc = FieldAllocator3D(plant.coils, zero_gradient=cfg.zero_gradient)
-    chi = plant.robot.chirality
+    drive = _driver(plant, gen, alloc, cfg)
     out = []
     for axis, f, hold in schedule:
         if between is not None:
@@ -370,7 +414,7 @@ def run_schedule(
                 ts.append(plant.t - t0)
                 ps.append(cam.position)
             p = cam.position if cam.position is not None else st.position
-            plant.apply_currents(_tick_currents(gen, alloc, p, ax, f, cfg, spp, chi), dtf)
+            drive(p, ax, f)
         out.append((np.asarray(ts), np.asarray(ps)))
     return out
 
@@ -406,28 +450,25 @@ def run_directions(
     """
     cfg = LoopConfig3D() if config is None else config
     n_ticks = int(math.ceil(positive(duration, "duration") * cfg.control_rate))
-    spp = int(round(cfg.field_rate / cfg.control_rate))
-    dtf = 1.0 / cfg.field_rate
     cam = Camera3D(cfg, trial)
-    gen = RotatingField3D()
     alloc = FieldAllocator3D(plant.coils, zero_gradient=cfg.zero_gradient)
-    chi = plant.robot.chirality
+    drive = _driver(plant, RotatingField3D(), alloc, cfg)
     controller.reset()
     cols = {k: np.full((n_ticks, 3), np.nan) for k in ("pos", "meas", "des", "mot", "axis")}
     freq = np.full(n_ticks, np.nan)
     tt = np.arange(n_ticks) / cfg.control_rate
-    state = plant.state
+    position = plant.state.position
     for i in range(n_ticks):
         t = float(tt[i])
-        cam.capture(t, state.position)
+        cam.capture(t, position)
         meas = cam.position
         assert meas is not None
         d = np.asarray(directions(t), dtype=float)
         d = d / np.linalg.norm(d)
         motion = _direction(cam.velocity())
         axis, f = controller.command(t, d, motion)
-        state = plant.apply_currents(_tick_currents(gen, alloc, meas, axis, f, cfg, spp, chi), dtf)
-        cols["pos"][i], cols["meas"][i], cols["des"][i] = state.position, meas, d
+        position = drive(meas, axis, f)
+        cols["pos"][i], cols["meas"][i], cols["des"][i] = position, meas, d
         if motion is not None:
             cols["mot"][i] = motion
         cols["axis"][i] = axis

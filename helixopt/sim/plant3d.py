@@ -67,6 +67,7 @@ from helixopt.core.exceptions import ConfigError
 from helixopt.hardware.coils import EightCoilSystem
 from helixopt.hardware.robot import Robot
 from helixopt.hardware.system import CoilSystem
+from helixopt.runtime.field3d import ALLOCATION_REFRESH, FieldAllocator3D, RotatingField3D
 from helixopt.sim.kernels3d import (
     _A,
     _AP,
@@ -93,6 +94,7 @@ from helixopt.sim.kernels3d import (
     _OUS,
     _OUT,
     _P,
+    _PH,
     _Q,
     _RC,
     _SO,
@@ -103,6 +105,9 @@ from helixopt.sim.kernels3d import (
     _VF,
     _ZC,
     _ZF,
+    STALE_FIELD,
+    STALE_MAP,
+    drive_kernel,
     kernels,
 )
 
@@ -595,6 +600,8 @@ class Plant3D:
         self._pool = np.zeros((0, 12))  # pre-drawn normals, consumed in order
         self._pi = 0
         self._G_pos: tuple[float, ...] | None = None
+        self._G_at = np.full(3, np.nan)  # where the true field was evaluated (NaN: not yet)
+        self._F = np.zeros((self._coils.n_coils + 1, 12))  # set by _refresh before any use
         self._params[_H] = math.nan  # the first call checks dt_field (NaN equals nothing)
         return self.state
 
@@ -617,6 +624,7 @@ class Plant3D:
         self._off = off
         self._F = np.ascontiguousarray(np.vstack([np.hstack([self._GT, self._JT]), off]))
         self._G_pos = tuple(p.tolist())
+        self._G_at[:] = p
 
     def apply_currents(self, currents: ArrayLike, dt_field: float = 1e-3) -> PlantState3D:
         """Drive the coils with ``currents`` (k, N) A sampled every ``dt_field`` s and integrate.
@@ -672,6 +680,99 @@ class Plant3D:
                     B += sigma * self._noise.standard_normal(B.shape)
                 res(B, J, S, P, self._minv, self._mb)
         return self.state
+
+    @property
+    def position(self) -> NDArray[np.float64]:
+        """The robot's centre, m (a copy; :attr:`state` without the rest)."""
+        return self._S[_P : _P + 3].copy()
+
+    @property
+    def pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+        """What a camera sees: position (m), body axis and rotation phase about it (rad)."""
+        S = self._S
+        return S[_P : _P + 3].copy(), S[_E : _E + 3].copy(), float(S[_PH])
+
+    def apply_rotating_field(
+        self,
+        field: Any,
+        allocator: Any,
+        p: NDArray[np.float64],
+        axis: NDArray[np.float64],
+        frequency: float,
+        magnitude: float,
+        n: int,
+        dt_field: float,
+    ) -> None:
+        """``apply_currents(allocator(p, field.samples(axis, frequency, magnitude, n, dt)), dt)``.
+
+        The 3-D loop's tick: ``n`` samples of ``field`` (a
+        :class:`~helixopt.runtime.field3d.RotatingField3D`) allocated at the measured
+        position ``p`` by ``allocator`` (a :class:`~helixopt.runtime.field3d.FieldAllocator3D`)
+        and integrated. With a zero-gradient allocator in the averaged mode the three run in
+        one compiled call (:func:`~helixopt.sim.kernels3d.drive_kernel`: equal to the
+        composition within floating-point rounding, tested); otherwise it is that composition.
+        Read the result from :attr:`position`, :attr:`pose` or :attr:`state`.
+
+        Raises
+        ------
+        OutOfReachError
+            A zero-gradient current beyond its coil's limit (the allocator's error; nothing is
+            integrated).
+        ConfigError
+            As :meth:`apply_currents`.
+        """
+        n = int(n)
+        fast = isinstance(field, RotatingField3D) and isinstance(allocator, FieldAllocator3D)
+        if not (
+            fast
+            and allocator.zero_gradient
+            and self._mode == "averaged"
+            and dt_field > 0.0
+            and 1 <= n <= max(1, int(0.1 / dt_field))
+        ):
+            B = field.samples(axis, frequency, magnitude, n, dt_field)
+            self.apply_currents(allocator(p, B), dt_field)
+            return
+        P, S = self._params, self._S
+        if dt_field != P[_H]:
+            P[_H] = positive(dt_field, "dt_field")
+            P[_NSUB] = max(1, math.ceil(dt_field / self._dt - 1e-9))
+        if allocator.system.n_coils != self._coils.n_coils:
+            raise ConfigError(
+                f"allocator drives {allocator.system.n_coils} coils, the plant has "
+                f"{self._coils.n_coils}"
+            )
+        if self._pi + n > self._pool.shape[0]:
+            self._pool = self._noise.standard_normal((max(4096, n), 12))
+            self._pi = 0
+        B, cur = self._drive_buffers(n)
+        a = axis if type(axis) is np.ndarray else np.asarray(axis, dtype=float)
+        q = p if type(p) is np.ndarray else np.asarray(p, dtype=float)
+        kern = drive_kernel()
+        for _ in range(3):  # at most one rebuild of the allocation map and one field refresh
+            code = kern(
+                field._b, float(a[0]), float(a[1]), float(a[2]), frequency * dt_field,
+                magnitude, float(q[0]), float(q[1]), float(q[2]), allocator.built_at,
+                ALLOCATION_REFRESH, allocator.cached_map(), allocator.limit, self._G_at,
+                FIELD_REFRESH_DISTANCE, B, cur, self._F, self._pool, self._pi,
+                self._dist.field_noise, S, P,
+            )  # fmt: skip
+            if code == STALE_MAP:
+                allocator.linear_map(q)
+            elif code == STALE_FIELD:
+                self._refresh()
+            else:
+                break
+        if code >= 0:  # a current beyond its limit, or NaN: the composition raises (or runs)
+            self.apply_currents(allocator(q, B), dt_field)
+            return
+        self._pi += n
+
+    def _drive_buffers(self, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        buf = getattr(self, "_buf", None)
+        if buf is None or buf[0].shape[0] != n:
+            buf = self._buf = (np.empty((n, 3)), np.empty((n, self._coils.n_coils)))
+        return buf
 
     def __repr__(self) -> str:
         p = self._S[_P : _P + 3] * 1e6
