@@ -488,6 +488,7 @@ def _design_scores(design: Any) -> dict[str, float]:
         return math.nan if cert.certified is None else float(cert.certified)
 
     return {
+        "n_sets": float(design.scores["n"]),
         "cv_azimuth_deg": float(cv["azimuth"]),
         "cv_elevation_deg": float(cv["elevation"]),
         "cv_frequency_hz": float(design.scores["cv_rmse"]["frequency"]),
