@@ -43,7 +43,7 @@ __all__ = [
 
 #: The card kinds (the ``kind`` of a card's ``[card]`` table). Their handlers live on the upper
 #: floors; :func:`helixopt.studio.cards.open_card` builds the handler of a card's kind.
-CARD_KINDS: tuple[str, ...] = ("allocation", "experiment", "lab", "svr", "three_d", "vrft")
+CARD_KINDS: tuple[str, ...] = ("allocation", "experiment", "lab", "lab3d", "svr", "three_d", "vrft")
 
 _MISSING = object()
 

@@ -46,6 +46,7 @@ UNITS: dict[str, dict[str, float]] = {
     "angle": {"rad": 1.0, "deg": math.pi / 180.0, "°": math.pi / 180.0},
     "voltage": {"V": 1.0, "mV": 1e-3},
     "power": {"W": 1.0, "kW": 1e3, "mW": 1e-3},
+    "density": {"kg/m^3": 1.0, "kg/m3": 1.0, "kg/m³": 1.0, "g/cm^3": 1e3, "g/cm3": 1e3},
     "viscosity": {"Pa s": 1.0, "Pa*s": 1.0, "Pa·s": 1.0, "mPa s": 1e-3, "cP": 1e-3},
     "dimensionless": {"": 1.0, "1": 1.0, "%": 1e-2},
 }

@@ -381,6 +381,11 @@ class Runtime3D:
         return self._path
 
     @property
+    def schedule(self) -> AcquisitionSchedule3D | DirectionSchedule3D | None:
+        """The acquisition or direction schedule being played (None on a path)."""
+        return self._acquisition if self._mode == "acquisition" else self._directions
+
+    @property
     def finished(self) -> bool:
         """bool: the path's end is reached."""
         return self._finished
@@ -423,6 +428,7 @@ class Runtime3D:
             "n_coils": self.n_coils,
             "controller": type(self.controller).__name__,
             "mode": self._mode,
+            "finished": bool(self._finished),
             "bundle": self.info,
             "status_counts": self.status_counts(),
             "coil_trips": list(self._trips),

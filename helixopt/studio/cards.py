@@ -23,6 +23,7 @@ HANDLERS: dict[str, str] = {
     "allocation": "helixopt.cards.allocation_card:AllocationCard",
     "experiment": "helixopt.studio.demo:ExperimentReportCard",
     "lab": "helixopt.lab.design:LabDesignCard",
+    "lab3d": "helixopt.lab.design3d:Lab3DDesignCard",
     "svr": "helixopt.cards.svr_card:SVRCard",
     "three_d": "helixopt.studies.sweep3d:ThreeDReportCard",
     "vrft": "helixopt.cards.vrft_card:VRFTCard",
