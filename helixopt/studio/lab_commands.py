@@ -9,7 +9,10 @@
     helixopt export-c BUNDLE --out DIR             C code of the bundle's allocation QP
     helixopt inspect BUNDLE                        what a controller bundle holds
 
-Each command imports what it needs only when it runs.
+Each command imports what it needs only when it runs. A 3-D lab card (``kind = "lab3d"``), a
+3-D bundle (its manifest has ``dimension``) and a 3-D run log (its manifest says ``dimension =
+3``) go to the 3-D workflow (:mod:`helixopt.lab.protocols3d`, :mod:`helixopt.lab.design3d`,
+:mod:`helixopt.lab.evaluate3d`).
 """
 
 from __future__ import annotations
@@ -26,25 +29,68 @@ def inspect_bundle(folder: str | Path) -> str:
 
     The bundle is read by :func:`helixopt.runtime.bundle.load_bundle`, the one validation
     :meth:`helixopt.runtime.Runtime.load` runs too: ``inspect`` accepts exactly the bundles the
-    runtime runs, and prints the limits of the coil system the runtime allocates with.
+    runtime runs, and prints the limits of the coil system the runtime allocates with. A 3-D
+    bundle is read by :func:`helixopt.runtime.bundle3d.load_bundle3d`, the validation of
+    :meth:`helixopt.runtime.runtime3d.Runtime3D.load`.
     """
+    from helixopt.lab.protocols3d import bundle_dimension
+
+    if bundle_dimension(folder) == 3:
+        from helixopt.runtime.bundle3d import load_bundle3d
+
+        b = load_bundle3d(folder)
+        m = b.manifest
+        lines = [b.describe()]
+        for k, c in (m["certificate"] or {}).items():
+            lines.append(f"certificate  {k:<9} {c.get('headline', '')}")
+        r = m["runtime"]
+        lines.append(
+            f"faults       stale after {r['stale_after_s']:g} s, frozen after "
+            f"{r['frozen_frames']} frames, outlier gate {r['gate_sigma']:g} sigma of "
+            f"{r['gate_position_noise'] * 1e6:g} um, allocation policy {r['allocation_policy']}"
+        )
+        return "\n".join(lines)
     from helixopt.runtime.bundle import load_bundle
 
     return load_bundle(folder).describe()
+
+
+def _is_lab3d(card: str) -> bool:
+    from helixopt.lab.card3d import card_kind
+
+    return card_kind(card) == "lab3d"
 
 
 def _cmd_protocol(args: argparse.Namespace) -> int:
     from helixopt.lab import protocols as lw
 
     if args.kind == "acquisition":
-        out = lw.protocol_acquisition(args.source, args.out)
+        if _is_lab3d(args.source):
+            from helixopt.lab.protocols3d import protocol_acquisition3d
+
+            out = protocol_acquisition3d(args.source, args.out)
+        else:
+            out = lw.protocol_acquisition(args.source, args.out)
         print(f"wrote {out / 'schedule.csv'} and {out / 'manifest.json'}")
     else:
         import json
 
         from helixopt.core.datafiles import manifest_path
+        from helixopt.lab.protocols3d import bundle_dimension, protocol_vrft3d
 
-        files = lw.protocol_vrft(args.source, args.out, pilot=args.pilot, pilot_iv=args.pilot_iv)
+        if bundle_dimension(args.source) == 3:
+            if args.pilot is not None or args.pilot_iv is not None:
+                from helixopt.core.exceptions import ConfigError
+
+                raise ConfigError(
+                    f"{args.source}: a 3-D bundle: --pilot/--pilot-iv (an experiment designed "
+                    "to certify) are 2-D only; run the direction schedule without them"
+                )
+            files = protocol_vrft3d(args.source, args.out)
+        else:
+            files = lw.protocol_vrft(
+                args.source, args.out, pilot=args.pilot, pilot_iv=args.pilot_iv
+            )
         for p in files:
             print(f"wrote {p}")
         print(json.loads(manifest_path(files[0]).read_text(encoding="utf-8"))["headline"])
@@ -52,6 +98,13 @@ def _cmd_protocol(args: argparse.Namespace) -> int:
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
+    if _is_lab3d(args.card):
+        from helixopt.lab.design3d import design_from_card3d
+
+        s3 = design_from_card3d(args.card, args.out)
+        out = Path(args.out)
+        print(f"stage {s3['stage']}: wrote {out / 'bundle'}, {out / 'report.md'}")
+        return 0
     from helixopt.lab.design import design_from_card
 
     def figure(folder: Path) -> None:  # drawn into the new output, swapped in with it
@@ -94,10 +147,24 @@ def _figure(card: Any, out: Path) -> None:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from helixopt.core.jsonio import dumps
+    from helixopt.runtime.log3d import log_dimension
+
+    if log_dimension(args.log) == 3:
+        from helixopt.lab.evaluate3d import evaluate_log3d
+
+        if args.path is None:
+            from helixopt.core.exceptions import ConfigError
+
+            raise ConfigError(
+                f"{args.log}: a 3-D run log: give --path PATH3D.csv (x_um, y_um, z_um)"
+            )
+        metrics = evaluate_log3d(args.log, path=args.path, body_length=args.body_length)
+        print(dumps(metrics, indent=2))
+        return 0
     from helixopt.lab.evaluate import evaluate_log
 
     metrics = evaluate_log(args.log, path=args.path, body_length=args.body_length)
-    from helixopt.core.jsonio import dumps
 
     print(dumps(metrics, indent=2))
     return 0
@@ -131,7 +198,9 @@ def add_lab_commands(sub: Any) -> None:
 
     p = sub.add_parser("evaluate", help="the paper's metrics of a run log")
     p.add_argument("log", help="a run log (CSV) written by the runtime")
-    p.add_argument("--path", default=None, help="the path file (x_*, y_*) the run tracked")
+    p.add_argument(
+        "--path", default=None, help="the path file (x_*, y_*; 3-D: also z_*) the run tracked"
+    )
     p.add_argument("--body-length", type=float, default=None, help="robot length, m")
     p.set_defaults(func=_cmd_evaluate)
 

@@ -116,7 +116,7 @@ def test_run_every_card(card: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
     kind = _kind(card)
     src = _fast_copy(card, tmp_path) if kind == "experiment" else card
     out_dir = tmp_path / "out"
-    if kind == "lab":  # a lab card designs from the lab's files: none beside it in problems/
+    if kind in ("lab", "lab3d"):  # a lab card designs from the lab's files: none in problems/
         assert main(["-q", "run", str(src), "--out", str(out_dir)]) == 2
         assert re.search(
             r"\[data\] schedule = .*acq/schedule\.csv.*: no such file", capsys.readouterr().err
