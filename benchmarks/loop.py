@@ -29,6 +29,26 @@ heading plus a tenth of a body length and three frames at the filtered speed.
 OpenCV runs on one thread, as in ``benchmarks/vision.py``: every figure is one core's (on a
 shared machine OpenCV's worker threads otherwise wait for the other cores).
 
+The 3-D loop (issue 26), in the same run: :func:`helixopt.sim.loop3d.track_path3d` with
+D²-OIC-3D (a feedforward tabulated over the sphere, fitted on synthetic lattice data — a
+look-up costs the same whatever the data — and two PI loops) follows a one-turn helix (radius
+50 µm, pitch 100 µm: it stays in both 320 × 240 µm views) on the bench's
+:class:`~helixopt.sim.plant3d.Plant3D` (``"bench"`` disturbances) with the loop's defaults
+(100 Hz control, 1 kHz field samples, zero-gradient allocation, 50 fps camera), on the bundled
+OctoMag calibration and on the eight coils:
+
+* vision off (the noisy true position), the loop's fast path (one compiled call per tick:
+  field samples, zero-gradient currents, plant) — target ≥ 100× real time;
+* vision off, the reference path (``LoopConfig3D(exact_field=True)``: the three steps called
+  one by one) — the peer the fast path must equal (its trajectory is compared too);
+* two 320 × 240 views at 1 µm/px (``LoopConfig3D(vision=True)``: both views rendered every
+  camera frame, tracked, fused into (x, y, z), fed to the controller) — target ≥ 15×; its
+  tracking error beside the vision-off run's.
+
+The 3-D figures are the median of five runs (two with vision), the cases interleaved, from
+this process's CPU time (the wall-clock figure beside it): on a shared machine the wall clock
+also counts the time other processes held the core.
+
 Prints a table; the last line is one JSON object with the figures and ratios.
 
 Run::
@@ -61,6 +81,9 @@ UM = 1e-6
 #: Targets, × real time: vision off (fast paths) and vision on at 640 × 480 px.
 TARGET_VISION_OFF = 150.0
 TARGET_VISION_ON = 25.0
+#: Targets of the 3-D loop, × real time: vision off, and two 320 × 240 views (issue 26).
+TARGET_3D_VISION_OFF = 100.0
+TARGET_3D_TWO_VIEWS = 15.0
 
 
 class _Inverse:
@@ -114,6 +137,69 @@ def _bare_run(duration: float, path: ReferencePath) -> tuple[float, float]:
         u = ctrl(t, theta, est.heading)
         state = plant.apply_currents(alloc(in_plane_field(u, 4.25, 10e-3, t + offsets)), 1e-3)
     return n * 0.01, time.perf_counter() - t0
+
+
+def _three_d_controller(speed: float):
+    from helixopt.control.baselines3d import D2OIC3D
+    from helixopt.datadriven.inverse_map3d import InverseMap3D, fibonacci_axes
+
+    cmd = fibonacci_axes(120)
+    f = np.linspace(8.0, 17.0, 120)
+    ff = InverseMap3D().fit(cmd, 9e-6 * f, cmd, f)
+    pi = control.tf([0.3, -0.29], [1.0, -1.0], 0.01)
+    return D2OIC3D(ff, pi, pi, speed=speed, reference_delay=5)
+
+
+def three_d_rows() -> tuple[list[tuple], dict[str, float]]:
+    """The 3-D loop's rows: (name, sim s, CPU s, wall s, × CPU, × wall, mean error µm)."""
+    from helixopt.control.guidance3d import helix_path
+    from helixopt.hardware.calibration import load_system
+    from helixopt.hardware.coils import EightCoilSystem
+    from helixopt.sim.loop3d import LoopConfig3D, track_path3d
+    from helixopt.sim.plant3d import Plant3D
+    from helixopt.studies.three_d import path_metrics
+
+    path = helix_path(turns=1.0)
+    systems = {"OctoMag": load_system("octomag"), "eight coils": EightCoilSystem()}
+    cases = {
+        "vision off": (LoopConfig3D(), 5),
+        "vision off, reference path": (LoopConfig3D(exact_field=True), 5),
+        "two 320x240 views": (LoopConfig3D(vision=True), 2),
+    }
+    rows, figs = [], {}
+    for sname, coils in systems.items():
+        plant = Plant3D(coils=coils, seed=0)
+        ctl = _three_d_controller(LoopConfig3D().speed)
+        track_path3d(plant, ctl, path, LoopConfig3D(vision=True), max_time=0.3)  # warm-up
+        runs: dict[str, list[tuple[float, float]]] = {c: [] for c in cases}
+        recs = {}
+        for rep in range(5):  # the cases interleaved: a change of load hits them alike
+            for cname, (cfg, reps) in cases.items():
+                if rep >= reps:
+                    continue
+                c0, w0 = time.process_time(), time.perf_counter()
+                recs[cname] = track_path3d(plant, ctl, path, cfg, trial=1)
+                runs[cname].append((time.process_time() - c0, time.perf_counter() - w0))
+        for cname in cases:
+            rec = recs[cname]
+            cpu = float(np.median([r[0] for r in runs[cname]]))
+            wall = float(np.median([r[1] for r in runs[cname]]))
+            sim = float(rec.t[-1])
+            err = path_metrics(rec, path, plant.robot.length)["mean_um"]
+            name = f"3-D {cname}, {sname}"
+            rows.append((name, sim, cpu, wall, sim / cpu, sim / wall, err))
+            figs[name] = sim / cpu
+            figs[name + " (wall)"] = sim / wall
+            figs[name + " mean error um"] = err
+        fast, ref = recs["vision off"], recs["vision off, reference path"]
+        n = min(len(fast.t), len(ref.t))
+        figs[f"3-D fast vs reference max position difference m, {sname}"] = float(
+            np.abs(fast.position[:n] - ref.position[:n]).max()
+        )
+        figs[f"3-D two views camera status, {sname}"] = recs["two 320x240 views"].info.get(
+            "camera", {}
+        )
+    return rows, figs
 
 
 def main() -> None:
@@ -203,6 +289,14 @@ def main() -> None:
     print(f"  least-norm fast path (100 batches)        {lsq_ms:8.2f}")
     for k, v in vis.items():
         print(f"  render + track {k:<9} (30 frames)      {v:8.2f}")
+    rows3, f3 = three_d_rows()
+    print()
+    print("3-D loop, D2-OIC-3D, one-turn helix, bench plant (median; x from CPU time, wall beside)")
+    print(
+        f"{'case':<42} {'sim s':>7} {'CPU s':>8} {'x real time':>12} {'x wall':>8} {'mean um':>8}"
+    )
+    for name, sim, cpu, _wall, xc, xw, err in rows3:
+        print(f"{name:<42} {sim:7.2f} {cpu:8.3f} {xc:12.1f} {xw:8.1f} {err:8.2f}")
     off = figures["vision off, fast paths"]
     on = figures["vision on, 640x480 @ 0.5 um/px"]
     print()
@@ -212,6 +306,15 @@ def main() -> None:
     ):
         met = "met" if value >= target else "NOT met"
         print(f"target {what}: >= {target:g}x real time: {value:.1f}x {met}")
+    sys3 = ("OctoMag", "eight coils")
+    for what, key, target in (
+        ("3-D vision off", "vision off", TARGET_3D_VISION_OFF),
+        ("3-D two 320x240 views", "two 320x240 views", TARGET_3D_TWO_VIEWS),
+    ):
+        for sname in sys3:
+            value = f3[f"3-D {key}, {sname}"]
+            met = "met" if value >= target else "NOT met"
+            print(f"target {what}, {sname}: >= {target:g}x real time: {value:.1f}x {met}")
     ref = figures["vision off, reference paths"]
     bare = figures["vision off, bare cascade (peer: no runtime)"]
     out = {
@@ -234,7 +337,34 @@ def main() -> None:
         "ratio_allocator_vs_least_norm": round(alloc_ms / lsq_ms, 2),
         "ms_per_sim_s_vision_640x480": round(vis["640x480"], 2),
         "ms_per_sim_s_vision_320x240": round(vis["320x240"], 2),
+        "target_3d_vision_off": TARGET_3D_VISION_OFF,
+        "target_3d_two_views": TARGET_3D_TWO_VIEWS,
     }
+    for sname, tag in (("OctoMag", "octomag"), ("eight coils", "eight_coils")):
+        fast = f3[f"3-D vision off, {sname}"]
+        ref3 = f3[f"3-D vision off, reference path, {sname}"]
+        two = f3[f"3-D two 320x240 views, {sname}"]
+        out[f"realtime_factor_3d_vision_off_{tag}"] = round(fast, 2)
+        out[f"realtime_factor_3d_vision_off_wall_{tag}"] = round(
+            f3[f"3-D vision off, {sname} (wall)"], 2
+        )
+        out[f"realtime_factor_3d_reference_path_{tag}"] = round(ref3, 2)
+        out[f"ratio_3d_fast_vs_reference_path_{tag}"] = round(fast / ref3, 3)
+        out[f"max_position_difference_3d_fast_vs_reference_m_{tag}"] = f3[
+            f"3-D fast vs reference max position difference m, {sname}"
+        ]
+        out[f"realtime_factor_3d_two_views_{tag}"] = round(two, 2)
+        out[f"realtime_factor_3d_two_views_wall_{tag}"] = round(
+            f3[f"3-D two 320x240 views, {sname} (wall)"], 2
+        )
+        out[f"ratio_3d_two_views_vs_vision_off_{tag}"] = round(two / fast, 4)
+        out[f"mean_error_um_3d_vision_off_{tag}"] = round(
+            f3[f"3-D vision off, {sname} mean error um"], 3
+        )
+        out[f"mean_error_um_3d_two_views_{tag}"] = round(
+            f3[f"3-D two 320x240 views, {sname} mean error um"], 3
+        )
+        out[f"camera_status_3d_two_views_{tag}"] = f3[f"3-D two views camera status, {sname}"]
     print(json.dumps(out))
 
 

@@ -1,4 +1,8 @@
-"""Benchmark: the 3-D closed loop's simulated seconds per wall second, vision off (one core).
+"""Benchmark: the 3-D closed loop by controller and by component, vision off (one core).
+
+The headline 3-D rows (vision off and two 320 × 240 views, OctoMag and eight coils, beside
+the 2-D loop's rows and the reference path) are in ``benchmarks/loop.py``; this one breaks the
+vision-off loop down by controller and by per-tick component.
 
 The 3-D cascade (camera → 3-D guidance → controller → phase-continuous rotating field →
 zero-gradient allocation → :class:`helixopt.sim.plant3d.Plant3D`, averaged mode, 100 Hz control,
@@ -78,7 +82,17 @@ def main() -> dict:
     for i in range(8):
         cam.capture(0.02 * i, np.full(3, 1e-6 * i))
     d2 = ctrls["D2-OIC-3D"]
+    gen2, alloc2 = RotatingField3D(), FieldAllocator3D(coils, zero_gradient=True)
+
+    def fused() -> None:
+        plant.reset(np.zeros(3))  # (stay inside the workspace)
+        plant.apply_rotating_field(
+            gen2, alloc2, np.zeros(3), B[0], f0, cfg.field_magnitude, 10, 1e-3
+        )
+
     parts = {
+        "fused tick (samples, allocation, plant, after a reset)": fused,
+        "reset": lambda: plant.reset(np.zeros(3)),
         "plant (10 samples)": lambda: plant.apply_currents(cur, 1e-3),
         "field samples": lambda: gen.samples((1.0, 0.0, 0.0), f0, cfg.field_magnitude, 10, 1e-3),
         "allocation": lambda: alloc(np.zeros(3), B),
@@ -89,7 +103,7 @@ def main() -> dict:
     for k, fn in parts.items():
         us = timeit.timeit(fn, number=2000) / 2000 * 1e6
         out[f"tick: {k} (µs)"] = us
-        print(f"  {k:<20}{us:8.1f} µs")
+        print(f"  {k:<56}{us:8.1f} µs")
     print(json.dumps(out))
     return out
 

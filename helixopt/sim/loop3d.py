@@ -36,6 +36,8 @@ __all__ = [
     "LoopConfig3D",
     "Record3D",
     "Camera3D",
+    "StereoCamera3D",
+    "check_view",
     "track_path3d",
     "run_schedule",
     "run_directions",
@@ -66,6 +68,21 @@ class LoopConfig3D:
         Guidance finish rule and search half-width, m.
     lookahead : float
         The guidance's tangent look-ahead, s (:class:`PathFollower3D`).
+    vision : bool
+        Measure through two rendered views instead of the noisy true position: a top (x–y) and
+        a side (x–z) microscope (:class:`~helixopt.sim.microscope3d.StereoCamera`) render the
+        robot's pose at ``vision_fps`` and the stereo tracker fuses them into ``(x, y, z)``
+        (:class:`StereoCamera3D`).
+    vision_fps : float
+        Frame rate of the two views, Hz (vision on; default 30, the 2-D loop's camera;
+        ``camera_fps`` is the vision-off camera's).
+    camera_width, camera_height : int
+        Frame size of both views, px (vision on; default 320 × 240).
+    um_per_px : float
+        Scale of both views, µm per pixel (vision on; default 1.0, the 2-D loop's camera: a
+        320 × 240 µm field of view).
+    camera_center : tuple of float or None
+        World point at both images' centre, m; ``None``: the path's bounding-box centre.
     exact_field : bool
         Each tick by its separate steps (:meth:`RotatingField3D.samples`, the
         :class:`FieldAllocator3D`, ``plant.apply_currents``) instead of
@@ -87,6 +104,12 @@ class LoopConfig3D:
     finish_tolerance: float = 1e-6
     search_window: float = 40e-6
     lookahead: float = 0.0
+    vision: bool = False
+    vision_fps: float = 30.0
+    camera_width: int = 320
+    camera_height: int = 240
+    um_per_px: float = 1.0
+    camera_center: tuple[float, float, float] | None = None
     exact_field: bool = False
     seed: int = 0
 
@@ -104,6 +127,21 @@ class LoopConfig3D:
             )
         if self.camera_fps > self.control_rate:
             raise ConfigError(f"camera_fps must be <= control_rate, got {self.camera_fps}")
+        positive(self.um_per_px, "um_per_px")
+        positive(self.vision_fps, "vision_fps")
+        if self.vision_fps > self.control_rate:
+            raise ConfigError(f"vision_fps must be <= control_rate, got {self.vision_fps}")
+        for key in ("camera_width", "camera_height"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 16:
+                raise ConfigError(f"{key} must be an integer >= 16 px, got {v!r}")
+        if self.camera_center is not None:
+            c = np.asarray(self.camera_center, dtype=float)
+            if c.shape != (3,) or not np.all(np.isfinite(c)):
+                raise ConfigError(
+                    f"camera_center must be a finite (x, y, z) in m or None, got "
+                    f"{self.camera_center!r}"
+                )
 
 
 @dataclass
@@ -171,13 +209,16 @@ class Camera3D:
         if t + 1e-9 < self._next:
             return False
         self._next += self._period
-        p = true_position + self.cfg.position_noise * self._rng.standard_normal(3)
+        self._add(t, true_position + self.cfg.position_noise * self._rng.standard_normal(3))
+        return True
+
+    def _add(self, t: float, p: NDArray[np.float64]) -> None:
+        """A measured frame: the latest position, and into the motion estimate's window."""
         self.position = p
         self._t.append(t)
         self._p.append(p.tolist())
         if len(self._t) > self._n:
             del self._t[0], self._p[0]
-        return True
 
     def velocity(self) -> NDArray[np.float64] | None:
         """Least-squares velocity over the window, m/s (None with fewer than 3 frames)."""
@@ -203,6 +244,98 @@ class Camera3D:
             sy += d * p[1]
             sz += d * p[2]
         return np.array([sx / den, sy / den, sz / den])
+
+
+class StereoCamera3D(Camera3D):
+    """Vision on: the robot rendered in a top and a side view and tracked in both, fused.
+
+    At each due frame (``vision_fps``) the bench's pose (position, body axis, rotation phase)
+    is rendered in two ``camera_width × camera_height`` views at ``um_per_px``
+    (:class:`~helixopt.sim.microscope3d.StereoCamera`: top ``u = +x, v = −y``, side ``u = +x,
+    v = −z``, one trigger) and the stereo tracker fuses them into ``(x, y, z)``. A frame whose
+    views disagree or that either view missed (status ``"rejected"`` / ``"gap"``) gives no
+    measurement: the latest one stands and the motion window is not fed. :attr:`status`
+    counts the frames by status.
+
+    Parameters
+    ----------
+    config : LoopConfig3D
+        Frame rate (``vision_fps``), size, scale, direction window and seed.
+    robot : Robot
+        Its geometry is drawn and tracked (length, radius, pitch, turns, filament radius).
+    center : array_like (3,)
+        World point at both images' centre, m.
+    trial : int, optional
+        Run number (fresh sensor noise per trial).
+    """
+
+    def __init__(self, config: LoopConfig3D, robot: Any, center: ArrayLike, trial: int = 0) -> None:
+        from helixopt.sim.microscope3d import StereoCamera, default_cameras
+
+        super().__init__(config, trial)
+        self._period = 1.0 / config.vision_fps
+        self._n = max(3, int(round(config.direction_window * config.vision_fps)) + 1)
+        c = np.asarray(center, dtype=float)
+        self.center = c
+        self.geometry = {
+            "length": float(robot.length),
+            "radius": float(robot.radius),
+            "pitch": float(robot.pitch),
+            "turns": float(robot.turns),
+            "wire_radius": float(robot.filament_radius),
+        }
+        seed = int(np.random.default_rng([config.seed, trial, 5]).integers(2**31 - 2))
+        self.stereo = StereoCamera(
+            default_cameras(config.um_per_px, center_um=c * 1e6),
+            config.camera_width,
+            config.camera_height,
+            fps=config.vision_fps,
+            seed=seed,
+            tracker=dict(self.geometry),
+        )
+        self.status: dict[str, int] = {"ok": 0, "rejected": 0, "gap": 0}
+
+    def capture(  # type: ignore[override]
+        self,
+        t: float,
+        true_position: NDArray[np.float64],
+        axis: NDArray[np.float64] | None = None,
+        phase: float = 0.0,
+    ) -> bool:
+        """Render and track a pair if one is due at ``t``; True if it gave a position."""
+        if t + 1e-9 < self._next:
+            return False
+        self._next += self._period
+        ax = np.array([1.0, 0.0, 0.0]) if axis is None else axis
+        m = self.stereo.capture(t, true_position, ax, phase, geometry=self.geometry)
+        self.status[m.status] = self.status.get(m.status, 0) + 1
+        if not m.ok:
+            return False
+        self._add(t, m.position.copy())
+        return True
+
+
+def check_view(config: LoopConfig3D, path: Path3D, center: ArrayLike, body_length: float) -> None:
+    """The whole robot on ``path`` must stay inside both views (top x–y, side x–z).
+
+    Raises
+    ------
+    ConfigError
+        Naming the path, how far it reaches from the centre and the field of view.
+    """
+    half = 0.5e-6 * config.um_per_px * np.array([config.camera_width, config.camera_height])
+    span = np.max(np.abs(path.points - np.asarray(center, dtype=float)), axis=0)
+    span = span + 0.75 * body_length
+    for view, (a, b) in (("top", (0, 1)), ("side", (0, 2))):
+        if span[a] > half[0] or span[b] > half[1]:
+            names = "xyz"
+            raise ConfigError(
+                f"path {path.name!r}: the robot reaches ±{span[a] * 1e6:.0f} µm in "
+                f"{names[a]} and ±{span[b] * 1e6:.0f} µm in {names[b]} from the camera centre, "
+                f"but the {view} view shows only ±{half[0] * 1e6:.0f} × ±{half[1] * 1e6:.0f} "
+                "µm; raise um_per_px or the frame size (camera_width, camera_height), or "
+                "shorten the path"
+            )
 
 
 def _direction(v: NDArray[np.float64] | None) -> NDArray[np.float64] | None:
@@ -262,6 +395,23 @@ def _driver(plant: Any, gen: RotatingField3D, alloc: FieldAllocator3D, cfg: Loop
     return drive_any
 
 
+def _camera(cfg: LoopConfig3D, plant: Any, path: Path3D, trial: int) -> Camera3D:
+    """The loop's camera: the noisy true position, or with ``vision`` the two rendered views."""
+    if not cfg.vision:
+        return Camera3D(cfg, trial)
+    if not hasattr(plant, "pose"):
+        raise ConfigError(
+            "vision=True renders the bench's pose: the plant needs a pose property "
+            "(position, axis, phase), as Plant3D has"
+        )
+    if cfg.camera_center is not None:
+        center = np.asarray(cfg.camera_center, dtype=float)
+    else:
+        center = 0.5 * (path.points.min(axis=0) + path.points.max(axis=0))
+    check_view(cfg, path, center, float(plant.robot.length))
+    return StereoCamera3D(cfg, plant.robot, center, trial)
+
+
 def track_path3d(
     plant: Any,
     controller: Any,
@@ -311,7 +461,8 @@ def track_path3d(
     controller.reset()
     T = max_time if max_time is not None else 2.0 * path.length / cfg.speed + 2.0
     n_ticks = int(math.ceil(T * cfg.control_rate))
-    cam = Camera3D(cfg, trial)
+    cam = _camera(cfg, plant, path, trial)
+    spp, dtf = int(round(cfg.field_rate / cfg.control_rate)), 1.0 / cfg.field_rate
     drive = _driver(
         plant,
         RotatingField3D(),
@@ -326,9 +477,15 @@ def track_path3d(
     position = plant.state.position
     for i in range(n_ticks):
         t = i / cfg.control_rate
-        cam.capture(t, position)
+        if cfg.vision:
+            cam.capture(t, *plant.pose)
+        else:
+            cam.capture(t, position)
         meas = cam.position
-        assert meas is not None
+        if meas is None:  # vision: no fix yet; the coils stay off until the first one
+            position = plant.apply_currents(np.zeros((spp, plant.coils.n_coils)), dtf).position
+            tt[i], cols["pos"][i] = t, position
+            continue
         g = follower(meas)
         if g.finished:  # the finish rule: stop driving once the projection reaches the end
             finished = True
@@ -353,6 +510,9 @@ def track_path3d(
         cols["axis"][i] = axis
         freq[i] = f
     n = i + 1
+    info: dict[str, Any] = {}
+    if isinstance(cam, StereoCamera3D):
+        info["camera"] = dict(cam.status)
     return Record3D(
         tt[:n],
         cols["pos"][:n],
@@ -362,7 +522,11 @@ def track_path3d(
         cols["axis"][:n],
         freq[:n],
         finished,
-        {"path": path.name, "controller": getattr(controller, "name", type(controller).__name__)},
+        {
+            "path": path.name,
+            "controller": getattr(controller, "name", type(controller).__name__),
+            **info,
+        },
     )
 
 

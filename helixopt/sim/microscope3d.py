@@ -37,7 +37,7 @@ from helixopt.core.exceptions import ConfigError
 from helixopt.sim.microscope import MicroscopeRenderer
 from helixopt.vision.blur import blur_reach, gaussian_blur_u8
 from helixopt.vision.camera_calibration import StereoCalibration, ViewCalibration
-from helixopt.vision.helix import DEFAULT_GEOMETRY, helix_axial_points, helix_body_points
+from helixopt.vision.helix import DEFAULT_GEOMETRY, helix_axial_points
 from helixopt.vision.helix import helix_geometry as _helix_geometry
 from helixopt.vision.stereo_tracker import StereoMeasurement, StereoTracker
 
@@ -162,6 +162,7 @@ class ViewRenderer:
         self._geometry_key: tuple | None = None
         self._geometry: dict = {}
         self._axial: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._buf: dict[str, Any] = {}
         # world (m) -> pixel · 16: the rows of the view's axes, signed and scaled
         (iu, iv), (su, sv) = calibration.axes, calibration.signs
         cu, cv_ = calibration.center(self.width, self.height)
@@ -242,6 +243,22 @@ class ViewRenderer:
             self._draw(frame, position, axis, finite(phase, "phase"), geometry, com_offset)
         return frame
 
+    def _buffers(self, n: int) -> dict[str, NDArray[Any]]:
+        """Reused arrays of the drawing for ``n`` centre-line points."""
+        buf = self._buf
+        if buf.get("n") != n:
+            buf.clear()
+            buf.update(
+                n=n,
+                body=np.empty((3, n)),
+                tmp=np.empty(n),
+                uv=np.empty((2, n)),
+                uvt=np.empty((n, 2)),
+                ipts=np.empty((n, 2), np.int32),
+                frame3=np.empty((3, 3)),
+            )
+        return buf
+
     def _draw(
         self,
         frame: NDArray[np.uint8],
@@ -257,20 +274,33 @@ class ViewRenderer:
             (g["length"], g["radius"], g["pitch"], g["turns"], g.get("wire_radius", 4e-6))
         )
         p = np.asarray(position, dtype=float).reshape(3)
-        if not np.all(np.isfinite(p)):
+        px, py, pz = p.tolist()
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
             raise ConfigError(f"position must be three finite numbers (m), got {position!r}")
         a, e1, e2 = body_frame(axis)
-        s, lat, dep = helix_body_points(self._geometry, phase, axial=self._axial)
-        s = s - finite(com_offset, "com_offset")
+        # the body points (helix_body_points, into reused buffers: the same arithmetic)
+        assert self._axial is not None
+        s_ax, ang = self._axial
+        n = s_ax.shape[0]
+        buf = self._buffers(n)
+        body, tmp, uv, ipts = buf["body"], buf["tmp"], buf["uv"], buf["ipts"]
+        R = self._geometry["radius"]
+        np.subtract(s_ax, finite(com_offset, "com_offset"), out=body[0])
+        np.add(ang, phase, out=tmp)
+        np.cos(tmp, out=body[1])
+        body[1] *= R
+        np.sin(tmp, out=body[2])
+        body[2] *= R
         # pixel = P (p + s a + lat e1 + dep e2) + offset: one (2 × 3) · (3 × n) product, in
         # units of 1/16 px (cv2's fixed-point shift)
-        q = self._proj @ np.column_stack([a, e1, e2])
-        uv = q @ np.vstack([s, lat, dep])
+        frame3 = buf["frame3"]
+        frame3[:, 0], frame3[:, 1], frame3[:, 2] = a, e1, e2
+        np.matmul(self._proj @ frame3, body, out=uv)
         uv += (self._proj @ p + self._offset)[:, None]
         lim = 16 * 4 * max(self.width, self.height)
-        if np.any(np.abs(uv) > lim):
+        if max(-float(uv.min()), float(uv.max())) > lim:
             return  # far outside the view: nothing to draw (cv2 works on int32 · 16)
-        ipts = np.rint(uv.T).astype(np.int32)
+        np.copyto(ipts, np.rint(uv.T, out=buf["uvt"]), casting="unsafe")
         px = self.calibration.m_per_px
         thick = max(1, int(round(2.0 * self._geometry["wire_radius"] / px)))
         level = int(round(255 * self.base.contrast))

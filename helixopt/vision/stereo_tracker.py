@@ -15,6 +15,7 @@ where the later view's frame is available to interpolate.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,7 +25,6 @@ from numpy.typing import ArrayLike, NDArray
 from helixopt.core.checks import finite
 from helixopt.core.exceptions import ConfigError
 from helixopt.vision.camera_calibration import StereoCalibration
-from helixopt.vision.stereo import combine_views
 from helixopt.vision.tracker import Measurement, RobotTracker
 
 __all__ = ["StereoMeasurement", "StereoTracker"]
@@ -98,11 +98,6 @@ class StereoTracker:
             trk.reset()
         self._t_last = None
 
-    def _world(self, name: str, m: Measurement, frame: ArrayLike) -> NDArray[np.float64]:
-        h, w = np.shape(frame)[:2]
-        cu, cv_ = self.cameras.view(name).plane_to_world(m.x, m.y, w, h)
-        return np.array([[float(cu), float(cv_)]])
-
     def update(self, top: ArrayLike, side: ArrayLike, t: float) -> StereoMeasurement:
         """Track one triggered pair of frames taken at ``t``.
 
@@ -124,16 +119,41 @@ class StereoTracker:
         self._t_last = t
         mt = self._trk["top"].update(top, t)
         ms = self._trk["side"].update(side, t)
-        both = np.array([mt.found and ms.found])
-        cam = self.cameras
-        pos, status, dis = combine_views(
-            self._world("top", mt, top),
-            cam.top.axes,
-            cam.top.um_per_px,
-            self._world("side", ms, side),
-            cam.side.axes,
-            cam.side.um_per_px,
-            both,
-            cam,
+        pos, status, dis = self._combine(
+            self._world_xy("top", mt, top), self._world_xy("side", ms, side), mt.found and ms.found
         )
-        return StereoMeasurement(t, pos[0], str(status[0]), float(dis[0]), mt, ms)
+        return StereoMeasurement(t, pos, status, dis, mt, ms)
+
+    def _world_xy(self, name: str, m: Measurement, frame: ArrayLike) -> tuple[float, float]:
+        """World coordinates (m) of the view's two axes (``plane_to_world``'s arithmetic)."""
+        h, w = np.shape(frame)[:2]
+        cal = self.cameras.view(name)
+        su, sv = cal.signs
+        cu, cv_ = cal.center(w, h)
+        return cu + su * float(m.x), cv_ - sv * float(m.y)
+
+    def _combine(
+        self, ref: tuple[float, float], oth: tuple[float, float], both: bool
+    ) -> tuple[NDArray[np.float64], str, float]:
+        """:func:`~helixopt.vision.stereo.combine_views` of one frame, in floats (same result)."""
+        cam = self.cameras
+        sa = cam.shared_axis
+        (ta, tb), (oa, ob) = cam.top.axes, cam.side.axes
+        pos = [math.nan, math.nan, math.nan]
+        pos[ta], pos[tb] = ref
+        for col, ax in enumerate((oa, ob)):
+            if ax != sa:
+                pos[ax] = oth[col]
+        r_sh = ref[(ta, tb).index(sa)]
+        o_sh = oth[(oa, ob).index(sa)]
+        dis = r_sh - o_sh if both else math.nan
+        wr, wo = 1.0 / cam.top.um_per_px**2, 1.0 / cam.side.um_per_px**2
+        pos[sa] = (wr * r_sh + wo * o_sh) / (wr + wo)
+        if not both:
+            status = "gap"
+        elif abs(0.0 if math.isnan(dis) else dis) > cam.shared_tolerance_um * 1e-6:
+            status = "rejected"
+        else:
+            status = "ok"
+        out = np.array(pos) if status == "ok" else np.full(3, math.nan)
+        return out, status, dis
