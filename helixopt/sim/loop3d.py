@@ -295,7 +295,7 @@ class StereoCamera3D(Camera3D):
         )
         self.status: dict[str, int] = {"ok": 0, "rejected": 0, "gap": 0}
 
-    def capture(  # type: ignore[override]
+    def capture(
         self,
         t: float,
         true_position: NDArray[np.float64],

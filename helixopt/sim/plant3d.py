@@ -602,6 +602,7 @@ class Plant3D:
         self._G_pos: tuple[float, ...] | None = None
         self._G_at = np.full(3, np.nan)  # where the true field was evaluated (NaN: not yet)
         self._F = np.zeros((self._coils.n_coils + 1, 12))  # set by _refresh before any use
+        self._drive: tuple | None = None  # apply_rotating_field's checked context
         self._params[_H] = math.nan  # the first call checks dt_field (NaN equals nothing)
         return self.state
 
@@ -721,40 +722,35 @@ class Plant3D:
         ConfigError
             As :meth:`apply_currents`.
         """
-        n = int(n)
-        fast = isinstance(field, RotatingField3D) and isinstance(allocator, FieldAllocator3D)
-        if not (
-            fast
-            and allocator.zero_gradient
-            and self._mode == "averaged"
-            and dt_field > 0.0
-            and 1 <= n <= max(1, int(0.1 / dt_field))
+        ctx = self._drive
+        if (
+            ctx is None
+            or ctx[0] is not field
+            or ctx[1] is not allocator
+            or ctx[2:4] != (n, dt_field)
         ):
-            B = field.samples(axis, frequency, magnitude, n, dt_field)
-            self.apply_currents(allocator(p, B), dt_field)
+            ctx = self._drive = self._drive_context(field, allocator, n, dt_field)
+        kern, B, cur = ctx[4:]
+        if kern is None:  # not the compiled case: the composition itself
+            self.apply_currents(
+                allocator(p, field.samples(axis, frequency, magnitude, n, dt_field)), dt_field
+            )
             return
         P, S = self._params, self._S
         if dt_field != P[_H]:
-            P[_H] = positive(dt_field, "dt_field")
+            P[_H] = dt_field
             P[_NSUB] = max(1, math.ceil(dt_field / self._dt - 1e-9))
-        if allocator.system.n_coils != self._coils.n_coils:
-            raise ConfigError(
-                f"allocator drives {allocator.system.n_coils} coils, the plant has "
-                f"{self._coils.n_coils}"
-            )
         if self._pi + n > self._pool.shape[0]:
             self._pool = self._noise.standard_normal((max(4096, n), 12))
             self._pi = 0
-        B, cur = self._drive_buffers(n)
-        a = axis if type(axis) is np.ndarray else np.asarray(axis, dtype=float)
+        ax, ay, az = (axis if type(axis) is np.ndarray else np.asarray(axis, dtype=float)).tolist()
         q = p if type(p) is np.ndarray else np.asarray(p, dtype=float)
-        kern = drive_kernel()
+        px, py, pz = q.tolist()
         for _ in range(3):  # at most one rebuild of the allocation map and one field refresh
             code = kern(
-                field._b, float(a[0]), float(a[1]), float(a[2]), frequency * dt_field,
-                magnitude, float(q[0]), float(q[1]), float(q[2]), allocator.built_at,
-                ALLOCATION_REFRESH, allocator.cached_map(), allocator.limit, self._G_at,
-                FIELD_REFRESH_DISTANCE, B, cur, self._F, self._pool, self._pi,
+                field._b, ax, ay, az, frequency * dt_field, magnitude, px, py, pz,
+                allocator.built_at, ALLOCATION_REFRESH, allocator.cached_map(), allocator.limit,
+                self._G_at, FIELD_REFRESH_DISTANCE, B, cur, self._F, self._pool, self._pi,
                 self._dist.field_noise, S, P,
             )  # fmt: skip
             if code == STALE_MAP:
@@ -768,11 +764,27 @@ class Plant3D:
             return
         self._pi += n
 
-    def _drive_buffers(self, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        buf = getattr(self, "_buf", None)
-        if buf is None or buf[0].shape[0] != n:
-            buf = self._buf = (np.empty((n, 3)), np.empty((n, self._coils.n_coils)))
-        return buf
+    def _drive_context(self, field: Any, allocator: Any, n: int, dt_field: float) -> tuple:
+        """:meth:`apply_rotating_field`'s checks for one (field, allocator, n, dt_field): the
+        compiled kernel and its sample and current buffers, or None for the composition."""
+        ok = (
+            isinstance(field, RotatingField3D)
+            and isinstance(allocator, FieldAllocator3D)
+            and allocator.zero_gradient
+            and self._mode == "averaged"
+            and isinstance(n, int)
+            and isinstance(dt_field, float)
+            and dt_field > 0.0
+            and 1 <= n <= max(1, int(0.1 / dt_field))
+        )
+        if ok and allocator.system.n_coils != self._coils.n_coils:
+            raise ConfigError(
+                f"allocator drives {allocator.system.n_coils} coils, the plant has "
+                f"{self._coils.n_coils}"
+            )
+        kern = drive_kernel() if ok else None
+        bufs = (np.empty((n, 3)), np.empty((n, self._coils.n_coils))) if ok else (None, None)
+        return (field, allocator, n, dt_field, kern, *bufs)
 
     def __repr__(self) -> str:
         p = self._S[_P : _P + 3] * 1e6
