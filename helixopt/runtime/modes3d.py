@@ -52,7 +52,7 @@ __all__ = [
 #: The 3-D acquisition schedule's columns, in file order.
 ACQUISITION3D_COLUMNS = (
     "set", "t_s", "home_s", "hold_s", "settle_s", "axis_x", "axis_y", "axis_z", "frequency_Hz",
-    "field_T", "home_x_um", "home_y_um", "home_z_um", "home_frequency_Hz",
+    "field_T", "home_x_m", "home_y_m", "home_z_m", "home_frequency_Hz",
 )  # fmt: skip
 #: The format (``format`` key) and version of the 3-D acquisition manifest.
 ACQUISITION3D_FORMAT = "helixopt 3-D acquisition schedule"
@@ -153,12 +153,12 @@ class AcquisitionSchedule3D:
         cols["axis"] = np.column_stack([col(f"axis_{a}") for a in "xyz"])
         cols["frequency_Hz"] = col("frequency_Hz", dimension="frequency")
         cols["field_T"] = col("field_T", dimension="magnetic_flux_density")
-        cols["home"] = np.column_stack([col(f"home_{a}_um", dimension="length") for a in "xyz"])
+        cols["home"] = np.column_stack([col(f"home_{a}_m", dimension="length") for a in "xyz"])
         cols["home_frequency_Hz"] = col("home_frequency_Hz", dimension="frequency")
         return cls(cols, where=str(tab.path))
 
     def to_columns(self) -> dict[str, NDArray[Any]]:
-        """The file's columns (:data:`ACQUISITION3D_COLUMNS`; the home in µm)."""
+        """The file's columns (:data:`ACQUISITION3D_COLUMNS`)."""
         c = self.columns
         out: dict[str, NDArray[Any]] = {k: c[k] for k in ("set", "t_s", "home_s", "hold_s",
                                                           "settle_s")}  # fmt: skip
@@ -166,7 +166,7 @@ class AcquisitionSchedule3D:
             out[f"axis_{a}"] = c["axis"][:, j]
         out["frequency_Hz"], out["field_T"] = c["frequency_Hz"], c["field_T"]
         for j, a in enumerate("xyz"):
-            out[f"home_{a}_um"] = c["home"][:, j] * 1e6
+            out[f"home_{a}_m"] = c["home"][:, j]
         out["home_frequency_Hz"] = c["home_frequency_Hz"]
         assert tuple(out) == ACQUISITION3D_COLUMNS
         return out
