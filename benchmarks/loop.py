@@ -42,8 +42,9 @@ OctoMag calibration and on the eight coils:
 * vision off, the reference path (``LoopConfig3D(exact_field=True)``: the three steps called
   one by one) — the peer the fast path must equal (its trajectory is compared too);
 * two 320 × 240 views at 1 µm/px (``LoopConfig3D(vision=True)``: both views rendered every
-  camera frame, tracked, fused into (x, y, z), fed to the controller) — target ≥ 15×; its
-  tracking error beside the vision-off run's.
+  camera frame — ``vision_fps``, by default 30 fps, the 2-D loop's camera —, tracked, fused
+  into (x, y, z), fed to the controller) — target ≥ 15×; its tracking error beside the
+  vision-off run's; and the same at 50 fps (the vision-off camera's rate), for scale.
 
 The 3-D figures are the median of five runs (two with vision), the cases interleaved, from
 this process's CPU time (the wall-clock figure beside it): on a shared machine the wall clock
@@ -165,6 +166,7 @@ def three_d_rows() -> tuple[list[tuple], dict[str, float]]:
         "vision off": (LoopConfig3D(), 5),
         "vision off, reference path": (LoopConfig3D(exact_field=True), 5),
         "two 320x240 views": (LoopConfig3D(vision=True), 2),
+        "two 320x240 views at 50 fps": (LoopConfig3D(vision=True, vision_fps=50.0), 1),
     }
     rows, figs = [], {}
     for sname, coils in systems.items():
@@ -289,14 +291,18 @@ def main() -> None:
     print(f"  least-norm fast path (100 batches)        {lsq_ms:8.2f}")
     for k, v in vis.items():
         print(f"  render + track {k:<9} (30 frames)      {v:8.2f}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     rows3, f3 = three_d_rows()
     print()
-    print("3-D loop, D2-OIC-3D, one-turn helix, bench plant (median; x from CPU time, wall beside)")
     print(
-        f"{'case':<42} {'sim s':>7} {'CPU s':>8} {'x real time':>12} {'x wall':>8} {'mean um':>8}"
+        "3-D loop, D2-OIC-3D, one-turn helix, bench plant (median; x from CPU time, wall "
+        f"beside; load average {load:.1f} on {os.cpu_count()} CPUs)"
+    )
+    print(
+        f"{'case':<46} {'sim s':>7} {'CPU s':>8} {'x real time':>12} {'x wall':>8} {'mean um':>8}"
     )
     for name, sim, cpu, _wall, xc, xw, err in rows3:
-        print(f"{name:<42} {sim:7.2f} {cpu:8.3f} {xc:12.1f} {xw:8.1f} {err:8.2f}")
+        print(f"{name:<46} {sim:7.2f} {cpu:8.3f} {xc:12.1f} {xw:8.1f} {err:8.2f}")
     off = figures["vision off, fast paths"]
     on = figures["vision on, 640x480 @ 0.5 um/px"]
     print()
@@ -339,6 +345,7 @@ def main() -> None:
         "ms_per_sim_s_vision_320x240": round(vis["320x240"], 2),
         "target_3d_vision_off": TARGET_3D_VISION_OFF,
         "target_3d_two_views": TARGET_3D_TWO_VIEWS,
+        "load_average_1min_at_3d": round(load, 2),
     }
     for sname, tag in (("OctoMag", "octomag"), ("eight coils", "eight_coils")):
         fast = f3[f"3-D vision off, {sname}"]
@@ -365,6 +372,9 @@ def main() -> None:
             f3[f"3-D two 320x240 views, {sname} mean error um"], 3
         )
         out[f"camera_status_3d_two_views_{tag}"] = f3[f"3-D two views camera status, {sname}"]
+        out[f"realtime_factor_3d_two_views_50fps_{tag}"] = round(
+            f3[f"3-D two 320x240 views at 50 fps, {sname}"], 2
+        )
     print(json.dumps(out))
 
 

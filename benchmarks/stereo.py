@@ -18,6 +18,9 @@ noise; the side view's clock runs half a frame behind the top's. Each frame pair
 * the fused trajectory's accuracy against the truth (3-D RMS, per-axis RMS, worst frame) and
   its status counts.
 
+The closed loop with both views (render, track and fuse every camera frame, feed the 3-D
+controller: ``LoopConfig3D(vision=True)``) is timed end to end in ``benchmarks/loop.py``.
+
 Figures come from CPU time (best of ``--repeats``; wall time noted). OpenCV is limited to one
 thread and, where the OS allows, the process is pinned to one CPU. The last line printed is one
 JSON object with every figure.
