@@ -152,28 +152,34 @@ def test_monte_carlo_statistics_over_benches() -> None:
 
 
 @pytest.fixture(scope="module")
-def small_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, dict]:
-    """``helixopt run`` on problems/three_d.toml (one fast bench, level line and helix)."""
-    out = tmp_path_factory.mktemp("three_d") / "out"
-    assert main(["-q", "run", str(CARD), "--out", str(out)]) == 0
+def small_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
+    """``helixopt run`` on problems/three_d.toml with the smallest design (24 axes × 2
+    frequencies, a 20 s VRFT experiment): one bench, the level line and the helix (~6 s)."""
+    tmp = tmp_path_factory.mktemp("three_d")
+    study = {"frequencies": ["10 Hz", "16 Hz"], "vrft_duration": "20 s"}
+    card = _card(tmp, "study", "n_axes", 24, study=study)
+    out = tmp / "out"
+    assert main(["-q", "run", str(card), "--out", str(out)]) == 0
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
-    return out, metrics, json.loads(json.dumps(jsonable(open_card(CARD).settings())))
+    return card, out, metrics
 
 
-def test_run_writes_what_inspect_showed(small_run: tuple[Path, dict, dict]) -> None:
-    out, metrics, settings = small_run
+def test_run_writes_what_inspect_showed(small_run: tuple[Path, Path, dict]) -> None:
+    card, out, metrics = small_run
     for name in ("metrics.json", "table.txt", "report.md", "mean_error.png", "end_gap.png"):
         assert (out / name).stat().st_size > 0, name
-    assert metrics["settings"] == settings  # the one source of inspect and of the run
+    handler = open_card(card)
+    # the one source of inspect and of the run
+    assert metrics["settings"] == json.loads(json.dumps(jsonable(handler.settings())))
+    assert "n_axes                   24  (card)" in handler.inspect()
     rows = metrics["rows"]
     seen = {(r["system"], r["seed"], r["path"], r["controller"]) for r in rows}
     want = {("eight coils", 0, p, c) for p in ("level", "helix")
             for c in ("open loop", "oracle", "PID", "D2-OIC-3D")}  # fmt: skip
     assert seen == want and len(rows) == len(want)
-    study = open_card(CARD).study
+    # the card's acquisition ran: at most 24 axes × 2 frequencies sets, at least half valid
     design = metrics["designs"]["eight coils|0"]
-    assert len(study.frequencies) * study.n_axes / 2 <= design["n_sets"]
-    assert design["n_sets"] <= len(study.frequencies) * study.n_axes
+    assert 24 <= design["n_sets"] <= 48
     assert 0 < design["cv_elevation_deg"] < 5.0
     # the kept runs give back the same rows
     runs = [json.loads(line) for line in (out / "sweep_runs.jsonl").read_text().splitlines()]
@@ -182,9 +188,9 @@ def test_run_writes_what_inspect_showed(small_run: tuple[Path, dict, dict]) -> N
 
 
 def test_small_run_d2oic_holds_the_level_line_open_loop_sinks(
-    small_run: tuple[Path, dict, dict],
+    small_run: tuple[Path, Path, dict],
 ) -> None:
-    _, metrics, _ = small_run
+    _, _, metrics = small_run
     level = metrics["monte_carlo"]["by_path"]["level"]
     d2, ol = level["D2-OIC-3D"], level["open loop"]
     assert d2["mean_um"]["mean"] < 3.0 < ol["mean_um"]["mean"]
@@ -196,9 +202,9 @@ def test_small_run_d2oic_holds_the_level_line_open_loop_sinks(
 
 
 def test_sweep_resumes_the_kept_bench_without_running_it(
-    small_run: tuple[Path, dict, dict],
+    small_run: tuple[Path, Path, dict],
 ) -> None:
-    out, metrics, _ = small_run
-    again = sweep(load_card(CARD), runs=1, out_dir=out, resume=True, progress=False)
+    card, out, metrics = small_run
+    again = sweep(load_card(card), runs=1, out_dir=out, resume=True, progress=False)
     assert again["backend"] == "none (all runs done)"
     assert json.loads(json.dumps(again["monte_carlo"])) == metrics["monte_carlo"]
