@@ -222,6 +222,7 @@ class DataTable:
     where: str = ""
     _cells: Mapping[str, Any] = field(default_factory=dict, repr=False)
     _lines: np.ndarray | None = field(default=None, repr=False)  # CSV line of each row
+    _text: str | None = field(default=None, repr=False)  # a CSV parsed as numbers: its text
 
     def __contains__(self, name: object) -> bool:
         return name in self._cells
@@ -260,6 +261,9 @@ class DataTable:
         numpy.ndarray of str
         """
         self._require(name, key)
+        if self._text is not None:  # parsed as numbers (:func:`_numeric_csv`): the cells' text
+            _, cells, _ = _csv_cells(self._text, self.path, self._prefix(None))
+            return np.asarray(cells[name]).astype(str)
         return np.asarray(self._cells[name]).astype(str)
 
     def column(
@@ -478,15 +482,16 @@ def read_table(path: str | Path, *, where: str = "", required: Sequence[str] = (
     if not path.is_file():
         raise ConfigError(f"{head}no such data file {path}")
     digest = sha256_file(path)
-    cells: Mapping[str, Any]  # strings per column for CSV, arrays for NPZ
+    cells: Mapping[str, Any]  # strings (or floats) per column for CSV, arrays for NPZ
     lines: np.ndarray | None
+    text = None
     if path.suffix.lower() == ".csv":
-        names, csv_cells, lines = _read_csv(path, head)
-        cells, n_rows = csv_cells, len(csv_cells[names[0]])
+        names, cells, lines, text = _read_csv(path, head)
+        n_rows = len(cells[names[0]])
     else:
         names, npz_cells = _read_npz(path, head)
         cells, n_rows, lines = npz_cells, len(npz_cells[names[0]]), None
-    table = DataTable(path, tuple(names), n_rows, digest, where, cells, lines)
+    table = DataTable(path, tuple(names), n_rows, digest, where, cells, lines, text)
     missing = [c for c in required if c not in table]
     if missing:
         raise ConfigError(
@@ -506,11 +511,57 @@ def _check_names(names: Sequence[str], path: Path, head: str) -> None:
         seen.add(name)
 
 
-def _read_csv(path: Path, head: str) -> tuple[list[str], dict[str, list[str]], np.ndarray]:
+def _read_csv(path: Path, head: str) -> tuple[list[str], dict[str, Any], np.ndarray, str | None]:
+    """Names, cells per column, the line of each row, and the text when parsed as numbers.
+
+    A file of numbers only (the files helixopt writes, which are the large ones: an
+    acquisition schedule is ~45 MB) is parsed by :func:`_numeric_csv`; any other file cell by
+    cell (:func:`_csv_cells`), so that a bad cell is named with its column and line.
+    """
     try:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{head}cannot read {path}: {exc}") from exc
+    fast = _numeric_csv(text, path, head)
+    if fast is not None:
+        names, columns = fast
+        return names, columns, np.arange(2, len(columns[names[0]]) + 2), text
+    names, cells, lines = _csv_cells(text, path, head)
+    return names, cells, lines, None
+
+
+def _numeric_csv(text: str, path: Path, head: str) -> tuple[list[str], dict[str, Any]] | None:
+    """A header line and rows of numbers only, parsed by numpy's C reader; else ``None``.
+
+    The cells are read as :func:`float` reads them (numpy's reader rounds correctly, so a
+    float helixopt wrote comes back bit for bit). Anything else — a comment, a quote, a blank
+    or ragged line, an empty or non-numeric cell — returns ``None`` and the file is read cell
+    by cell, with that path's rules and messages.
+    """
+    if "#" in text or '"' in text or text[:1] in ("", "\n"):
+        return None
+    header, sep, body = text.partition("\n")
+    delimiter = _sniff_delimiter(header, path, head)
+    names = [c.strip() for c in header.split(delimiter)]
+    _check_names(names, path, head)
+    n_lines = body.count("\n") + (0 if body.endswith("\n") or not body else 1)
+    if not sep or n_lines == 0 or "\n\n" in body:
+        return None
+    try:
+        data = np.loadtxt(
+            io.StringIO(body), delimiter=delimiter, comments=None, ndmin=2, dtype=float
+        )
+    except ValueError:
+        return None
+    if data.shape != (n_lines, len(names)):
+        return None
+    return names, {name: np.ascontiguousarray(data[:, j]) for j, name in enumerate(names)}
+
+
+def _csv_cells(
+    text: str, path: Path, head: str
+) -> tuple[list[str], dict[str, list[str]], np.ndarray]:
+    """Cell by cell: names, the stripped cells of each column, the line of each row."""
     delimiter = _sniff_delimiter(text, path, head)
     rows: list[list[str]] = []
     lines: list[int] = []
@@ -626,7 +677,12 @@ def write_table(
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(list(arrays))
     cols = [_cells(a) for a in arrays.values()]
-    w.writerows(zip(*cols, strict=True))
+    if all(a.dtype.kind in "fiub" for a in arrays.values()):
+        # numbers need no quoting: the rows joined as csv.writer would write them, 3x faster
+        buf.write("\n".join(map(",".join, zip(*cols, strict=True))))
+        buf.write("\n")
+    else:
+        w.writerows(zip(*cols, strict=True))
     path.write_text(buf.getvalue(), encoding="utf-8")
     return path
 

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from numbers import Integral
 from typing import Any, Protocol
@@ -35,6 +37,8 @@ __all__ = [
     "WORKER_IDLE_TIMEOUT",
     "CVPoint",
     "Standardiser",
+    "available_cpus",
+    "default_jobs",
     "default_n_jobs",
     "grid_search_cv",
     "resolve_n_jobs",
@@ -129,33 +133,60 @@ def rmse_columns(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean((pred - truth) ** 2, axis=0))
 
 
-def _cpu_count() -> int:
+def available_cpus() -> int:
     """The CPUs this process may use (affinity and cgroup quotas, through joblib/loky)."""
     from joblib import cpu_count
 
     return max(1, int(cpu_count()))
 
 
+#: The default set by :func:`default_jobs` in this context (None: not set).
+_CONTEXT_JOBS: ContextVar[int | None] = ContextVar("helixopt_default_jobs", default=None)
+
+
+@contextmanager
+def default_jobs(n_jobs: int) -> Iterator[int]:
+    """Within the block, searches not given ``n_jobs`` use ``n_jobs`` workers.
+
+    The demo runs its two parts (the study and the lab workflow) side by side, one per CPU,
+    and their grid searches serially (``default_jobs(1)``) rather than four processes on two
+    CPUs. The results do not depend on it (bit for bit).
+
+    Yields
+    ------
+    int
+        The number of workers, resolved (:func:`resolve_n_jobs`).
+    """
+    token = _CONTEXT_JOBS.set(resolve_n_jobs(n_jobs))
+    try:
+        yield _CONTEXT_JOBS.get() or 1
+    finally:
+        _CONTEXT_JOBS.reset(token)
+
+
 def default_n_jobs() -> int:
     """The number of worker processes a search uses when ``n_jobs`` is not given.
 
-    ``HELIXOPT_N_JOBS`` if set (a positive integer, or -1 for every CPU), else every CPU this
-    process may use.
+    The value of an enclosing :func:`default_jobs` block, else ``HELIXOPT_N_JOBS`` if set (a
+    positive integer, or -1 for every CPU), else every CPU this process may use.
 
     Raises
     ------
     ConfigError
         ``HELIXOPT_N_JOBS`` is set to something else.
     """
+    context = _CONTEXT_JOBS.get()
+    if context is not None:
+        return context
     text = os.environ.get(N_JOBS_ENV, "").strip()
     if not text:
-        return _cpu_count()
+        return available_cpus()
     try:
         value = int(text)
     except ValueError:
         value = 0
     if value == -1:
-        return _cpu_count()
+        return available_cpus()
     if value < 1:
         raise ConfigError(
             f"environment variable {N_JOBS_ENV}={text!r}: give a positive number of worker "
@@ -180,7 +211,7 @@ def resolve_n_jobs(n_jobs: int | None, *, name: str = "n_jobs") -> int:
             f"{name} must be an integer (1 = serial, -1 = every CPU) or None, got {n_jobs!r}"
         )
     if n_jobs == -1:
-        return _cpu_count()
+        return available_cpus()
     if n_jobs < 1:
         raise ConfigError(
             f"{name} = {n_jobs}: give a positive number of worker processes (1 = serial), -1 "

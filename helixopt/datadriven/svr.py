@@ -11,6 +11,8 @@ transfer weights :mod:`helixopt.datadriven.transfer`.
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict
 from numbers import Integral, Real
 from typing import Any
 
@@ -18,7 +20,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from helixopt.convex.svr import WeightedSVRDual, WeightedSVRPrimal
+from helixopt.convex.svr import FACTOR_PARAMETER_LIMIT, WeightedSVRDual, WeightedSVRPrimal
 from helixopt.core.exceptions import ConfigError
 from helixopt.solvers.kernels import (
     FACTOR_METHODS,
@@ -43,6 +45,9 @@ AUTO_EIGH_MAX_N = 3000
 _APPROXIMATIONS = ("auto", *FACTOR_METHODS, "rff")
 #: Dual coefficients smaller than this fraction of max C_i are not kept as support vectors.
 _SV_TOL = 1e-9
+#: Built problems kept per thread for reuse (:func:`_problem_for`), least recently used first out.
+PROBLEM_CACHE_SIZE = 16
+_LOCAL = threading.local()
 
 
 class WeightedSVR(RegressorMixin, BaseEstimator):
@@ -246,14 +251,12 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
         factor = self._factor(kern, Xk)
         eps = float(self.epsilon)
         n_out = Yk.shape[1]
-        if self.formulation == "dual":
-            problem: WeightedSVRDual | WeightedSVRPrimal = WeightedSVRDual(factor)
-        else:
-            problem = WeightedSVRPrimal(factor)
+        problem = _problem_for(self.formulation, factor)
         solver, reason = self._path(len(Xk), factor)
         betas, ws, bs, infos = [], [], [], []
+        solved: set[str] = set()
         for j in range(n_out):
-            rep, fallback = _solve(problem, solver, C=Ck, y=Yk[:, j], epsilon=eps)
+            rep, fallback = _solve(problem, solver, solved, C=Ck, y=Yk[:, j], epsilon=eps)
             info = rep.info
             betas.append(np.asarray(info["beta"]))
             ws.append(np.asarray(info["w"]))
@@ -390,14 +393,50 @@ class WeightedSVR(RegressorMixin, BaseEstimator):
         return tags
 
 
-def _solve(problem: Any, solver: str, **values: Any) -> tuple[Any, str | None]:
+def _problem_for(formulation: str, factor: KernelFactor) -> WeightedSVRDual | WeightedSVRPrimal:
+    """The problem of ``formulation`` on ``factor``: a built one of the same shape, reused.
+
+    A grid search fits one SVR per grid point and fold, on factors of a few shapes. Building
+    the cvxpy problem (its DPP canonicalisation) costs several times its solve, so the
+    problems built in this thread are kept by ``(formulation, Z.shape)`` (at most
+    :data:`PROBLEM_CACHE_SIZE`) and given the new factor, ``C``, ``y`` and ``ε`` as parameter
+    values. Its first solve in a fit is cold (:func:`_solve`): a reused problem hands the solver
+    the same data as a new one, so the fit is the same bit for bit (a test checks it). A factor
+    too large to be a Parameter (``FACTOR_PARAMETER_LIMIT``) gets a new problem.
+    """
+    cls = WeightedSVRDual if formulation == "dual" else WeightedSVRPrimal
+    if factor.Z.size > FACTOR_PARAMETER_LIMIT:
+        return cls(factor)
+    cache: OrderedDict[tuple[str, tuple[int, ...]], Any] | None = getattr(_LOCAL, "problems", None)
+    if cache is None:
+        cache = _LOCAL.problems = OrderedDict()
+    key = (formulation, tuple(factor.Z.shape))
+    problem = cache.get(key)
+    if problem is None:
+        problem = cache[key] = cls(factor)
+        while len(cache) > PROBLEM_CACHE_SIZE:
+            cache.popitem(last=False)
+    else:
+        problem.set_factor(factor)
+        cache.move_to_end(key)
+    return problem
+
+
+def _solve(problem: Any, solver: str, solved: set[str], **values: Any) -> tuple[Any, str | None]:
     """Solve; a failed interior point falls back to Clarabel (recorded), else raise.
+
+    ``solved`` holds the solvers this fit has already called on ``problem`` (updated here). A
+    solver is warm-started (cvxpy hands it the new data in place) only after this fit's own
+    call of it: the first output of a fit is solved cold, so that a problem reused from
+    :func:`_problem_for` gives what a new one gives, bit for bit, and a fit never starts from
+    another fit's solver.
 
     Above :data:`AUTO_EXACT_MAX_N` samples an ``optimal_inaccurate`` interior point (primal,
     dual and complementarity residuals all < 1e-6) is kept, with a note: there cvxpy +
     Clarabel would take minutes.
     """
-    rep = problem.solve(solver, **values)
+    rep = problem.solve(solver, warm_start=solver.upper() in solved, **values)
+    solved.add(solver.upper())
     fallback = None
     n = len(values["y"])
     if solver == LOWRANK_IPM and rep.status == "optimal_inaccurate" and n > AUTO_EXACT_MAX_N:
@@ -405,6 +444,7 @@ def _solve(problem: Any, solver: str, **values: Any) -> tuple[Any, str | None]:
         return rep, note
     if solver == LOWRANK_IPM and rep.status != "optimal":
         fallback = f"LOWRANK_IPM ended {rep.status!r} ({rep.message}); solved by CLARABEL"
-        rep = problem.solve("CLARABEL", **values)
+        rep = problem.solve("CLARABEL", warm_start="CLARABEL" in solved, **values)
+        solved.add("CLARABEL")
     rep.raise_for_status()
     return rep, fallback

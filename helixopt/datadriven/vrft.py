@@ -446,7 +446,7 @@ def _pilot(
         p, n_freq, tuple(lo.tolist()), tuple(hi.tolist()), bnd.zero_radius, bnd.gain_sign, n_mag,
         False,
     )  # fmt: skip
-    rep = prob.solve("CLARABEL", **values)
+    rep = prob.solve("CLARABEL", warm_start=False, **values)  # cold: see vrft()
     if rep.status == "optimal":
         return np.asarray(rep.primal["theta"], dtype=float)
     return np.linalg.lstsq(values["R"], values["c"], rcond=None)[0]
@@ -775,7 +775,10 @@ def vrft(
         equilibrium=equilibrium,
     )
     assembly = assemble(data, stability, bounds)
-    report = assembly.problem.solve(solver, **assembly.values)
+    # cold: the problem of a structure is built once per process (:func:`_problem`) and a
+    # warm-started solver would start from the previous design's data, so that a design
+    # depended, in its last digits, on the designs before it in the process
+    report = assembly.problem.solve(solver, warm_start=False, **assembly.values)
     return certify(data, assembly, report, solver=solver)
 
 

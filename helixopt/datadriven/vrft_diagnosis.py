@@ -106,7 +106,7 @@ def diagnose(
     """
 
     def solve(dn: float) -> np.ndarray | None:
-        rep = problem.solve(solver, **{**values, "delta_n": dn})
+        rep = problem.solve(solver, warm_start=False, **{**values, "delta_n": dn})
         return np.asarray(rep.primal["theta"]) if rep.status == "optimal" else None
 
     ell = delta.ell

@@ -10,20 +10,22 @@ the report).
 
 from __future__ import annotations
 
+import multiprocessing
 from collections.abc import Mapping
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from helixopt.core.atomic import write_text_atomic
 from helixopt.core.jsonio import dumps, jsonable
-from helixopt.datadriven.grid_search import warm_pool
+from helixopt.datadriven.grid_search import available_cpus, default_jobs
 from helixopt.lab.bench import bench_workflow
 from helixopt.studies.config import StudyConfig
 from helixopt.studies.experiment_cards import ExperimentCard
 from helixopt.studies.study import progress_printer, run_study
 from helixopt.studio.report import format_cell, study_report
 
-__all__ = ["ExperimentReportCard", "demo", "headline_table", "write_outputs"]
+__all__ = ["ExperimentReportCard", "demo", "headline_table", "lab_part", "write_outputs"]
 
 DEMO_TITLE = "helixopt demo: D²-OIC design, validation, transfer"
 
@@ -59,9 +61,22 @@ def write_outputs(result: Mapping[str, Any], out_dir: str | Path, *, title: str)
     return study_report(result, title=title).write(out_dir)
 
 
+def lab_part(cfg: StudyConfig, out_dir: str | Path, progress: bool, n_jobs: int) -> dict[str, Any]:
+    """The demo's lab workflow (:func:`~helixopt.lab.bench.bench_workflow`), its metrics as
+    JSON values; ``n_jobs`` workers for its grid searches. Run in a process of its own."""
+    with default_jobs(n_jobs):
+        lab = bench_workflow(cfg, out_dir, progress=progress_printer(progress))
+    return jsonable(lab)
+
+
 def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> dict[str, Any]:
     """The default design study: TS design and validation, then transfer to HS; then the lab
     workflow's seven steps through files on the same bench (``lab_workflow/``).
+
+    The two parts are independent (the lab workflow reads only its own files), so with two or
+    more CPUs the lab workflow runs in a second process while this one runs the study, each
+    with half the CPUs for its grid searches; the metrics are those of running them one after
+    the other (bit for bit: every part has its own seeds).
 
     Parameters
     ----------
@@ -79,11 +94,22 @@ def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> d
     """
     cfg = StudyConfig.fast() if fast else StudyConfig()
     say = progress_printer(progress)
-    warm_pool()  # the grid searches' workers start while the acquisition runs
-    result = run_study(cfg, progress=say)
-    # the lab workflow through files: the same bench, crossed as a lab's rig would be
-    lab = bench_workflow(cfg, Path(out_dir) / "lab_workflow", progress=say)
-    result["metrics"]["lab_workflow"] = jsonable(lab)
+    lab_dir = Path(out_dir) / "lab_workflow"
+    cpus = available_cpus()
+    jobs = max(1, cpus // 2)
+    if cpus < 2:  # one CPU: one part after the other
+        with default_jobs(1):
+            result = run_study(cfg, progress=say)
+        lab = lab_part(cfg, lab_dir, progress, 1)
+    else:
+        context = multiprocessing.get_context("spawn")  # no fork of this process's threads
+        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+            # the lab workflow through files: the same bench, crossed as a lab's rig would be
+            future: Future[dict[str, Any]] = pool.submit(lab_part, cfg, lab_dir, progress, jobs)
+            with default_jobs(jobs):
+                result = run_study(cfg, progress=say)
+            lab = future.result()
+    result["metrics"]["lab_workflow"] = lab
     path = write_outputs(result, out_dir, title=DEMO_TITLE)
     if progress:
         print(f"wrote {path}")

@@ -198,3 +198,67 @@ def test_a_header_with_two_delimiters_is_refused(tmp_path: Path) -> None:
         ConfigError, match=r"mixed.csv: the header line .* holds both comma and semicolon"
     ):
         read_table(p)
+
+
+def test_numeric_csv_fast_path_equals_the_cell_by_cell_reader(tmp_path):
+    """A file of numbers only is parsed by numpy's reader; every float comes back as float()
+    reads it (bit for bit: a helixopt write -> read round trip), -0.0 and subnormals too."""
+    from helixopt.core import datafiles
+
+    rng = np.random.default_rng(3)
+    values = np.concatenate(
+        [rng.standard_normal(500) * 10.0 ** rng.integers(-300, 300, 500),
+         [0.0, -0.0, 5e-324, 2.2250738585072014e-308, 1.7976931348623157e308, 0.1, 1 / 3]]
+    )  # fmt: skip
+    path = write_table(tmp_path / "t.csv", {"a_s": values, "b": np.arange(values.size)})
+    text = path.read_text()
+    fast = datafiles._numeric_csv(text, path, "")
+    assert fast is not None
+    _, cells, _ = datafiles._csv_cells(text, path, "")
+    for name in ("a_s", "b"):
+        slow = np.array([float(c) for c in cells[name]])
+        assert fast[1][name].tobytes() == slow.tobytes()
+    assert read_table(path).column("a_s").tobytes() == values.tobytes()
+
+
+def test_numeric_csv_falls_back_to_the_cell_by_cell_rules(tmp_path):
+    """Comments, blank lines and empty cells take the cell-by-cell reader (same rules)."""
+    from helixopt.core import datafiles
+
+    p = tmp_path / "c.csv"
+    for text in ("x,y\n1,2\n# note\n3,4\n", "x,y\n1,2\n\n3,4\n", "x,y\n1,\n3,4\n", "x,y\n1,a\n"):
+        p.write_text(text)
+        assert datafiles._numeric_csv(text, p, "") is None
+    p.write_text("x,y\n1,2\n\n3,4\n")
+    assert read_table(p).column("y").tolist() == [2.0, 4.0]
+    p.write_text("x,y\n1,\n3,4\n")
+    with pytest.raises(ConfigError, match="line 2"):
+        read_table(p).column("y")
+
+
+def test_a_numeric_text_column_keeps_its_text(tmp_path):
+    """strings() of a file parsed as numbers gives the cells as written ("1", not "1.0")."""
+    p = tmp_path / "s.csv"
+    p.write_text("t_s,status\n0.0,1\n0.5,007\n")
+    tab = read_table(p)
+    assert tab.strings("status").tolist() == ["1", "007"]
+    assert tab.column("status").tolist() == [1.0, 7.0]
+
+
+def test_numeric_rows_are_written_as_csv_writer_writes_them(tmp_path):
+    """The joined rows of a numeric table are the bytes csv.writer gives (nan, inf, bools)."""
+    import csv
+    import io
+
+    cols = {
+        "a": np.array([0.1, -0.0, np.nan, np.inf, -np.inf, 1e-300]),
+        "b": np.arange(6),
+        "c": np.array([True, False] * 3),
+    }
+    path = write_table(tmp_path / "n.csv", cols)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(cols))
+    w.writerows(zip(*[[repr(v) if isinstance(v, float) else str(v) for v in a.tolist()]
+                      for a in cols.values()], strict=True))  # fmt: skip
+    assert path.read_text() == buf.getvalue()

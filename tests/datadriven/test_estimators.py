@@ -94,8 +94,32 @@ def test_multi_output_is_one_model_per_output(rng) -> None:
         np.testing.assert_allclose(P[:, j], single, atol=1e-7)
         sk = SVR(tol=1e-6).fit(X, Y[:, j], sample_weight=w).predict(Xt)
         assert np.abs(P[:, j] - sk).max() <= 1e-4
-    # the second output re-solved the same compiled problem
-    assert ours.fit_info_[0]["recompiled"] and not ours.fit_info_[1]["recompiled"]
+    # the second output re-solved the same compiled problem (the first may reuse one built
+    # by an earlier fit of the same shape: helixopt.datadriven.svr._problem_for)
+    assert not ours.fit_info_[1]["recompiled"]
+
+
+def test_a_reused_problem_fits_as_a_new_one_bit_for_bit(rng) -> None:
+    """A fit on a problem reused from an earlier fit of the same shape (other data, other C
+    and epsilon) equals the fit on a new problem, bit for bit, both outputs."""
+    import helixopt.datadriven.svr as svr_module
+
+    X, y, w, Xt = _data(rng)
+    Y = np.column_stack([y, np.cos(X[:, 1])])
+    X2 = X + 0.1 * rng.standard_normal(X.shape)
+
+    def fit(Xf, C, eps):
+        m = WeightedSVR(kernel="linear", C=C, epsilon=eps).fit(Xf, Y, sample_weight=w)
+        return m.dual_coef_, m.intercept_, m.predict(Xt)
+
+    svr_module._LOCAL.problems = None
+    fresh = fit(X2, 4.0, 0.05)
+    svr_module._LOCAL.problems = None
+    fit(X, 0.5, 0.2)  # builds the problem of this shape, solves it with other data
+    reused = fit(X2, 4.0, 0.05)
+    assert len(svr_module._LOCAL.problems) == 1  # the same problem, not a second one
+    for a, b in zip(fresh, reused, strict=True):
+        assert a.tobytes() == b.tobytes()
 
 
 @pytest.mark.peer

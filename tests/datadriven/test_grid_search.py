@@ -144,3 +144,18 @@ def test_n_jobs_default_and_environment(monkeypatch: pytest.MonkeyPatch) -> None
         monkeypatch.setenv(N_JOBS_ENV, bad)
         with pytest.raises(ConfigError, match=N_JOBS_ENV):
             resolve_n_jobs(None)
+
+
+def test_default_jobs_sets_the_default_within_its_block(monkeypatch) -> None:
+    """default_jobs(n) is the default of searches not given n_jobs, inside the block only;
+    it wins over HELIXOPT_N_JOBS and is checked as n_jobs is."""
+    from helixopt.core.exceptions import ConfigError
+    from helixopt.datadriven.grid_search import N_JOBS_ENV, default_jobs, default_n_jobs
+
+    monkeypatch.setenv(N_JOBS_ENV, "3")
+    assert default_n_jobs() == 3
+    with default_jobs(1) as n:
+        assert n == 1 and default_n_jobs() == 1
+    assert default_n_jobs() == 3
+    with pytest.raises(ConfigError, match="n_jobs"), default_jobs(0):
+        pass
