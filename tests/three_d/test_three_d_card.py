@@ -108,6 +108,17 @@ def test_card_settings_reach_the_study_and_inspect_shows_them(tmp_path: Path) ->
             assert f"    {key} " in text, (table, key)
 
 
+def test_off_switches_and_the_robust_flag_reach_the_study(tmp_path: Path) -> None:
+    study = {"vrft_max_gain": "off", "vrft_zero_radius": "off", "robust": False}
+    handler = open_card(_card(tmp_path, "study", "stability", 0.7, study=study))
+    st = handler.study
+    assert st.vrft_max_gain is None and st.vrft_zero_radius is None
+    assert st.stability.delta_n == pytest.approx(0.7) and st.stability.robust is False
+    assert open_card(_card(tmp_path, "study", "stability", "off")).study.stability is None
+    with pytest.raises(ConfigError, match="robust: needs stability"):
+        open_card(_card(tmp_path, "study", "stability", "off", study={"robust": True}))
+
+
 def test_both_problem_cards_load_and_cover_every_path() -> None:
     small, mc = open_card(CARD), open_card(MC_CARD)
     assert small.benches == 1 and small.systems == ("eight coils",)
