@@ -158,10 +158,10 @@ def bench_workflow3d(
         path = paths()[name]
         slug = name.split()[0].replace("°", "")
         pfile = _write_path(path, out / "runs" / f"{slug}.csv")
-        log = out / "runs" / f"{slug}_log.csv"
-        rec = run_path3d(plant, out / "d2/bundle", pfile, log, config=loop, trial=3)
+        run_log = out / "runs" / f"{slug}_log.csv"
+        rec = run_path3d(plant, out / "d2/bundle", pfile, run_log, config=loop, trial=3)
         results[name] = {
-            "from_log": evaluate_log3d(log, path=pfile),
+            "from_log": evaluate_log3d(run_log, path=pfile),
             "true": path_metrics(rec, path, plant.robot.length),
         }
     lap("paths")

@@ -23,7 +23,7 @@ row marks the end.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -115,7 +115,7 @@ class AcquisitionSchedule3D:
     @classmethod
     def from_sets(
         cls,
-        sets: list[tuple[ArrayLike, float, float]],
+        sets: Sequence[tuple[ArrayLike, float, float]],
         *,
         settle: float,
         home: ArrayLike,

@@ -23,7 +23,7 @@ from helixopt.lab.protocols3d import (
     protocol_vrft3d,
     vrft_rows3d,
 )
-from helixopt.runtime.bundle3d import load_bundle3d
+from helixopt.runtime.bundle3d import TableMap3D, load_bundle3d
 from helixopt.runtime.log import write_log
 from helixopt.runtime.log3d import read_run_log3d
 from helixopt.runtime.modes3d import (
@@ -33,6 +33,8 @@ from helixopt.runtime.modes3d import (
     read_acquisition3d,
 )
 from helixopt.runtime.runtime3d import Runtime3D
+from helixopt.sim.plant3d import Plant3D
+from helixopt.studies.three_d import collect_vrft3d, vrft_signals3d
 from helixopt.studio.cli import main
 
 SMALL = """
@@ -206,8 +208,17 @@ def test_workflow_through_files_meets_the_target_on_the_level_line(workflow) -> 
     np.testing.assert_array_equal(d1.arrays["ff_values"], d2.arrays["ff_values"])
     # learned from the files, the feedforward tilts the axis upward for level motion (gravity)
     assert d1.table().lookup(np.array([1.0, 0.0, 0.0]))[1] > math.radians(10.0)
+    # the rig's direction mode on the bench gives the simulator's VRFT signals (1e-9 rad)
+    lab = LabCard3D.load(out / "lab3d.toml")
+    plant = Plant3D(coils=lab.coils, seed=0, fluid=lab.fluid, robot_density=lab.robot_density)
+    mem = collect_vrft3d(plant, TableMap3D(d1.table()), lab.study)
+    logs = [read_run_log3d(out / f"runs/{n}.csv") for n in ("vrft_log", "vrft_iv_log")]
+    n = int(round(lab.study.vrft_duration * lab.runtime.control_rate))
+    got = vrft_signals3d(logs[0].vector("desired")[:n], [g.vector("motion")[:n] for g in logs])
+    for key, value in mem.items():
+        np.testing.assert_allclose(got[key], value, rtol=0.0, atol=1e-9, err_msg=key)
     rows = DirectionSchedule3D.read(out / "runs/vrft_iv.csv").rows
-    np.testing.assert_array_equal(rows, vrft_rows3d(LabCard3D.load(out / "lab3d.toml")))
+    np.testing.assert_array_equal(rows, vrft_rows3d(lab))
     assert main(["evaluate", str(out / "runs/level_log.csv"), "--path",
                  str(out / "runs/level.csv")]) == 0  # fmt: skip
 
