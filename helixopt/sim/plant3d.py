@@ -759,10 +759,13 @@ class Plant3D:
                 self._refresh()
             else:
                 break
-        if code >= 0:  # a current beyond its limit, or NaN: the composition raises (or runs)
-            self.apply_currents(allocator(q, B), dt_field)
+        if code == -1:
+            self._pi += n
             return
-        self._pi += n
+        if code < -1:  # a cache still stale (a NaN position): the composition, as it is
+            B = field.samples(axis, frequency, magnitude, n, dt_field)
+        # a current beyond its limit or NaN: the composition raises (or runs)
+        self.apply_currents(allocator(q, B), dt_field)
 
     def _drive_context(self, field: Any, allocator: Any, n: int, dt_field: float) -> tuple:
         """:meth:`apply_rotating_field`'s checks for one (field, allocator, n, dt_field): the

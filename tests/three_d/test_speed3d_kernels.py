@@ -103,3 +103,22 @@ def test_motion_estimate_is_the_least_squares_slope() -> None:
     P = np.array(cam._p)
     slope = np.polyfit(T, P, 1)[0]
     np.testing.assert_allclose(cam.velocity(), slope, rtol=1e-9, atol=1e-15)
+
+
+def test_a_nan_measurement_gets_what_the_reference_gives() -> None:
+    """A NaN camera position never satisfies the map's cache: the separate steps run as they are."""
+    coils = EightCoilSystem()
+    out = []
+    for fused in (True, False):
+        plant = Plant3D(coils=coils, seed=5)
+        gen, alloc = RotatingField3D(), FieldAllocator3D(coils, zero_gradient=True)
+        axis = np.array([1.0, 0.2, 0.3])
+        plant.apply_rotating_field(gen, alloc, plant.position, axis, 12.0, 10e-3, 10, 1e-3)
+        bad = np.array([np.nan, 0.0, 0.0])
+        if fused:
+            plant.apply_rotating_field(gen, alloc, bad, axis, 12.0, 10e-3, 10, 1e-3)
+        else:
+            plant.apply_currents(alloc(bad, gen.samples(axis, 12.0, 10e-3, 10, 1e-3)), 1e-3)
+        out.append((plant.t, plant.position))
+    assert out[0][0] == pytest.approx(out[1][0], rel=1e-12) and out[0][0] > 0.015
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=0, atol=1e-15)
