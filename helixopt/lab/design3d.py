@@ -125,6 +125,12 @@ def _read_trajectory(lab: LabCard3D) -> tuple[np.ndarray, np.ndarray, int, dict[
     ok = cols["status"] == "ok"
     t = cols["t_s"][ok]
     P = np.column_stack([cols[k][ok] for k in ("x_um", "y_um", "z_um")]) * 1e-6
+    bad = np.flatnonzero(~np.isfinite(P).all(axis=1))
+    if bad.size:
+        raise ConfigError(
+            f"{path}: a position column is NaN at an 'ok' frame (t_s = {t[bad[0]]!r}); give "
+            "that row status gap, or track the films again"
+        )
     if t.size < 3 or np.any(np.diff(t) <= 0):
         raise ConfigError(f"{path}: column 't_s' of the ok frames must increase (>= 3 frames)")
     return t, P, int(np.count_nonzero(~ok)), {"path": str(path), "sha256": digest}

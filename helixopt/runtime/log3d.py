@@ -59,11 +59,17 @@ class RunLog3D:
 
 
 def log_dimension(path: str | Path) -> int | None:
-    """3 for a log whose manifest says ``dimension = 3``, 2 for another manifest, None for
-    none (a rig's own log)."""
+    """3 for a log whose manifest says ``dimension = 3``, 2 for another manifest; without a
+    manifest (a rig's own log) 3 if its header has ``z_m``, 2 if it has ``heading_rad``, else
+    None."""
     beside = manifest_path(path)
     if not beside.is_file():
-        return None
+        try:
+            with open(path, encoding="utf-8") as fh:
+                head = fh.readline().strip().split(",")
+        except (OSError, UnicodeDecodeError):
+            return None
+        return 3 if "z_m" in head else 2 if "heading_rad" in head else None
     doc = read_manifest(beside, RUN_LOG_FORMAT, RUN_LOG_FORMAT_VERSION, key="format")
     return 3 if doc.get("dimension") == 3 else 2
 

@@ -112,6 +112,16 @@ def test_acquisition_schedule_round_trips_and_an_edit_is_refused(tmp_path) -> No
         read_acquisition3d(out)
 
 
+def test_cli_dispatches_a_3d_card_to_the_3d_protocol(tmp_path, capsys) -> None:
+    card = _small(tmp_path)
+    assert main(["protocol", "acquisition", str(card), "--out", str(tmp_path / "acq")]) == 0
+    assert "schedule.csv" in capsys.readouterr().out
+    sched, doc = read_acquisition3d(tmp_path / "acq")
+    assert sched.n_sets == doc["sets"] == 8 and doc["format"].startswith("helixopt 3-D")
+    assert main(["inspect", str(card)]) == 0
+    assert "4 axes x 10, 15 Hz" in capsys.readouterr().out
+
+
 def test_rig_homes_then_holds_each_set_and_flags_the_homing(tmp_path) -> None:
     out = protocol_acquisition3d(_small(tmp_path), tmp_path / "acq")
     rt = Runtime3D.for_acquisition(out)
@@ -191,7 +201,7 @@ def workflow(tmp_path_factory):
 
 
 @pytest.mark.slow  # the integration test: the seven steps, about 30 s on 2 cores
-def test_workflow_through_files_meets_the_target_on_the_level_line(workflow) -> None:
+def test_workflow_through_files_meets_the_target_on_the_level_line(workflow, capsys) -> None:
     """Issue 26: through files, mean 3-D distance < 3 µm and the end reached within 5 µm."""
     out, res = workflow
     level = res["paths"]["level"]
@@ -221,6 +231,9 @@ def test_workflow_through_files_meets_the_target_on_the_level_line(workflow) -> 
     np.testing.assert_array_equal(rows, vrft_rows3d(lab))
     assert main(["evaluate", str(out / "runs/level_log.csv"), "--path",
                  str(out / "runs/level.csv")]) == 0  # fmt: skip
+    assert main(["inspect", str(out / "d2/bundle")]) == 0
+    text = capsys.readouterr().out
+    assert '"mean_um"' in text and "certificate  elevation" in text and "(d2oic)" in text
 
 
 @pytest.mark.slow  # shares the workflow's files
