@@ -222,7 +222,7 @@ class DataTable:
     where: str = ""
     _cells: Mapping[str, Any] = field(default_factory=dict, repr=False)
     _lines: np.ndarray | None = field(default=None, repr=False)  # CSV line of each row
-    _text: str | None = field(default=None, repr=False)  # a CSV parsed as numbers: its text
+    _parsed_as_numbers: bool = field(default=False, repr=False)  # a CSV by _numeric_csv
 
     def __contains__(self, name: object) -> bool:
         return name in self._cells
@@ -261,9 +261,14 @@ class DataTable:
         numpy.ndarray of str
         """
         self._require(name, key)
-        if self._text is not None:  # parsed as numbers (:func:`_numeric_csv`): the cells' text
-            _, cells, _ = _csv_cells(self._text, self.path, self._prefix(None))
-            return np.asarray(cells[name]).astype(str)
+        if self._parsed_as_numbers:  # the cells' text as written ("007", not 7.0)
+            data = self.path.read_bytes()
+            if hashlib.sha256(data).hexdigest() != self.sha256:
+                raise ConfigError(
+                    f"{self._prefix(key)}{self.path} changed since it was read; read it again"
+                )
+            text = data.decode("utf-8-sig")
+            return np.asarray(_csv_cells(text, self.path, self._prefix(None))[1][name]).astype(str)
         return np.asarray(self._cells[name]).astype(str)
 
     def column(
@@ -484,14 +489,14 @@ def read_table(path: str | Path, *, where: str = "", required: Sequence[str] = (
     digest = sha256_file(path)
     cells: Mapping[str, Any]  # strings (or floats) per column for CSV, arrays for NPZ
     lines: np.ndarray | None
-    text = None
+    numbers = False
     if path.suffix.lower() == ".csv":
-        names, cells, lines, text = _read_csv(path, head)
+        names, cells, lines, numbers = _read_csv(path, head, digest)
         n_rows = len(cells[names[0]])
     else:
         names, npz_cells = _read_npz(path, head)
         cells, n_rows, lines = npz_cells, len(npz_cells[names[0]]), None
-    table = DataTable(path, tuple(names), n_rows, digest, where, cells, lines, text)
+    table = DataTable(path, tuple(names), n_rows, digest, where, cells, lines, numbers)
     missing = [c for c in required if c not in table]
     if missing:
         raise ConfigError(
@@ -511,13 +516,28 @@ def _check_names(names: Sequence[str], path: Path, head: str) -> None:
         seen.add(name)
 
 
-def _read_csv(path: Path, head: str) -> tuple[list[str], dict[str, Any], np.ndarray, str | None]:
-    """Names, cells per column, the line of each row, and the text when parsed as numbers.
+#: Numeric CSVs of at least this many bytes are kept parsed, by SHA-256 (:func:`_read_csv`).
+PARSED_CSV_MIN_BYTES = 4 << 20
+#: The last large numeric CSV parsed: SHA-256 → (names, columns). One entry.
+_PARSED: dict[str, tuple[list[str], dict[str, np.ndarray]]] = {}
+
+
+def _read_csv(
+    path: Path, head: str, digest: str
+) -> tuple[list[str], dict[str, Any], np.ndarray, bool]:
+    """Names, cells per column, the line of each row, and whether parsed as numbers.
 
     A file of numbers only (the files helixopt writes, which are the large ones: an
     acquisition schedule is ~45 MB) is parsed by :func:`_numeric_csv`; any other file cell by
-    cell (:func:`_csv_cells`), so that a bad cell is named with its column and line.
+    cell (:func:`_csv_cells`), so that a bad cell is named with its column and line. The last
+    large numeric file is kept parsed by its SHA-256 ``digest`` (the lab workflow reads its
+    schedule three times): the same bytes give the same columns, which no reader mutates
+    (:meth:`DataTable.column` returns copies).
     """
+    kept = _PARSED.get(digest)
+    if kept is not None:
+        names, columns = kept
+        return list(names), dict(columns), np.arange(2, len(columns[names[0]]) + 2), True
     try:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
@@ -525,9 +545,12 @@ def _read_csv(path: Path, head: str) -> tuple[list[str], dict[str, Any], np.ndar
     fast = _numeric_csv(text, path, head)
     if fast is not None:
         names, columns = fast
-        return names, columns, np.arange(2, len(columns[names[0]]) + 2), text
+        if len(text) >= PARSED_CSV_MIN_BYTES:
+            _PARSED.clear()
+            _PARSED[digest] = (names, columns)
+        return names, columns, np.arange(2, len(columns[names[0]]) + 2), True
     names, cells, lines = _csv_cells(text, path, head)
-    return names, cells, lines, None
+    return names, cells, lines, False
 
 
 def _numeric_csv(text: str, path: Path, head: str) -> tuple[list[str], dict[str, Any]] | None:

@@ -11,6 +11,8 @@ the report).
 from __future__ import annotations
 
 import multiprocessing
+import sys
+import threading
 from collections.abc import Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
@@ -25,7 +27,14 @@ from helixopt.studies.experiment_cards import ExperimentCard
 from helixopt.studies.study import progress_printer, run_study
 from helixopt.studio.report import format_cell, study_report
 
-__all__ = ["ExperimentReportCard", "demo", "headline_table", "lab_part", "write_outputs"]
+__all__ = [
+    "ExperimentReportCard",
+    "demo",
+    "headline_table",
+    "lab_part",
+    "write_metrics",
+    "write_outputs",
+]
 
 DEMO_TITLE = "helixopt demo: D²-OIC design, validation, transfer"
 
@@ -34,7 +43,9 @@ def _slug(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
 
 
-def write_outputs(result: Mapping[str, Any], out_dir: str | Path, *, title: str) -> Path:
+def write_outputs(
+    result: Mapping[str, Any], out_dir: str | Path, *, title: str, metrics: bool = True
+) -> Path:
     """Write ``metrics.json``, one NPZ per trajectory and ``report.md`` with figures.
 
     Parameters
@@ -45,6 +56,8 @@ def write_outputs(result: Mapping[str, Any], out_dir: str | Path, *, title: str)
         The folder (created if missing).
     title : str
         The report's title.
+    metrics : bool, optional
+        Also write ``metrics.json`` (the demo writes it last, once the lab workflow is in).
 
     Returns
     -------
@@ -53,12 +66,18 @@ def write_outputs(result: Mapping[str, Any], out_dir: str | Path, *, title: str)
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out_dir / "metrics.json", dumps(result["metrics"], indent=2) + "\n")
+    if metrics:
+        write_metrics(result["metrics"], out_dir)
     traj = out_dir / "trajectories"
     traj.mkdir(exist_ok=True)
     for name, rec in result["records"].items():
         rec.to_npz(traj / f"{_slug(name)}.npz")
     return study_report(result, title=title).write(out_dir)
+
+
+def write_metrics(metrics: Mapping[str, Any], out_dir: str | Path) -> Path:
+    """Write ``metrics.json`` into ``out_dir`` (atomically)."""
+    return write_text_atomic(Path(out_dir) / "metrics.json", dumps(metrics, indent=2) + "\n")
 
 
 def lab_part(cfg: StudyConfig, out_dir: str | Path, progress: bool, n_jobs: int) -> dict[str, Any]:
@@ -74,9 +93,9 @@ def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> d
     workflow's seven steps through files on the same bench (``lab_workflow/``).
 
     The two parts are independent (the lab workflow reads only its own files), so with two or
-    more CPUs the lab workflow runs in a second process while this one runs the study, each
-    with half the CPUs for its grid searches; the metrics are those of running them one after
-    the other (bit for bit: every part has its own seeds).
+    more CPUs the lab workflow runs in a second process while this one runs the study and
+    writes its report, each with half the CPUs for its grid searches; the metrics are those of
+    running them one after the other (bit for bit: every part has its own seeds).
 
     Parameters
     ----------
@@ -100,20 +119,30 @@ def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> d
     if cpus < 2:  # one CPU: one part after the other
         with default_jobs(1):
             result = run_study(cfg, progress=say)
-        lab = lab_part(cfg, lab_dir, progress, 1)
+        result["metrics"]["lab_workflow"] = lab_part(cfg, lab_dir, progress, 1)
+        path = write_outputs(result, out_dir, title=DEMO_TITLE)
     else:
-        context = multiprocessing.get_context("spawn")  # no fork of this process's threads
-        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+        with ProcessPoolExecutor(max_workers=1, mp_context=_process_context()) as pool:
             # the lab workflow through files: the same bench, crossed as a lab's rig would be
             future: Future[dict[str, Any]] = pool.submit(lab_part, cfg, lab_dir, progress, jobs)
             with default_jobs(jobs):
                 result = run_study(cfg, progress=say)
-            lab = future.result()
-    result["metrics"]["lab_workflow"] = lab
-    path = write_outputs(result, out_dir, title=DEMO_TITLE)
+            path = write_outputs(result, out_dir, title=DEMO_TITLE, metrics=False)
+            result["metrics"]["lab_workflow"] = future.result()
+        write_metrics(result["metrics"], out_dir)
     if progress:
         print(f"wrote {path}")
     return result["metrics"]
+
+
+def _process_context() -> multiprocessing.context.BaseContext:
+    """How the demo starts its second process: a fork of this one on Linux when no other
+    thread runs (no imports again, ~3 s), else a fresh interpreter (``spawn``)."""
+    sys.stdout.flush()  # a fork must not inherit unwritten output (it would be written twice)
+    sys.stderr.flush()
+    if sys.platform == "linux" and threading.active_count() == 1:
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context("spawn")
 
 
 def _cell(value: Any) -> str:

@@ -262,3 +262,25 @@ def test_numeric_rows_are_written_as_csv_writer_writes_them(tmp_path):
     w.writerows(zip(*[[repr(v) if isinstance(v, float) else str(v) for v in a.tolist()]
                       for a in cols.values()], strict=True))  # fmt: skip
     assert path.read_text() == buf.getvalue()
+
+
+def test_a_large_numeric_csv_is_parsed_once_per_content(tmp_path, monkeypatch):
+    """The last large numeric CSV is kept parsed by its SHA-256: the same bytes (at any path)
+    are not parsed again, new bytes are, and a caller's edit of a column reaches no one."""
+    from helixopt.core import datafiles
+
+    monkeypatch.setattr(datafiles, "PARSED_CSV_MIN_BYTES", 10)
+    monkeypatch.setattr(datafiles, "_PARSED", {})
+    a = write_table(tmp_path / "a.csv", {"t_s": np.arange(5.0), "x_m": np.linspace(0, 1, 5)})
+    b = tmp_path / "b.csv"
+    b.write_bytes(a.read_bytes())
+    calls = []
+    parse = datafiles._numeric_csv
+    monkeypatch.setattr(datafiles, "_numeric_csv", lambda *args: calls.append(1) or parse(*args))
+    x = read_table(a).column("x_m")
+    x[:] = -1.0  # the caller's copy
+    assert read_table(b).column("x_m").tolist() == np.linspace(0, 1, 5).tolist()
+    assert len(calls) == 1
+    a.write_text("t_s,x_m\n0.0,2.0\n")
+    assert read_table(a).column("x_m").tolist() == [2.0]
+    assert len(calls) == 2
