@@ -775,9 +775,8 @@ def vrft(
         equilibrium=equilibrium,
     )
     assembly = assemble(data, stability, bounds)
-    # cold: the problem of a structure is built once per process (:func:`_problem`) and a
-    # warm-started solver would start from the previous design's data, so that a design
-    # depended, in its last digits, on the designs before it in the process
+    # cold: a structure's problem is shared in the process (_problem); warm, a design's last
+    # digits depended on the designs before it
     report = assembly.problem.solve(solver, warm_start=False, **assembly.values)
     return certify(data, assembly, report, solver=solver)
 
