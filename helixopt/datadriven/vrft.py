@@ -775,8 +775,7 @@ def vrft(
         equilibrium=equilibrium,
     )
     assembly = assemble(data, stability, bounds)
-    # cold: a structure's problem is shared in the process (_problem); warm, a design's last
-    # digits depended on the designs before it
+    # cold: _problem is shared; warm, a design's last digits hung on the designs before it
     report = assembly.problem.solve(solver, warm_start=False, **assembly.values)
     return certify(data, assembly, report, solver=solver)
 
