@@ -115,3 +115,28 @@ def test_the_stereo_camera_holds_its_last_fix_through_a_gap():
     assert not cam.capture(1 / 30, p + np.array([0.0, 0.0, 1e-3]), e, ph + 1.0)
     np.testing.assert_array_equal(cam.position, fix)
     assert cam.status["gap"] == 1 and cam.status["ok"] == 1
+
+
+def test_before_the_first_fix_the_coils_stay_off(monkeypatch):
+    """No measurement yet: nothing is invented; the loop waits with the coils off (it sinks)."""
+    real = StereoCamera3D.capture
+    calls = []
+
+    def blind_at_first(self, t, *pose):
+        calls.append(t)
+        if len(calls) <= 3:  # the first three frames find nothing
+            self._next += self._period
+            return False
+        return real(self, t, *pose)
+
+    monkeypatch.setattr(StereoCamera3D, "capture", blind_at_first)
+    plant = Plant3D(coils=EightCoilSystem(), seed=1)
+    cfg = LoopConfig3D(vision=True)
+    ctl = Oracle3D(plant.oracle_parameters(), cfg.speed, cfg.field_magnitude)
+    path = level_line(start=(-100e-6, 0.0, 0.0), length=200e-6)
+    rec = track_path3d(plant, ctl, path, cfg, trial=2, max_time=0.5)
+    first = int(np.argmax(np.isfinite(rec.measured[:, 0])))
+    assert first == 10  # frames at 0, 1/30, 2/30 s blind; the fourth (0.1 s) is tick 10
+    assert np.isnan(rec.frequency[:first]).all() and np.isnan(rec.axis[:first]).all()
+    assert rec.position[first - 1, 2] < path.start[2] - 1e-6  # it sank while it waited
+    assert np.isfinite(rec.frequency[first:]).all()
