@@ -83,16 +83,14 @@ def main() -> dict:
         cam.capture(0.02 * i, np.full(3, 1e-6 * i))
     d2 = ctrls["D2-OIC-3D"]
     gen2, alloc2 = RotatingField3D(), FieldAllocator3D(coils, zero_gradient=True)
+    plant2 = Plant3D(coils=coils, seed=0)  # 2000 ticks: ~20 s of swimming, inside the coils
+    pos2 = np.zeros(3)
 
     def fused() -> None:
-        plant.reset(np.zeros(3))  # (stay inside the workspace)
-        plant.apply_rotating_field(
-            gen2, alloc2, np.zeros(3), B[0], f0, cfg.field_magnitude, 10, 1e-3
-        )
+        plant2.apply_rotating_field(gen2, alloc2, pos2, B[0], f0, cfg.field_magnitude, 10, 1e-3)
 
     parts = {
-        "fused tick (samples, allocation, plant, after a reset)": fused,
-        "reset": lambda: plant.reset(np.zeros(3)),
+        "fused tick (samples, allocation, plant)": fused,
         "plant (10 samples)": lambda: plant.apply_currents(cur, 1e-3),
         "field samples": lambda: gen.samples((1.0, 0.0, 0.0), f0, cfg.field_magnitude, 10, 1e-3),
         "allocation": lambda: alloc(np.zeros(3), B),
@@ -103,7 +101,7 @@ def main() -> dict:
     for k, fn in parts.items():
         us = timeit.timeit(fn, number=2000) / 2000 * 1e6
         out[f"tick: {k} (µs)"] = us
-        print(f"  {k:<56}{us:8.1f} µs")
+        print(f"  {k:<42}{us:8.1f} µs")
     print(json.dumps(out))
     return out
 
