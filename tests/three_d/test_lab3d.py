@@ -156,6 +156,22 @@ def test_rig_homes_then_holds_each_set_and_flags_the_homing(tmp_path) -> None:
     assert HOME_TOLERANCE == pytest.approx(15e-6)
 
 
+def test_acquisition_keeps_the_fault_policy(tmp_path) -> None:
+    """A frozen tracker and a NaN during the acquisition: stale (zero currents), rejected."""
+    rt = Runtime3D.for_acquisition(protocol_acquisition3d(_small(tmp_path), tmp_path / "acq"))
+    p = np.array([10e-6, 0.0, -5e-6])
+    outs = []
+    for k in range(70):  # moving, then frozen (20-34), then NaN (35-44), then moving again
+        q = p + np.array([0.0, 1e-8 * k, 0.0]) if k < 20 or k >= 45 else p
+        outs.append(rt.step(k * 0.01, q if k < 35 or k >= 45 else (math.nan, 0.0, 0.0)))
+    status = [o.status for o in outs]
+    assert status[:20] == ["ok"] * 20 and set(status[21:27]) == {"rejected"}
+    assert status[27:45] == ["stale"] * 18 and status[-1] == "ok"
+    for o in outs[27:45]:
+        assert np.all(o.currents == 0.0) and math.isnan(o.frequency)
+    assert all(np.all(np.isfinite(o.currents)) for o in outs)
+
+
 def test_direction_schedule_is_held_and_bad_rows_are_refused() -> None:
     sch = DirectionSchedule3D([[0.0, 0.0, 0.0], [1.0, math.pi / 2, 0.5], [2.0, 0.0, 0.0]])
     np.testing.assert_allclose(sch(0.99), [1.0, 0.0, 0.0])
