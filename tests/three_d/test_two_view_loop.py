@@ -1,8 +1,11 @@
 """The 3-D loop with vision on: two rendered views, tracked and fused, feed the controller.
 
-On a short level line the two-view loop tracks within 2 µm (mean) and 3 µm (max, end) of the
-vision-off loop with the same controller, bench and noise draw: the fused camera's error
-(the rotation phase's false displacement of the barycentre, ≈ 1–2 µm) is all it adds.
+On a short level line the two-view loop tracks within 3 µm (mean: the issue's 3-D accuracy
+target, 4 % of the body length) and 4 µm (max, end gap) of the vision-off loop with the same
+controller, bench and noise draw. What the views add is the tracker's error: the barycentre
+of a helix seen obliquely (its axis tilted up against gravity) lies ≈ 2–3 µm to one side of its
+centre (the wire's projection bunches on one side), plus the rotation phase's false
+displacement. Observed: + 1.4 µm mean with the oracle here, + 2.2 µm with a D²-OIC-3D design.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from helixopt.sim.plant3d import Plant3D
 from helixopt.studies.three_d import path_metrics
 
 #: Extra mean / max / end-gap distance the two views may add to the vision-off loop, m.
-MEAN_BOUND, MAX_BOUND = 2e-6, 3e-6
+MEAN_BOUND, MAX_BOUND = 3e-6, 4e-6
 
 
 @pytest.fixture(scope="module")
