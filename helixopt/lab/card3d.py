@@ -174,19 +174,24 @@ class LabCard3D:
             )
         return cls.from_card(card)
 
-    @classmethod
-    def from_text(cls, text: str, *, where: str = "<card>") -> LabCard3D:
-        """The card from its text (a bundle's provenance), paths relative to the cwd."""
+    @staticmethod
+    def study_from_text(text: str, *, where: str = "<card>") -> Study3D:
+        """The design settings of a card's text (a bundle's provenance): its ``[design]``,
+        ``[acquisition]`` and ``[runtime]`` tables only, so that no file the card names (a
+        calibration, camera timestamps) is needed where the text is read."""
         import tomllib
 
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{where}: the card is not valid TOML: {exc}") from exc
-        card = load_card(data)
-        if card.kind != "lab3d":
-            raise ConfigError(f"{where}: a 3-D lab card has kind = 'lab3d', got {card.kind!r}")
-        return cls.from_card(card, text=text)
+        kind = (data.get("card") or {}).get("kind") if isinstance(data, Mapping) else None
+        if kind != "lab3d":
+            raise ConfigError(f"{where}: a 3-D lab card has kind = 'lab3d', got {kind!r}")
+        r = CardReader(data, where=where)
+        runtime = _runtime(r.table("runtime", None))
+        study, _ = _design(r.table("acquisition", None), r.table("design", None), runtime)
+        return study
 
     def need(self, key: str) -> Path:
         """The ``[data]`` file ``key`` (it must be named and exist)."""

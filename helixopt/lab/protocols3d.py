@@ -38,7 +38,7 @@ from helixopt.runtime.modes3d import (
     DIRECTIONS_FORMAT,
     AcquisitionSchedule3D,
 )
-from helixopt.studies.three_d import direction_schedule_rows
+from helixopt.studies.three_d import Study3D, direction_schedule_rows
 
 __all__ = ["bundle_dimension", "protocol_acquisition3d", "protocol_vrft3d", "vrft_rows3d"]
 
@@ -118,10 +118,10 @@ def protocol_acquisition3d(card: LabCard3D | str | Path, out_dir: str | Path) ->
     return out
 
 
-def vrft_rows3d(lab: LabCard3D) -> np.ndarray:
+def vrft_rows3d(study: Study3D) -> np.ndarray:
     """The VRFT experiment's rows ``(t_s, azimuth_rad, elevation_rad)``; the last at the end."""
-    rows = direction_schedule_rows(lab.study)
-    T = lab.study.vrft_duration
+    rows = direction_schedule_rows(study)
+    T = study.vrft_duration
     keep = rows[rows[:, 0] < T]
     return np.vstack([keep, [T, keep[-1, 1], keep[-1, 2]]])
 
@@ -150,12 +150,11 @@ def protocol_vrft3d(bundle: str | Path, out_file: str | Path) -> list[Path]:
             f"{Path(bundle) / 'manifest.json'}: provenance.card is empty: the VRFT settings "
             "come from the 3-D lab card the bundle was designed with (helixopt design)"
         )
-    lab = LabCard3D.from_text(text, where=f"{Path(bundle) / 'manifest.json'} provenance.card")
-    rows = vrft_rows3d(lab)
+    s = LabCard3D.study_from_text(text, where=f"{Path(bundle) / 'manifest.json'} provenance.card")
+    rows = vrft_rows3d(s)
     out = Path(out_file)
     cols = {"t_s": rows[:, 0], "azimuth_rad": rows[:, 1], "elevation_rad": rows[:, 2]}
     files = [out, out.with_name(f"{out.stem}_iv{out.suffix}")]
-    s = lab.study
     for role, f in zip(("experiment", "repeat"), files, strict=True):
         written = write_table_atomic(f, cols)
         write_json_atomic(

@@ -91,6 +91,10 @@ def test_card_reads_units_and_a_2d_card_is_sent_to_the_2d_workflow(tmp_path) -> 
     assert lab.study.frequencies == pytest.approx((10.0, 15.0))
     assert lab.study.loop.speed == pytest.approx(lab.runtime.speed)
     assert lab.cameras is not None and lab.cameras.view("side").um_per_px == 1.0
+    # the VRFT settings of a bundle's card need none of the files the card names
+    text = lab_card3d_text().replace('file = "octomag"', 'file = "my_cal.yaml"')
+    study = LabCard3D.study_from_text(text.replace("seed = 0", "seed = 4"))
+    assert study.seed == 4 and study.vrft_duration == lab.study.vrft_duration
     two_d = _card(tmp_path, '[card]\nkind = "lab"\n[robot]\npreset = "TS"\n', "lab2d.toml")
     with pytest.raises(ConfigError, match=r"lab2d\.toml: a 3-D lab card has kind = 'lab3d'"):
         LabCard3D.load(two_d)
@@ -244,7 +248,7 @@ def test_workflow_through_files_meets_the_target_on_the_level_line(workflow, cap
     for key, value in mem.items():
         np.testing.assert_allclose(got[key], value, rtol=0.0, atol=1e-9, err_msg=key)
     rows = DirectionSchedule3D.read(out / "runs/vrft_iv.csv").rows
-    np.testing.assert_array_equal(rows, vrft_rows3d(lab))
+    np.testing.assert_array_equal(rows, vrft_rows3d(lab.study))
     assert main(["evaluate", str(out / "runs/level_log.csv"), "--path",
                  str(out / "runs/level.csv")]) == 0  # fmt: skip
     assert main(["inspect", str(out / "d2/bundle")]) == 0
