@@ -288,6 +288,13 @@ def test_design_refuses_edited_files_and_2d_designs(workflow, tmp_path) -> None:
         design_from_card3d(card2, tmp_path / "d2")
     with pytest.raises(ConfigError, match=r"manifest\.json: a 2-D controller bundle"):
         protocol_vrft3d(d1_2d / "bundle", tmp_path / "v.csv")
+    # a VRFT log that is not the one its manifest describes
+    vlog = tmp_path / "runs/vrft_log.csv"
+    rows = vlog.read_text().splitlines()
+    rows[-1] = rows[-1].replace("ok", "no_frame", 1)
+    vlog.write_text("\n".join(rows) + "\n")
+    with pytest.raises(ConfigError, match=r"vrft_log\.json: log_sha256 is not the SHA-256"):
+        design_from_card3d(card, tmp_path / "d2")
     from helixopt.lab.protocols import protocol_vrft
 
     with pytest.raises(ConfigError, match="3-D"):
