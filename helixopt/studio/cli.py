@@ -58,11 +58,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from helixopt.studio.demo import demo, headline_table
 
-    metrics = demo(Path(args.out), fast=args.fast, progress=not args.quiet)
+    metrics = demo(Path(args.out), fast=args.fast, progress=not args.quiet, three_d=args.three_d)
     if args.json:
         print(dumps(metrics, indent=2))
     else:
         print(headline_table(metrics))
+        if "three_d" in metrics:
+            m = metrics["three_d"]
+            tilt = m["level_tilt_deg"]
+            print(f"\n3-D on the OctoMag (mean/max/altitude/end in um):\n{m['table']}")
+            cv = tilt["cv_error_deg"]["elevation"]
+            print(
+                f"level line: the learned feedforward tilts the axis {tilt['learned']:.1f} deg "
+                f"up (elevation CV error {cv:.1f} deg); the oracle's model {tilt['oracle']:.1f} deg"
+            )
         print(f"report: {Path(args.out) / 'report.md'}")
     return 0
 
@@ -152,6 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="helixopt-demo", help="output folder (default helixopt-demo)")
     p.add_argument("--fast", action="store_true", help="a smaller workload, for smoke tests")
     p.add_argument("--json", action="store_true", help="print all metrics as JSON, not the table")
+    p.add_argument(
+        "--3d", dest="three_d", action="store_true",
+        help="add the 3-D section: D2-OIC-3D on the OctoMag from one bench's data (~13 s CPU)",
+    )  # fmt: skip
     p.add_argument(
         "-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="no progress"
     )

@@ -10,6 +10,7 @@ the report).
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import sys
 import threading
@@ -32,6 +33,7 @@ __all__ = [
     "demo",
     "headline_table",
     "lab_part",
+    "three_d_part",
     "write_metrics",
     "write_outputs",
 ]
@@ -88,7 +90,75 @@ def lab_part(cfg: StudyConfig, out_dir: str | Path, progress: bool, n_jobs: int)
     return jsonable(lab)
 
 
-def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> dict[str, Any]:
+#: The demo's 3-D section (``helixopt demo --3d``): the smallest design that holds the targets.
+DEMO_3D_STUDY = {"n_axes": 24, "frequencies": (10.0, 16.0), "vrft_duration": 20.0}
+#: Its paths (:func:`helixopt.studies.three_d.paths`).
+DEMO_3D_PATHS = ("level", "helix")
+
+
+def three_d_part(progress: bool) -> dict[str, Any]:
+    """The demo's 3-D section: D²-OIC-3D designed from one simulated bench's data on the
+    bundled OctoMag calibration, against open loop, PID and Mahoney's oracle, on the level
+    line and the helix (:func:`~helixopt.studies.three_d.run_experiments` with
+    :meth:`Study3D.fast` and :data:`DEMO_3D_STUDY`).
+
+    Returns
+    -------
+    dict
+        ``rows`` (one per path × controller), ``summary`` (``"path / controller"`` → means),
+        ``table`` (text), ``level_tilt_deg`` (the learned feedforward's axis elevation for
+        the level line beside the oracle's: gravity learned from data), ``certificates``
+        (both loops' headlines) and the settings.
+    """
+    from helixopt.hardware.system import CoilSystem
+    from helixopt.sim.plant3d import Plant3D
+    from helixopt.studies.three_d import (
+        Study3D,
+        learned_tilt,
+        metrics_table,
+        oracle_tilt,
+        run_experiments,
+        summary,
+    )
+
+    say = progress_printer(progress)
+    say("3-D: D2-OIC-3D on the OctoMag from one bench's data, against open loop, PID, oracle")
+    study = Study3D.fast(**DEMO_3D_STUDY)
+    system = CoilSystem.from_file("octomag")
+    rows, designs = run_experiments(
+        {"OctoMag": system}, [0], study, path_names=DEMO_3D_PATHS, progress=say
+    )
+    design = designs[("OctoMag", 0)]
+    speed = study.loop.speed
+    learned = float(learned_tilt(design, speed)[0])
+    oracle = oracle_tilt(Plant3D(coils=system, seed=0), speed)
+    return jsonable(
+        {
+            "settings": {
+                **DEMO_3D_STUDY,
+                "system": "OctoMag",
+                "bench_seed": 0,
+                "paths": list(DEMO_3D_PATHS),
+            },  # fmt: skip
+            "rows": rows,
+            "summary": {f"{p} / {c}": m for (p, c), m in summary(rows).items()},
+            "table": metrics_table(rows),
+            "level_tilt_deg": {
+                "learned": math.degrees(learned),
+                "oracle": math.degrees(oracle),
+                "cv_error_deg": design.scores.get("cv_rmse_deg"),
+            },
+            "certificates": {
+                "azimuth": design.azimuth_loop.certificate.headline(),
+                "elevation": design.elevation_loop.certificate.headline(),
+            },
+        }
+    )
+
+
+def demo(
+    out_dir: str | Path, *, fast: bool = False, progress: bool = True, three_d: bool = False
+) -> dict[str, Any]:
     """The default design study: TS design and validation, then transfer to HS; then the lab
     workflow's seven steps through files on the same bench (``lab_workflow/``).
 
@@ -105,6 +175,9 @@ def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> d
         Use :meth:`StudyConfig.fast`.
     progress : bool, optional
         Print the stages as they run.
+    three_d : bool, optional
+        Add the 3-D section (:func:`three_d_part`, metrics ``three_d``; about 13 s of CPU,
+        run in the second process after the lab workflow). The 2-D metrics do not change.
 
     Returns
     -------
@@ -120,15 +193,20 @@ def demo(out_dir: str | Path, *, fast: bool = False, progress: bool = True) -> d
         with default_jobs(1):
             result = run_study(cfg, progress=say)
         result["metrics"]["lab_workflow"] = lab_part(cfg, lab_dir, progress, 1)
+        if three_d:
+            result["metrics"]["three_d"] = three_d_part(progress)
         path = write_outputs(result, out_dir, title=DEMO_TITLE)
     else:
         with ProcessPoolExecutor(max_workers=1, mp_context=_process_context()) as pool:
             # the lab workflow through files: the same bench, crossed as a lab's rig would be
             future: Future[dict[str, Any]] = pool.submit(lab_part, cfg, lab_dir, progress, jobs)
+            part3d = pool.submit(three_d_part, progress) if three_d else None
             with default_jobs(jobs):
                 result = run_study(cfg, progress=say)
             path = write_outputs(result, out_dir, title=DEMO_TITLE, metrics=False)
             result["metrics"]["lab_workflow"] = future.result()
+            if part3d is not None:
+                result["metrics"]["three_d"] = part3d.result()
         write_metrics(result["metrics"], out_dir)
     if progress:
         print(f"wrote {path}")

@@ -267,9 +267,32 @@ def test_cli_demo_json_prints_the_metrics(
     from helixopt.studio.cli import main
 
     metrics = {"design": {"robot": "TS"}, "steps": {"PID": {"jitter_deg": 2.0}}, "targets": {}}
-    monkeypatch.setattr(demo_module, "demo", lambda out, fast, progress: metrics)
+    monkeypatch.setattr(demo_module, "demo", lambda out, fast, progress, three_d: metrics)
     assert main(["-q", "demo", "--json", "--out", str(tmp_path)]) == 0
     assert json.loads(capsys.readouterr().out) == metrics
+
+
+def test_cli_demo_3d_prints_the_3d_section(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """``--3d`` asks the demo for its 3-D section and prints its table and the learned tilt
+    (the demo itself is replaced by a stand-in; the 3-D runs are tested in tests/three_d)."""
+    import helixopt.studio.demo as demo_module
+    from helixopt.studio.cli import main
+
+    asked = {}
+    tilt = {"learned": 31.9, "oracle": 23.4, "cv_error_deg": {"azimuth": 2.5, "elevation": 1.9}}
+    metrics = {"targets": {}, "three_d": {"table": "THE 3-D TABLE", "level_tilt_deg": tilt}}
+
+    def stand_in(out, fast, progress, three_d):
+        asked["three_d"] = three_d
+        return metrics
+
+    monkeypatch.setattr(demo_module, "demo", stand_in)
+    assert main(["-q", "demo", "--3d", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert asked == {"three_d": True} and "THE 3-D TABLE" in out
+    assert "tilts the axis 31.9 deg up (elevation CV error 1.9 deg)" in out
 
 
 def test_package_sweep_stays_the_function_after_a_sweep(tmp_path: Path) -> None:
