@@ -70,7 +70,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             cv = tilt["cv_error_deg"]["elevation"]
             print(
                 f"level line: the learned feedforward tilts the axis {tilt['learned']:.1f} deg "
-                f"up (elevation CV error {cv:.1f} deg); the oracle's model {tilt['oracle']:.1f} deg"
+                f"up (elevation CV error {cv:.1f} deg); the oracle's model "
+                f"{tilt['oracle']:.1f} deg (it models gravity only; the bench's coil errors and "
+                "flow are in the data)"
             )
         print(f"report: {Path(args.out) / 'report.md'}")
     return 0
