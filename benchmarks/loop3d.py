@@ -16,6 +16,7 @@ the wall clock also counts the time other processes held the core).
 Run::
 
     python benchmarks/loop3d.py
+    PYTHONPATH=/path/to/other/tree python benchmarks/loop3d.py   # another source tree
 """
 
 from __future__ import annotations
@@ -90,7 +91,6 @@ def main() -> dict:
         plant2.apply_rotating_field(gen2, alloc2, pos2, B[0], f0, cfg.field_magnitude, 10, 1e-3)
 
     parts = {
-        "fused tick (samples, allocation, plant)": fused,
         "plant (10 samples)": lambda: plant.apply_currents(cur, 1e-3),
         "field samples": lambda: gen.samples((1.0, 0.0, 0.0), f0, cfg.field_magnitude, 10, 1e-3),
         "allocation": lambda: alloc(np.zeros(3), B),
@@ -98,6 +98,8 @@ def main() -> dict:
         "motion estimate": cam.velocity,
         "D2-OIC-3D": lambda: d2.command(0.0, np.array([1.0, 0.0, 0.0]), np.array([0.9, 0.1, 0.0])),
     }
+    if hasattr(plant2, "apply_rotating_field"):  # (a source tree from before it: skipped)
+        parts = {"fused tick (samples, allocation, plant)": fused, **parts}
     for k, fn in parts.items():
         us = timeit.timeit(fn, number=2000) / 2000 * 1e6
         out[f"tick: {k} (µs)"] = us
