@@ -156,6 +156,48 @@ def three_d_part(progress: bool) -> dict[str, Any]:
     )
 
 
+def warm_simulator_kernels() -> None:
+    """Compile, or load from numba's disk cache, the simulator's kernels the demo runs: the
+    averaged plant, the path projection and the camera's noise (a tiny run of each)."""
+    import numpy as np
+
+    from helixopt.control.paths import ReferencePath
+    from helixopt.sim.plant import Plant
+    from helixopt.sim.sensor_noise import rounded_gaussian_parts
+
+    Plant("TS").apply_currents(np.zeros((4, 8)), 1e-3)
+    line = ReferencePath(np.array([[0.0, 0.0], [1e-4, 0.0], [2e-4, 1e-4]]))
+    line.nearest((5e-5, 1e-6))
+    line.nearest((5e-5, 1e-6), hint=5e-5, window=1e-4)
+    rounded_gaussian_parts(np.random.default_rng(0), 2.0, (4, 4))
+
+
+def warm_allocation_kernels() -> None:
+    """Compile, or load from numba's disk cache, the allocation kernels (the runtime's)."""
+    from helixopt.solvers.allocator import load_kernels
+
+    load_kernels()
+
+
+def _warm_kernels(cpus: int) -> None:
+    """Have every compiled kernel of the demo in this process before its second process forks.
+
+    On a first run numba compiles them (~28 s of CPU, then cached on disk): the simulator's in
+    a helper process while this one compiles the allocation's, so the compile takes the longer
+    of the two, not their sum, and the lab workflow's process, forked after, compiles nothing.
+    With the cache warm each loads in about a second.
+    """
+    if cpus < 2:
+        warm_allocation_kernels()
+        warm_simulator_kernels()
+        return
+    with ProcessPoolExecutor(max_workers=1, mp_context=_process_context()) as pool:
+        sim = pool.submit(warm_simulator_kernels)
+        warm_allocation_kernels()
+        sim.result()
+    warm_simulator_kernels()  # from the cache the helper wrote
+
+
 def demo(
     out_dir: str | Path, *, fast: bool = False, progress: bool = True, three_d: bool = False
 ) -> dict[str, Any]:
@@ -189,6 +231,8 @@ def demo(
     lab_dir = Path(out_dir) / "lab_workflow"
     cpus = available_cpus()
     jobs = max(1, cpus // 2)
+    say("compiled kernels: loading (a first run compiles them, once)")
+    _warm_kernels(cpus)
     if cpus < 2:  # one CPU: one part after the other
         with default_jobs(1):
             result = run_study(cfg, progress=say)
