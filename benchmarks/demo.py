@@ -6,7 +6,9 @@ to the variant's source tree, ``HELIXOPT_N_JOBS`` if given), the variants taking
 time runs from its progress line (``[  30.5 s] closed-loop experiment ...``) to the next one,
 time-stamped as the lines arrive; the last stage ends when the process does. Prints a table
 (per stage: the median of each variant, and each variant's ratio to the first) and, on its last
-line, JSON.
+line, JSON. Since the demo runs the study and the lab workflow in two processes side by side,
+their progress lines interleave: a stage's time is then to the next line of either part, and
+only the whole run's time compares (the stages of a serial tree, e.g. one before, still add up).
 
 Examples::
 
@@ -120,6 +122,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{stage:<{width}}{cells}{ratios}")
     result = {"variants": {n: {"src": str(s), "n_jobs": j} for n, s, j in variants},
               "repeat": args.repeat, "stages_s": table, "out": str(base)}  # fmt: skip
+    print("(the study and the lab workflow run side by side: compare the whole run's time)")
     print(json.dumps(result))
     return result
 
