@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import sys
 import threading
 from collections.abc import Mapping
@@ -21,7 +22,12 @@ from typing import Any
 
 from helixopt.core.atomic import write_text_atomic
 from helixopt.core.jsonio import dumps, jsonable
-from helixopt.datadriven.grid_search import available_cpus, default_jobs
+from helixopt.datadriven.grid_search import (
+    N_JOBS_ENV,
+    available_cpus,
+    default_jobs,
+    default_n_jobs,
+)
 from helixopt.lab.bench import bench_workflow
 from helixopt.studies.config import StudyConfig
 from helixopt.studies.experiment_cards import ExperimentCard
@@ -206,8 +212,9 @@ def demo(
 
     The two parts are independent (the lab workflow reads only its own files), so with two or
     more CPUs the lab workflow runs in a second process while this one runs the study and
-    writes its report, each with half the CPUs for its grid searches; the metrics are those of
-    running them one after the other (bit for bit: every part has its own seeds).
+    writes its report; each part's grid searches get half the CPUs (``HELIXOPT_N_JOBS``
+    workers each, if set). The metrics are those of running the parts one after the other,
+    bit for bit (every part has its own seeds).
 
     Parameters
     ----------
@@ -230,7 +237,8 @@ def demo(
     say = progress_printer(progress)
     lab_dir = Path(out_dir) / "lab_workflow"
     cpus = available_cpus()
-    jobs = max(1, cpus // 2)
+    # each part's grid-search workers: HELIXOPT_N_JOBS if set, else half the CPUs
+    jobs = default_n_jobs() if os.environ.get(N_JOBS_ENV, "").strip() else max(1, cpus // 2)
     say("compiled kernels: loading (a first run compiles them, once)")
     _warm_kernels(cpus)
     if cpus < 2:  # one CPU: one part after the other
