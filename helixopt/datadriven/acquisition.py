@@ -383,6 +383,13 @@ class Dataset:
                     "written with its manifest by Dataset.to_csv (keep the two together)"
                 )
             doc = read_manifest(beside, DATASET_FORMAT, DATASET_FORMAT_VERSION, key="format")
+            recorded = doc.get("csv_sha256")
+            if recorded is not None and recorded != sha256_file(path):
+                raise ConfigError(
+                    f"{beside}: records another CSV than {path} (csv_sha256 differs: the CSV "
+                    "was edited or rewritten after its manifest, or a writer stopped between "
+                    "the two); write both again with Dataset.to_csv, or restore the CSV"
+                )
             meta = _parse_meta(dumps(doc.get("meta")), str(beside))
         reader = csv.reader(io.StringIO("\n".join(lines)))
         header = next(reader)

@@ -138,12 +138,21 @@ def test_loading_validates_files(ts: Dataset, tmp_path: Path) -> None:
         + [lines[2].replace(lines[2].split(",")[2], "0.5", 1)]
         + lines[3:],
     }
+    # each case's own check, with a hand-written manifest (no csv_sha256 to compare)
+    unhashed = json.dumps({k: v for k, v in json.loads(manifest).items() if k != "csv_sha256"})
     for name, content in cases.items():
         p = tmp_path / f"{name.replace(' ', '_')}.csv"
         p.write_text("\n".join(content) + "\n")
-        (tmp_path / f"{name.replace(' ', '_')}.json").write_text(manifest)
-        with pytest.raises(ConfigError):
+        (tmp_path / f"{name.replace(' ', '_')}.json").write_text(unhashed)
+        with pytest.raises(ConfigError) as err:
             Dataset.from_csv(p)
+        assert "csv_sha256" not in str(err.value)
+    # a CSV edited after the manifest that records its SHA-256 is refused, naming the fix
+    edited = tmp_path / "edited.csv"
+    edited.write_text("\n".join(cases["mixed command"][:1] + lines[1:-1]) + "\n")
+    (tmp_path / "edited.json").write_text(manifest)
+    with pytest.raises(ConfigError, match="csv_sha256 differs.*Dataset.to_csv"):
+        Dataset.from_csv(edited)
     # the manifest is required, and must be a dataset manifest with whole metadata
     (tmp_path / "lonely.csv").write_text(good.read_text())
     with pytest.raises(ConfigError, match="no dataset manifest lonely.json beside it"):
