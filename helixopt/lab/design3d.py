@@ -35,8 +35,13 @@ from helixopt.core.jsonio import dumps, jsonable, read_manifest
 from helixopt.datadriven.feedback_tuning import certificate_dict
 from helixopt.datadriven.inverse_map3d import InverseTable3D, fit_inverse_map3d, motion_from_frames
 from helixopt.lab.card3d import LabCard3D, as_lab_card3d
-from helixopt.lab.protocols3d import bundle_dimension
-from helixopt.runtime.bundle3d import Bundle3D, TableMap3D, bundle3d_from_design, load_bundle3d
+from helixopt.runtime.bundle import bundle_dimension
+from helixopt.runtime.bundle3d import (
+    Bundle3D,
+    TableMap3D,
+    bundle3d_from_design,
+    load_bundle3d,
+)
 from helixopt.runtime.log3d import RunLog3D, read_run_log3d
 from helixopt.runtime.modes3d import (
     ACQUISITION3D_FORMAT,

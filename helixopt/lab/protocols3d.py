@@ -19,7 +19,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
@@ -40,18 +39,7 @@ from helixopt.runtime.modes3d import (
 )
 from helixopt.studies.three_d import Study3D, direction_schedule_rows
 
-__all__ = ["bundle_dimension", "protocol_acquisition3d", "protocol_vrft3d", "vrft_rows3d"]
-
-
-def bundle_dimension(folder: str | Path) -> int:
-    """3 for a 3-D bundle folder (its manifest has ``dimension``), else 2 (the loaders check
-    the rest)."""
-    p = Path(folder) / "manifest.json"
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
-        return 2
-    return 3 if isinstance(doc, dict) and "dimension" in doc else 2
+__all__ = ["protocol_acquisition3d", "protocol_vrft3d", "vrft_rows3d"]
 
 
 def acquisition_sets3d(lab: LabCard3D) -> AcquisitionSchedule3D:

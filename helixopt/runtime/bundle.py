@@ -89,6 +89,7 @@ from helixopt.runtime.feedforward import KernelDirectionMap
 from helixopt.solvers.allocator import _kernels
 
 __all__ = [
+    "bundle_dimension",
     "BUNDLE_FORMAT",
     "BUNDLE_FORMAT_VERSION",
     "MAX_ARRAYS_BYTES",
@@ -564,3 +565,14 @@ def _read_arrays(raw: bytes, apath: Path) -> dict[str, np.ndarray]:
             raise
         raise ConfigError(f"{apath}: not a readable NPZ without pickles ({exc})") from exc
     return arrays
+
+
+def bundle_dimension(folder: str | Path) -> int:
+    """3 for a 3-D bundle folder (its manifest has ``dimension``), else 2 (the loaders check
+    the rest)."""
+    p = Path(folder) / "manifest.json"
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return 2
+    return 3 if isinstance(doc, dict) and "dimension" in doc else 2

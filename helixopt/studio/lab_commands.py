@@ -33,7 +33,7 @@ def inspect_bundle(folder: str | Path) -> str:
     bundle is read by :func:`helixopt.runtime.bundle3d.load_bundle3d`, the validation of
     :meth:`helixopt.runtime.runtime3d.Runtime3D.load`.
     """
-    from helixopt.lab.protocols3d import bundle_dimension
+    from helixopt.runtime.bundle import bundle_dimension
 
     if bundle_dimension(folder) == 3:
         from helixopt.runtime.bundle3d import load_bundle3d
@@ -76,7 +76,8 @@ def _cmd_protocol(args: argparse.Namespace) -> int:
         import json
 
         from helixopt.core.datafiles import manifest_path
-        from helixopt.lab.protocols3d import bundle_dimension, protocol_vrft3d
+        from helixopt.lab.protocols3d import protocol_vrft3d
+        from helixopt.runtime.bundle import bundle_dimension
 
         if bundle_dimension(args.source) == 3:
             if args.pilot is not None or args.pilot_iv is not None:
