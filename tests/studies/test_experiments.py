@@ -311,3 +311,21 @@ def test_package_sweep_stays_the_function_after_a_sweep(tmp_path: Path) -> None:
     import helixopt.studies.sweep  # noqa: F401 - importing the module must not rebind it
 
     assert callable(helixopt.sweep) and helixopt.sweep.__module__ == "helixopt.studies.sweep"
+
+
+@pytest.mark.slow
+def test_demo_parts_side_by_side_equal_one_after_the_other(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The demo runs the study and the lab workflow in two processes; its metrics are those of
+    the two parts run one after the other in one process (bit for bit, wall times aside)."""
+    import helixopt.studio.demo as demo_module
+    from helixopt.studio.compare import compare_metrics
+
+    monkeypatch.setattr(demo_module, "available_cpus", lambda: 2)
+    demo_module.demo(tmp_path / "side_by_side", fast=True, progress=False)
+    monkeypatch.setattr(demo_module, "available_cpus", lambda: 1)
+    demo_module.demo(tmp_path / "one_after_the_other", fast=True, progress=False)
+    assert compare_metrics(tmp_path / "side_by_side", tmp_path / "one_after_the_other") == []
+    lab = json.loads((tmp_path / "side_by_side" / "metrics.json").read_text())["lab_workflow"]
+    assert lab["stage2"]["stage"] == "d2oic"  # the second process's part is in the metrics
