@@ -252,9 +252,10 @@ class StereoCamera3D(Camera3D):
     At each due frame (``vision_fps``) the bench's pose (position, body axis, rotation phase)
     is rendered in two ``camera_width × camera_height`` views at ``um_per_px``
     (:class:`~helixopt.sim.microscope3d.StereoCamera`: top ``u = +x, v = −y``, side ``u = +x,
-    v = −z``, one trigger) and the stereo tracker fuses them into ``(x, y, z)``. A frame whose
-    views disagree or that either view missed (status ``"rejected"`` / ``"gap"``) gives no
-    measurement: the latest one stands and the motion window is not fed. :attr:`status`
+    v = −z``, one trigger) and the stereo tracker fuses them into ``(x, y, z)``, each view's
+    expected silhouette following the robot's tilt out of its plane (``follow_tilt``). A frame
+    whose views disagree or that either view missed (status ``"rejected"`` / ``"gap"``) gives
+    no measurement: the latest one stands and the motion window is not fed. :attr:`status`
     counts the frames by status.
 
     Parameters
@@ -292,6 +293,7 @@ class StereoCamera3D(Camera3D):
             fps=config.vision_fps,
             seed=seed,
             tracker=dict(self.geometry),
+            follow_tilt=True,
         )
         self.status: dict[str, int] = {"ok": 0, "rejected": 0, "gap": 0}
 

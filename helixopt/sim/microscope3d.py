@@ -391,6 +391,10 @@ class StereoCamera:
     tracker : dict, optional
         :class:`~helixopt.vision.tracker.RobotTracker` options for both views (geometry,
         ``smoothing``, ...).
+    follow_tilt : bool
+        Scale each view's expected silhouette to the robot's estimated tilt out of its image
+        plane (:class:`~helixopt.vision.stereo_tracker.StereoTracker`; the 3-D loop's camera
+        turns it on; off, the result is the offline fusion's of the same frames).
     **renderer_kwargs
         Passed to both views' renderers.
     """
@@ -404,10 +408,13 @@ class StereoCamera:
         fps: float = 30.0,
         seed: int = 0,
         tracker: dict[str, Any] | None = None,
+        follow_tilt: bool = False,
         **renderer_kwargs: Any,
     ) -> None:
         self.microscope = StereoMicroscope(cameras, width, height, seed=seed, **renderer_kwargs)
-        self.tracker = StereoTracker(self.microscope.cameras, fps=fps, **(tracker or {}))
+        self.tracker = StereoTracker(
+            self.microscope.cameras, fps=fps, follow_tilt=follow_tilt, **(tracker or {})
+        )
         h, w = self.microscope.top.height, self.microscope.top.width
         self._frames = (np.empty((h, w), np.uint8), np.empty((h, w), np.uint8))
 

@@ -62,6 +62,7 @@ from helixopt.vision.camera_calibration import (
     load_cameras,
 )
 from helixopt.vision.frames import VisionError
+from helixopt.vision.stereo_tracker import STEREO_LATERAL
 from helixopt.vision.tracker import RobotTracker
 
 __all__ = [
@@ -175,6 +176,7 @@ def _tracker_for(cal: ViewCalibration, fps: float, tracker: dict[str, Any] | Non
                 f"tracker: {key} comes from the camera calibration ({cal.where}), not the "
                 "tracker options"
             )
+    opts.setdefault("lateral", STEREO_LATERAL)
     return RobotTracker(cal.um_per_px, fps=fps, center=(0.0, 0.0), **opts)
 
 

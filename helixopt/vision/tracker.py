@@ -266,6 +266,8 @@ class RobotTracker:
         Smallest filtered speed (m/s) at which the direction of motion fixes the head/tail sign.
     background_every : int
         Re-estimate the illumination field every this many frames.
+    lateral : {"barycentre", "extent"}
+        Across the axis: the barycentre, or the blob's extent's midpoint (which a tilt keeps).
     """
 
     def __init__(
@@ -292,6 +294,7 @@ class RobotTracker:
         min_score: float = 0.05,
         sign_speed: float = 5e-6,
         background_every: int = 30,
+        lateral: str = "barycentre",
     ) -> None:
         self.um_per_px = positive(um_per_px, "um_per_px")
         self.fps = positive(fps, "fps")
@@ -328,6 +331,9 @@ class RobotTracker:
         self.min_score = fraction(min_score, "min_score")
         self.sign_speed = positive(sign_speed, "sign_speed", allow_zero=True)
         self.background_every = positive_int(background_every, "background_every")
+        if lateral not in ("barycentre", "extent"):
+            raise ConfigError(f"lateral must be 'barycentre' or 'extent', got {lateral!r}")
+        self.lateral = lateral
         self._s = self.um_per_px * 1e-6  # m per px
         self._tmpl = silhouette_template(self.geometry, self._s)
         self._template_shape = (self._tmpl.area, self._tmpl.elong, self._tmpl.solidity)
@@ -354,6 +360,13 @@ class RobotTracker:
         self._heading: float | None = None
         self._resolved = False
         self._disagree = 0
+
+    def rescale_shape(self, area: float, elong: float, solidity: float) -> None:
+        """Scale the expected silhouette (template, learned) by factors > 0: a view's tilt."""
+        fa, fe, fs = (positive(v, "a rescale_shape factor") for v in (area, elong, solidity))
+        a0, e0, s0 = self._template_shape
+        self._template_shape = (a0 * fa, e0 * fe, s0 * fs)
+        self._area0, self._elong0, self._sol0 = self._area0 * fa, self._elong0 * fe, self._sol0 * fs
 
     # -- geometry helpers -------------------------------------------------------------------
 
@@ -623,6 +636,12 @@ class RobotTracker:
         shape: tuple[int, int],
     ) -> Measurement:
         cu, cv_, ang_img = refine(c, dark, roi)
+        if self.lateral == "extent" and not c.edge:  # a border-cut blob's extent is partial
+            nu, nv = -math.sin(ang_img), math.cos(ang_img)
+            q = c.contour.reshape(-1, 2) @ (nu, nv)
+            mid = 0.5 * (float(q.min()) + float(q.max()))
+            mid += (roi[0] + c.offset[0] - cu) * nu + (roi[1] + c.offset[1] - cv_) * nv
+            cu, cv_ = cu + mid * nu, cv_ + mid * nv
         if c.edge:
             if self._live:
                 ang_ref = -self._fh.x

@@ -1,11 +1,13 @@
 """The 3-D loop with vision on: two rendered views, tracked and fused, feed the controller.
 
-On a short level line the two-view loop tracks within 3 µm (mean: the issue's 3-D accuracy
-target, 4 % of the body length) and 4 µm (max, end gap) of the vision-off loop with the same
-controller, bench and noise draw. What the views add is the tracker's error: the barycentre
-of a helix seen obliquely (its axis tilted up against gravity) lies ≈ 2–3 µm to one side of its
-centre (the wire's projection bunches on one side), plus the rotation phase's false
-displacement. Observed: + 1.4 µm mean with the oracle here, + 2.2 µm with a D²-OIC-3D design.
+On a short level line the two-view loop tracks within 0.5 µm (mean) and 1 µm (max, end gap)
+of the vision-off loop with the same controller, bench and noise draw. The barycentre of a
+helix seen obliquely (its axis tilted up against gravity) lay ≈ 2–3 µm to one side of its
+centre (the wire's projection bunches on one side), which added + 1.4 µm mean (+ 2.0 µm max,
++ 2.1 µm end gap) here with the oracle and + 2.4 µm with a D²-OIC-3D design; the stereo
+path's trackers now take the midpoint of the silhouette's extent across the axis
+(``tests/three_d/test_stereo_tilt.py``). Observed: + 0.03 µm mean, + 0.09 µm max, + 0.13 µm
+end gap.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from helixopt.sim.plant3d import Plant3D
 from helixopt.studies.three_d import path_metrics
 
 #: Extra mean / max / end-gap distance the two views may add to the vision-off loop, m.
-MEAN_BOUND, MAX_BOUND = 3e-6, 4e-6
+MEAN_BOUND, MAX_BOUND = 0.5e-6, 1.0e-6
 
 
 @pytest.fixture(scope="module")
