@@ -22,10 +22,11 @@ area × 0.90 at 0.3 rad, × 1.3 at 1 rad, elongation × 0.68 and solidity × 1.6
 a tracker that learned it on a level robot took for an impurity merged with it
 (``"occluded"``, and a morphological split every frame) or missed. So after each pair the two
 views' projected axes give the robot's 3-D axis (the intersection of the two planes that
-contain a view's projected axis and its line of sight), hence its tilt out of each image
-plane, and each tracker's expected silhouette is scaled by the ratio of the geometric
-silhouettes at the new and the previous tilt (:func:`silhouette_factors`, tabulated per
-degree) for the next frame (``follow_tilt``, on in the 3-D loop's camera).
+contain a view's projected axis and its line of sight; the median of the last five pairs'),
+hence its tilt out of each image plane, and each tracker's expected silhouette is scaled by
+the ratio of the geometric silhouettes at the new and the previous tilt
+(:func:`silhouette_factors`, tabulated per degree) for the next frame (``follow_tilt``, on in
+the 3-D loop's camera).
 """
 
 from __future__ import annotations
@@ -53,6 +54,9 @@ __all__ = ["StereoMeasurement", "StereoTracker", "axis_from_views", "silhouette_
 STEREO_LATERAL = "extent"
 #: The expected silhouette is tabulated per this step of tilt out of the image plane, rad.
 TILT_STEP = math.radians(1.0)
+#: The silhouettes follow the tilt of the median 3-D axis of this many pairs (the projected
+#: axis of a tilted helix wobbles with its rotation phase by several degrees).
+TILT_FRAMES = 5
 #: Rotation phases averaged in a tilted silhouette (as :func:`~helixopt.vision.blobs.
 #: silhouette_template`).
 _PHASES = 8
@@ -234,6 +238,7 @@ class StereoTracker:
         self.follow_tilt = follow_tilt
         #: Each view's tilt bin its tracker's expected silhouette is scaled to (0: level).
         self._tilt_bin = {"top": 0, "side": 0}
+        self._axes: list[NDArray[np.float64]] = []
         self._factor_table: dict[str, dict[int, tuple[float, float, float]]] = {
             "top": {},
             "side": {},
@@ -244,12 +249,19 @@ class StereoTracker:
         for trk in self._trk.values():
             trk.reset()
         self._t_last = None
+        self._axes = []
 
     def _follow_tilt(self, mt: Measurement, ms: Measurement) -> None:
-        """Scale each tracker's expected silhouette to the tilt of this pair's 3-D axis."""
-        a = axis_from_views(self.cameras, mt.heading, ms.heading)
-        if a is None:
+        """Scale each tracker's expected silhouette to the tilt of the smoothed 3-D axis."""
+        if not (mt.found and ms.found):
             return
+        new_axis = axis_from_views(self.cameras, mt.heading, ms.heading)
+        if new_axis is None:
+            return
+        # the median of the last few pairs' axes, each turned to the newest's side of the line
+        # (the views' headings do not tell head from tail)
+        self._axes = [*self._axes[1 - TILT_FRAMES :], new_axis]
+        a = np.median([v if float(v @ new_axis) >= 0 else -v for v in self._axes], axis=0)
         for name, trk in self._trk.items():
             iu, iv = self.cameras.view(name).axes
             tilt = math.asin(min(1.0, abs(float(a[3 - iu - iv]))))

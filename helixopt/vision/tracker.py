@@ -364,6 +364,7 @@ class RobotTracker:
     def rescale_shape(self, area: float, elong: float, solidity: float) -> None:
         """Scale the expected silhouette (template, learned) by factors > 0: a view's tilt."""
         fa, fe, fs = (positive(v, "a rescale_shape factor") for v in (area, elong, solidity))
+        self._calib = [(a * fa, e * fe, so * fs) for a, e, so in self._calib]
         a0, e0, s0 = self._template_shape
         self._template_shape = (a0 * fa, e0 * fe, s0 * fs)
         self._area0, self._elong0, self._sol0 = self._area0 * fa, self._elong0 * fe, self._sol0 * fs
@@ -637,8 +638,7 @@ class RobotTracker:
     ) -> Measurement:
         cu, cv_, ang_img = refine(c, dark, roi)
         if self.lateral == "extent" and not c.edge:  # a border-cut blob's extent is partial
-            nu, nv = -math.sin(ang_img), math.cos(ang_img)
-            q = c.contour.reshape(-1, 2) @ (nu, nv)
+            q = c.contour.reshape(-1, 2) @ (nu := -math.sin(ang_img), nv := math.cos(ang_img))
             mid = 0.5 * (float(q.min()) + float(q.max()))
             mid += (roi[0] + c.offset[0] - cu) * nu + (roi[1] + c.offset[1] - cv_) * nv
             cu, cv_ = cu + mid * nu, cv_ + mid * nv
