@@ -57,6 +57,8 @@ TILT_STEP = math.radians(1.0)
 #: The silhouettes follow the tilt of the median 3-D axis of this many pairs (the projected
 #: axis of a tilted helix wobbles with its rotation phase by several degrees).
 TILT_FRAMES = 5
+#: ... unless the newest pair's axis is this far from that median (a real turn, rad).
+TILT_JUMP = math.radians(15.0)
 #: Rotation phases averaged in a tilted silhouette (as :func:`~helixopt.vision.blobs.
 #: silhouette_template`).
 _PHASES = 8
@@ -253,19 +255,29 @@ class StereoTracker:
 
     def _follow_tilt(self, mt: Measurement, ms: Measurement) -> None:
         """Scale each tracker's expected silhouette to the tilt of the smoothed 3-D axis."""
-        if not (mt.found and ms.found):
-            return
-        new_axis = axis_from_views(self.cameras, mt.heading, ms.heading)
-        if new_axis is None:
-            return
-        # the median of the last few pairs' axes, each turned to the newest's side of the line
-        # (the views' headings do not tell head from tail)
-        self._axes = [*self._axes[1 - TILT_FRAMES :], new_axis]
-        a = np.median([v if float(v @ new_axis) >= 0 else -v for v in self._axes], axis=0)
+        found = {"top": mt.found, "side": ms.found}
+        new_axis = None
+        if mt.found and ms.found:
+            new_axis = axis_from_views(self.cameras, mt.heading, ms.heading)
+        if new_axis is not None:
+            # the median of the last few pairs' axes, each turned to the newest's side of the
+            # line (the views' headings do not tell head from tail); a turn beyond the jitter
+            # starts the median afresh
+            axes = [v if float(v @ new_axis) >= 0 else -v for v in self._axes[1 - TILT_FRAMES :]]
+            if axes and float(np.median(axes, axis=0) @ new_axis) < math.cos(TILT_JUMP):
+                axes = []
+            self._axes = [*axes, new_axis]
+        a = np.median(self._axes, axis=0) if self._axes else None
         for name, trk in self._trk.items():
-            iu, iv = self.cameras.view(name).axes
-            tilt = math.asin(min(1.0, abs(float(a[3 - iu - iv]))))
-            k = int(round(tilt / TILT_STEP))
+            if not found[name] or a is None:
+                # a view that lost the robot looks for it again as the 2-D tracker would (its
+                # silhouette as learned, brought back to level): its tilt is not known
+                k = 0
+                self._axes = []
+            else:
+                iu, iv = self.cameras.view(name).axes
+                tilt = math.asin(min(1.0, abs(float(a[3 - iu - iv]))))
+                k = int(round(tilt / TILT_STEP))
             if k != self._tilt_bin[name]:
                 new, old = self._factors(name, k), self._factors(name, self._tilt_bin[name])
                 trk.rescale_shape(new[0] / old[0], new[1] / old[1], new[2] / old[2])
