@@ -1,7 +1,8 @@
 """Two views, one trajectory: track the robot in a top and a side view and fuse them into 3-D.
 
 Each view is tracked by the 2-D tracker (:class:`~helixopt.vision.tracker.RobotTracker`, the
-project's blob detection), unchanged; its positions in the image plane become world
+project's blob detection) placing the robot across its axis at the midpoint of the silhouette's
+extent (``lateral="extent"``, see below); its positions in the image plane become world
 coordinates of the two axes the view shows through its
 :class:`~helixopt.vision.camera_calibration.ViewCalibration` (:func:`track_view`). Then
 :func:`fuse_views` puts the two tracks on one clock:
@@ -24,14 +25,15 @@ coordinates of the two axes the view shows through its
 reads the CSV back.
 
 Accuracy (``tests/vision/test_stereo.py``, ``benchmarks/stereo.py``; TS robot, two 320 × 240
-views at 1 µm/px, 30 fps): on a helix about the shared axis the raw barycentres give 1.4–1.7 µm
-RMS per axis and 2.7–2.8 µm in 3-D (each image axis carries the rotation-phase false
-displacement, as in 2-D); with ``tracker_smoothing_hz = 2`` 0.8–1.2 µm per axis, 1.8 µm in 3-D.
-An axis tilted out of a view's image plane biases that view's barycentre sideways (the
-projected helix is chiral; its self-overlaps are uneven): measured −1.5, −2.9 and −2.1 µm
-on the top view's lateral axis at 10°, 20° and 30° of elevation. A robot swimming along a
-view's line of sight is seen end-on there (a ring): the 2-D tracker does not take it, and the
-fused frames are gaps.
+views at 1 µm/px, 30 fps): on a helix about the shared axis 0.8–0.9 µm RMS per axis raw and
+1.45 µm in 3-D; with ``tracker_smoothing_hz = 2`` 0.3–1.2 µm per axis, 1.5 µm in 3-D. The
+grey-level barycentre the 2-D tracker reports by default gave 1.4–1.7 µm per axis and 2.7 µm
+in 3-D raw: an axis tilted out of a view's image plane moves it sideways (the projected helix
+bunches its wire on one side of its axis and stretches it on the other), by 2.6 µm at ±0.3 rad
+of elevation, while the extent across the axis stays ±(radius + wire) about it
+(``tests/three_d/test_stereo_tilt.py``: a held tilted robot is fused within 0.1 µm). A robot
+swimming along a view's line of sight is seen end-on there (a ring): the 2-D tracker does not
+take it, and the fused frames are gaps.
 """
 
 from __future__ import annotations
