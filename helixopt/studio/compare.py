@@ -49,7 +49,8 @@ def flatten_metrics(obj: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
 
 def _load(path: str | Path) -> dict[str, Any]:
     """The flattened metrics; a file path inside the run's own folder is written relative to
-    it (``<run>/lab_workflow/…``), so two runs in two folders compare equal."""
+    it (``<run>/lab_workflow/…``), so two runs in two folders compare equal, whether their
+    ``--out`` was absolute or relative (``helixopt-demo/lab_workflow``)."""
     p = Path(path)
     if p.is_dir():
         p = p / "metrics.json"
@@ -59,7 +60,11 @@ def _load(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p}: no such metrics file") from None
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{p}: not valid JSON ({exc})") from None
-    roots = sorted({str(p.parent), str(p.parent.resolve())}, key=len, reverse=True)
+    # the run's folder as it may be written: absolute, resolved, or (a run given a relative
+    # --out, e.g. the default "helixopt-demo") relative to the folder that holds it
+    roots = sorted(
+        {str(p.parent), str(p.parent.resolve()), p.parent.resolve().name}, key=len, reverse=True
+    )
     return {k: _relative(v, roots) for k, v in flat.items()}
 
 

@@ -56,3 +56,15 @@ def test_paths_inside_each_run_folder_compare_relative(tmp_path):
     # a path outside the run's folder is compared as written
     d = _write(tmp_path / "b" / "metrics.json", {"log": "/elsewhere/runs/x.csv"})
     assert [d[0] for d in compare_metrics(a, d)] == ["/log"]
+
+
+def test_a_run_with_a_relative_out_folder_compares_relative(tmp_path):
+    """A run given a relative --out (the demo's default ``helixopt-demo``) records its paths
+    relative to the folder that holds it; they are not differences either."""
+    (tmp_path / "helixopt-demo").mkdir()
+    (tmp_path / "b").mkdir()
+    rel = _write(tmp_path / "helixopt-demo" / "metrics.json", {"log": "helixopt-demo/runs/x.csv"})
+    _write(tmp_path / "b" / "metrics.json", {"log": str(tmp_path / "b" / "runs/x.csv")})
+    assert compare_metrics(rel, tmp_path / "b") == []
+    _write(tmp_path / "b" / "metrics.json", {"log": "other/runs/x.csv"})
+    assert [d[0] for d in compare_metrics(rel, tmp_path / "b")] == ["/log"]
