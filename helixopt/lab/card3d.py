@@ -51,6 +51,7 @@ from helixopt.hardware.robot import Robot
 from helixopt.hardware.system import CoilSystem
 from helixopt.lab.card import _coils
 from helixopt.runtime.bundle3d import RuntimeConfig3D
+from helixopt.runtime.config import settings_from_card
 from helixopt.sim.loop3d import LoopConfig3D
 from helixopt.sim.plant3d import Fluid, robot_in
 from helixopt.studies.three_d import Study3D
@@ -256,20 +257,7 @@ def _robot(r: CardReader, fluid: Fluid) -> tuple[Robot, float]:
 
 
 def _runtime(r: CardReader) -> RuntimeConfig3D:
-    values: dict[str, Any] = {}
-    for name, (key, kind) in CARD_KEYS_3D.items():
-        if key not in r:
-            continue
-        if kind == "number":
-            values[name] = r.number(key)
-        elif kind == "integer":
-            values[name] = r.integer(key)
-        elif kind == "string":
-            values[name] = r.string(key)
-        elif kind == "boolean":
-            values[name] = r.boolean(key)
-        else:
-            values[name] = r.quantity(key, kind)
+    values = settings_from_card(r, keys=CARD_KEYS_3D)
     r.finish()
     try:
         return RuntimeConfig3D(**values)

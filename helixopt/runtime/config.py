@@ -252,7 +252,12 @@ CARD_KEYS: dict[str, tuple[str, str]] = {
 }
 
 
-def settings_from_card(table: Any, *, skip: tuple[str, ...] = ()) -> dict[str, Any]:
+def settings_from_card(
+    table: Any,
+    *,
+    skip: tuple[str, ...] = (),
+    keys: Mapping[str, tuple[str, str]] | None = None,
+) -> dict[str, Any]:
     """The runtime settings a card's ``[runtime]`` table gives (:data:`CARD_KEYS`), in SI.
 
     Parameters
@@ -261,6 +266,10 @@ def settings_from_card(table: Any, *, skip: tuple[str, ...] = ()) -> dict[str, A
         The ``[runtime]`` table; its unknown keys are left for the caller's ``finish()``.
     skip : tuple of str
         Settings the card may not give (set elsewhere, e.g. the acquisition's field rate).
+    keys : mapping, optional
+        ``field -> (card key, kind)`` (kind ``"number"``, ``"integer"``, ``"string"``,
+        ``"boolean"`` or a unit dimension); default :data:`CARD_KEYS` (the 3-D lab card passes
+        its runtime's).
 
     Returns
     -------
@@ -269,7 +278,7 @@ def settings_from_card(table: Any, *, skip: tuple[str, ...] = ()) -> dict[str, A
         checks them and fills in the rest with the defaults.
     """
     out: dict[str, Any] = {}
-    for name, (key, kind) in CARD_KEYS.items():
+    for name, (key, kind) in (CARD_KEYS if keys is None else keys).items():
         if name in skip or key not in table:
             continue
         if kind == "number":
@@ -278,6 +287,8 @@ def settings_from_card(table: Any, *, skip: tuple[str, ...] = ()) -> dict[str, A
             out[name] = table.integer(key)
         elif kind == "string":
             out[name] = table.string(key)
+        elif kind == "boolean":
+            out[name] = table.boolean(key)
         else:
             out[name] = table.quantity(key, kind)
     return out
