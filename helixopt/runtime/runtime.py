@@ -119,6 +119,28 @@ def in_plane_field(angle: float, freq: float, mag: float, t: np.ndarray) -> np.n
     return out
 
 
+def tick_time(t_s: Any, t_last: float | None) -> float:
+    """A tick's time ``t_s`` as a float, checked: a number, finite, not before ``t_last``.
+
+    Raises
+    ------
+    ConfigError
+        Otherwise (the tick is not run; nothing has changed yet).
+    """
+    try:
+        t = float(t_s)
+    except (TypeError, ValueError):
+        raise ConfigError(f"t_s must be a number (s), got {t_s!r}") from None
+    if not math.isfinite(t):
+        raise ConfigError(f"t_s must be finite (s), got {t_s!r}; this tick is not run")
+    if t_last is not None and t < t_last:
+        raise ConfigError(
+            f"t_s = {t!r} s is before the last tick's {t_last!r} s; the clock must "
+            "not decrease (this tick is not run)"
+        )
+    return t
+
+
 def coil_indices(indices: ArrayLike, n_coils: int) -> tuple[int, ...]:
     """The sorted, distinct coil indices of a ``set_failed_coils`` call (2-D and 3-D runtimes).
 
@@ -427,17 +449,7 @@ class Runtime:
 
     def _check_inputs(self, t_s: Any, position_m: Any) -> tuple[float, tuple[float, float] | None]:
         """The tick's time and position, checked before any state changes."""
-        try:
-            t = float(t_s)
-        except (TypeError, ValueError):
-            raise ConfigError(f"t_s must be a number (s), got {t_s!r}") from None
-        if not math.isfinite(t):
-            raise ConfigError(f"t_s must be finite (s), got {t_s!r}; this tick is not run")
-        if self._t_last is not None and t < self._t_last:
-            raise ConfigError(
-                f"t_s = {t!r} s is before the last tick's {self._t_last!r} s; the clock must "
-                "not decrease (this tick is not run)"
-            )
+        t = tick_time(t_s, self._t_last)
         if position_m is None:
             return t, None
         fix = "; a 3-D position (x, y, z) needs a 3-D bundle and runtime3d.Runtime3D"

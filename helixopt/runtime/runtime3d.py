@@ -57,7 +57,7 @@ from helixopt.runtime.modes3d import (
     NoController3D,
     read_acquisition3d,
 )
-from helixopt.runtime.runtime import DEAD_RECKONING_AFTER_S, coil_indices
+from helixopt.runtime.runtime import DEAD_RECKONING_AFTER_S, coil_indices, tick_time
 
 __all__ = [
     "LOG_COLUMNS_3D",
@@ -465,17 +465,7 @@ class Runtime3D:
     def _check_inputs(
         self, t_s: Any, position_m: Any
     ) -> tuple[float, tuple[float, float, float] | None]:
-        try:
-            t = float(t_s)
-        except (TypeError, ValueError):
-            raise ConfigError(f"t_s must be a number (s), got {t_s!r}") from None
-        if not math.isfinite(t):
-            raise ConfigError(f"t_s must be finite (s), got {t_s!r}; this tick is not run")
-        if self._t_last is not None and t < self._t_last:
-            raise ConfigError(
-                f"t_s = {t!r} s is before the last tick's {self._t_last!r} s; the clock must "
-                "not decrease (this tick is not run)"
-            )
+        t = tick_time(t_s, self._t_last)
         if position_m is None:
             return t, None
         fix = (
