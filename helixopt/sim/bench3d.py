@@ -83,9 +83,7 @@ def track_with_runtime3d(
     n_ticks = int(math.ceil(T * rt_cfg.control_rate))
     dtf = 1.0 / rt_cfg.field_rate
     cam = Camera3D(cfg, trial)
-    cols = {k: np.full((n_ticks, 3), np.nan) for k in ("pos", "meas", "des", "mot", "axis")}
-    freq = np.full(n_ticks, np.nan)
-    tt = np.zeros(n_ticks)
+    tt, cols, freq = Record3D.buffers(n_ticks)
     finished = False
     state = plant.state
     i = 0
@@ -107,17 +105,8 @@ def track_with_runtime3d(
         state = plant.apply_currents(out.currents, dtf)
         cols["pos"][i] = state.position
     n = i + 1
-    return Record3D(
-        tt[:n],
-        cols["pos"][:n],
-        cols["meas"][:n],
-        cols["des"][:n],
-        cols["mot"][:n],
-        cols["axis"][:n],
-        freq[:n],
-        finished,
-        {"path": path.name, "controller": "Runtime3D", "status_counts": runtime.status_counts()},
-    )
+    info = {"path": path.name, "controller": "Runtime3D", "status_counts": runtime.status_counts()}
+    return Record3D.from_buffers(tt, cols, freq, n, finished, info)
 
 
 def _play(

@@ -179,6 +179,32 @@ class Record3D:
     finished: bool
     info: dict[str, Any] = field(default_factory=dict)
 
+    #: The per-tick (n, 3) columns a loop fills, by their buffer names (:meth:`buffers`).
+    COLUMNS = ("pos", "meas", "des", "mot", "axis")
+
+    @classmethod
+    def buffers(
+        cls, n_ticks: int
+    ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]], NDArray[np.float64]]:
+        """Times (zeros), the :data:`COLUMNS` (NaN, (n, 3)) and frequencies (NaN) a loop of
+        ``n_ticks`` ticks fills, for :meth:`from_buffers`."""
+        cols = {k: np.full((n_ticks, 3), np.nan) for k in cls.COLUMNS}
+        return np.zeros(n_ticks), cols, np.full(n_ticks, np.nan)
+
+    @classmethod
+    def from_buffers(
+        cls,
+        t: NDArray[np.float64],
+        cols: dict[str, NDArray[np.float64]],
+        frequency: NDArray[np.float64],
+        n: int,
+        finished: bool,
+        info: dict[str, Any],
+    ) -> Record3D:
+        """The record of the first ``n`` ticks of :meth:`buffers`."""
+        pos, meas, des, mot, axis = (cols[k][:n] for k in cls.COLUMNS)
+        return cls(t[:n], pos, meas, des, mot, axis, frequency[:n], finished, info)
+
 
 class Camera3D:
     """Vision off: the true position plus Gaussian noise at ``fps``, and the motion direction.
@@ -471,9 +497,7 @@ def track_path3d(
         FieldAllocator3D(plant.coils, zero_gradient=cfg.zero_gradient),
         cfg,
     )
-    cols = {k: np.full((n_ticks, 3), np.nan) for k in ("pos", "meas", "des", "mot", "axis")}
-    freq = np.full(n_ticks, np.nan)
-    tt = np.zeros(n_ticks)
+    tt, cols, freq = Record3D.buffers(n_ticks)
     finished = False
     i = 0
     position = plant.state.position
@@ -515,14 +539,11 @@ def track_path3d(
     info: dict[str, Any] = {}
     if isinstance(cam, StereoCamera3D):
         info["camera"] = dict(cam.status)
-    return Record3D(
-        tt[:n],
-        cols["pos"][:n],
-        cols["meas"][:n],
-        cols["des"][:n],
-        cols["mot"][:n],
-        cols["axis"][:n],
-        freq[:n],
+    return Record3D.from_buffers(
+        tt,
+        cols,
+        freq,
+        n,
         finished,
         {
             "path": path.name,
@@ -620,8 +641,7 @@ def run_directions(
     alloc = FieldAllocator3D(plant.coils, zero_gradient=cfg.zero_gradient)
     drive = _driver(plant, RotatingField3D(), alloc, cfg)
     controller.reset()
-    cols = {k: np.full((n_ticks, 3), np.nan) for k in ("pos", "meas", "des", "mot", "axis")}
-    freq = np.full(n_ticks, np.nan)
+    _, cols, freq = Record3D.buffers(n_ticks)
     tt = np.arange(n_ticks) / cfg.control_rate
     position = plant.state.position
     for i in range(n_ticks):
@@ -639,14 +659,11 @@ def run_directions(
             cols["mot"][i] = motion
         cols["axis"][i] = axis
         freq[i] = f
-    return Record3D(
+    return Record3D.from_buffers(
         tt,
-        cols["pos"],
-        cols["meas"],
-        cols["des"],
-        cols["mot"],
-        cols["axis"],
+        cols,
         freq,
+        n_ticks,
         False,
         {"controller": getattr(controller, "name", type(controller).__name__)},
     )
