@@ -79,7 +79,7 @@ from helixopt.runtime.bundle_checks import (
     _keys,
     close,
 )
-from helixopt.solvers.allocator import POLICIES
+from helixopt.runtime.config import check_fault_and_rate_settings
 
 __all__ = [
     "DIMENSION",
@@ -156,26 +156,9 @@ reacquire_frames :
         for name in ("guidance_gain", "finish_tolerance", "lookahead"):
             positive(getattr(self, name), name, allow_zero=True)
         positive(self.search_window, "search_window")
-        for name in ("stale_after_s", "gate_speed_factor", "gate_position_noise", "gate_sigma"):
-            positive(getattr(self, name), name)
-        if self.gate_speed_factor < 1.0:
-            raise ConfigError(f"gate_speed_factor must be >= 1, got {self.gate_speed_factor}")
-        for name in ("frozen_frames", "reacquire_frames"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 2:
-                raise ConfigError(f"{name} must be an integer >= 2 (frames), got {v!r}")
         if not isinstance(self.zero_gradient, bool):
             raise ConfigError(f"zero_gradient must be true or false, got {self.zero_gradient!r}")
-        ratio = self.field_rate / self.control_rate
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ConfigError(
-                f"field_rate ({self.field_rate} Hz) must be an integer multiple of control_rate "
-                f"({self.control_rate} Hz)"
-            )
-        if self.allocation_policy not in POLICIES:
-            raise ConfigError(
-                f"allocation_policy must be one of {POLICIES}, got {self.allocation_policy!r}"
-            )
+        check_fault_and_rate_settings(self)
 
     @property
     def samples_per_period(self) -> int:

@@ -19,6 +19,7 @@ __all__ = [
     "RuntimeConfig",
     "SEARCH_BODY_LENGTHS",
     "SEARCH_HORIZON_S",
+    "check_fault_and_rate_settings",
     "settings_from_card",
 ]
 
@@ -148,28 +149,7 @@ class RuntimeConfig:
             )
         if self.corner_tolerance is not None:
             positive(self.corner_tolerance, "corner_tolerance")
-        for name in ("stale_after_s", "gate_speed_factor", "gate_position_noise", "gate_sigma"):
-            positive(getattr(self, name), name)
-        if self.gate_speed_factor < 1.0:
-            raise ConfigError(
-                "gate_speed_factor must be >= 1 (a multiple of speed), "
-                f"got {self.gate_speed_factor}"
-            )
-        for name in ("frozen_frames", "reacquire_frames"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 2:
-                raise ConfigError(f"{name} must be an integer >= 2 (frames), got {v!r}")
-        ratio = self.field_rate / self.control_rate
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ConfigError(
-                f"field_rate ({self.field_rate} Hz) must be an integer multiple of control_rate "
-                f"({self.control_rate} Hz)"
-            )
-        if self.allocation_policy not in POLICIES:
-            raise ConfigError(
-                f"allocation_policy must be one of {', '.join(POLICIES)}, "
-                f"got {self.allocation_policy!r}"
-            )
+        check_fault_and_rate_settings(self)
         if self.heading_estimator not in ESTIMATORS:
             raise ConfigError(
                 f"heading_estimator must be one of {ESTIMATORS}, got {self.heading_estimator!r}"
@@ -250,6 +230,38 @@ CARD_KEYS: dict[str, tuple[str, str]] = {
     "gate_sigma": ("gate_sigma", "number"),
     "reacquire_frames": ("reacquire_frames", "integer"),
 }
+
+
+def check_fault_and_rate_settings(cfg: Any) -> None:
+    """The settings the 2-D and the 3-D runtime share: the fault policy's (``stale_after_s``,
+    the position gate's, ``frozen_frames``, ``reacquire_frames``, ``allocation_policy``) and
+    the field rate, an integer multiple of the control rate.
+
+    Raises
+    ------
+    ConfigError
+        A setting out of range, naming it.
+    """
+    for name in ("stale_after_s", "gate_speed_factor", "gate_position_noise", "gate_sigma"):
+        positive(getattr(cfg, name), name)
+    if cfg.gate_speed_factor < 1.0:
+        raise ConfigError(
+            f"gate_speed_factor must be >= 1 (a multiple of speed), got {cfg.gate_speed_factor}"
+        )
+    for name in ("frozen_frames", "reacquire_frames"):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 2:
+            raise ConfigError(f"{name} must be an integer >= 2 (frames), got {v!r}")
+    ratio = cfg.field_rate / cfg.control_rate
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(
+            f"field_rate ({cfg.field_rate} Hz) must be an integer multiple of control_rate "
+            f"({cfg.control_rate} Hz)"
+        )
+    if cfg.allocation_policy not in POLICIES:
+        raise ConfigError(
+            f"allocation_policy must be one of {', '.join(POLICIES)}, got {cfg.allocation_policy!r}"
+        )
 
 
 def settings_from_card(
