@@ -15,6 +15,7 @@ Examples::
     python benchmarks/demo.py                                   # this tree, default n_jobs
     python benchmarks/demo.py --variant serial=.:1 --variant parallel=.:
     python benchmarks/demo.py --variant before=/tmp/base_src --variant after=. --repeat 2
+    python benchmarks/demo.py --variant before=/tmp/base_src --variant after=. --cold
 """
 
 from __future__ import annotations
@@ -34,8 +35,13 @@ STAGE = re.compile(r"^\[\s*([0-9.]+) s\] (.*)$")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_demo(src: Path, n_jobs: str | None, out: Path) -> tuple[dict[str, float], float]:
+def run_demo(
+    src: Path, n_jobs: str | None, out: Path, *, cold: bool = False
+) -> tuple[dict[str, float], float]:
     """One demo run: the seconds of each stage and the whole run's wall time.
+
+    ``cold``: numba's cache in a new empty folder (``NUMBA_CACHE_DIR``), so that the run
+    compiles every kernel, as a fresh clone's first run does.
 
     Each progress line is time-stamped here as it arrives (unbuffered child), so a stage runs
     from its line to the next and the last one to the process's end; ``start-up`` is the time
@@ -46,6 +52,8 @@ def run_demo(src: Path, n_jobs: str | None, out: Path) -> tuple[dict[str, float]
         env["HELIXOPT_N_JOBS"] = n_jobs
     else:
         env.pop("HELIXOPT_N_JOBS", None)
+    if cold:
+        env["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="helixopt_numba_cold_")
     t0 = time.perf_counter()
     marks: list[tuple[float, str]] = [(0.0, "start-up (interpreter, imports)")]
     tail: list[str] = []
@@ -85,6 +93,11 @@ def main(argv: list[str] | None = None) -> dict:
         "--warmup", type=int, default=0, help="untimed rounds first (numba caches, disk)"
     )
     ap.add_argument("--out", default=None, help="folder for the runs' outputs (default: temp)")
+    ap.add_argument(
+        "--cold",
+        action="store_true",
+        help="every run compiles numba's kernels (an empty cache each), as a first run does",
+    )
     args = ap.parse_args(argv)
     variants = []
     for spec in args.variant or ["this=."]:
@@ -95,7 +108,7 @@ def main(argv: list[str] | None = None) -> dict:
     runs: dict[str, list[tuple[dict[str, float], float]]] = {v[0]: [] for v in variants}
     for r in range(args.warmup + args.repeat):
         for name, src, jobs in variants:
-            run = run_demo(src, jobs, base / f"{name}_{r}")
+            run = run_demo(src, jobs, base / f"{name}_{r}", cold=args.cold)
             if r < args.warmup:
                 continue
             runs[name].append(run)
@@ -121,7 +134,8 @@ def main(argv: list[str] | None = None) -> dict:
         ratios = "".join(f"{row[n] / row[names[0]]:16.2f}" for n in names[1:] if row[names[0]])
         print(f"{stage:<{width}}{cells}{ratios}")
     result = {"variants": {n: {"src": str(s), "n_jobs": j} for n, s, j in variants},
-              "repeat": args.repeat, "stages_s": table, "out": str(base)}  # fmt: skip
+              "repeat": args.repeat, "cold": args.cold, "stages_s": table,
+              "out": str(base)}  # fmt: skip
     print("(the study and the lab workflow run side by side: compare the whole run's time)")
     print(json.dumps(result))
     return result

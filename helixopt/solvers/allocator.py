@@ -73,7 +73,9 @@ __all__ = [
     "AllocationResult",
     "MovingPointAllocator",
     "allocate",
+    "compile_kernels",
     "load_kernels",
+    "KERNEL_GROUPS",
     "POLICIES",
     "SCALE_BACKOFF",
 ]
@@ -545,9 +547,43 @@ def _kernels_or_none() -> ModuleType | None:
     return _kernels()
 
 
+#: The groups of compiled entry points (:func:`compile_kernels`): ``"fixed"`` the real-time
+#: fixed-point calls (single and batched: ``hx.allocate``, the runtime's period), ``"exact"``
+#: the box QP that :meth:`Allocator.solve` settles with.
+KERNEL_GROUPS = ("fixed", "exact")
+
+
 def _warm_kernels() -> ModuleType:
+    return compile_kernels(KERNEL_GROUPS)
+
+
+def compile_kernels(groups: tuple[str, ...] = KERNEL_GROUPS) -> ModuleType:
+    """Compile, or load from numba's disk cache, the allocation kernels of ``groups``.
+
+    Each group is called once on a tiny three-coil problem, which compiles it (a first run:
+    seconds, then cached on disk) or loads it from the cache (milliseconds). Processes that
+    share the disk cache can compile the groups side by side (the demo does).
+
+    Parameters
+    ----------
+    groups : tuple of str, optional
+        Any of :data:`KERNEL_GROUPS` (default all).
+
+    Returns
+    -------
+    types.ModuleType
+        :mod:`helixopt.solvers.active_set`, its kernels of ``groups`` compiled.
+
+    Raises
+    ------
+    ConfigError
+        An unknown group.
+    """
     from helixopt.solvers import active_set
 
+    unknown = sorted(set(groups) - set(KERNEL_GROUPS))
+    if unknown:
+        raise ConfigError(f"groups: unknown kernel group(s) {unknown}; choose from {KERNEL_GROUPS}")
     W = active_set.pack(
         n_coils=3,
         healthy=np.arange(3),
@@ -564,10 +600,12 @@ def _warm_kernels() -> ModuleType:
         offsets=np.ones(3),
     )
     b, out = np.zeros((1, 3)), np.empty((1, 3))
-    active_set.alloc_fixed(b[0], W, out[0])  # compiled on first use (from the disk cache)
-    active_set.alloc_fixed_batch(b, W, out, np.empty(1, dtype=np.int64))
-    active_set.solve_qp(b[0], W, out[0])
-    active_set.solve_qp_batch(b, W, out, np.empty(1, dtype=bool))
+    if "fixed" in groups:  # the batch first: the single call then reuses its whole call tree
+        active_set.alloc_fixed_batch(b, W, out, np.empty(1, dtype=np.int64))
+        active_set.alloc_fixed(b[0], W, out[0])
+    if "exact" in groups:
+        active_set.solve_qp(b[0], W, out[0])
+        active_set.solve_qp_batch(b, W, out, np.empty(1, dtype=bool))
     return active_set
 
 

@@ -21,7 +21,16 @@ from helixopt.studies.protocols import (
     run_vision_tracking,
 )
 
-__all__ = ["END_LIMIT_UM", "PARTS", "progress_printer", "run_study", "targets"]
+__all__ = [
+    "END_LIMIT_UM",
+    "PARTS",
+    "check_parts",
+    "finish_study",
+    "progress_printer",
+    "run_parts",
+    "run_study",
+    "targets",
+]
 
 PARTS = (
     "design",
@@ -63,15 +72,51 @@ def run_study(
     dict
         ``metrics`` (JSON-safe), ``records`` (name → TrajectoryRecord), ``design``, ``targets``.
     """
+    check_parts(parts)
+    t0 = time.perf_counter()
+    dsg = design_study(cfg, progress=progress)
+    return finish_study(dsg, [run_parts(dsg, parts, progress=progress)], t0=t0)
+
+
+def check_parts(parts: Sequence[str]) -> None:
+    """Refuse unknown study parts (:data:`PARTS`), naming them and the choices."""
     unknown = sorted(set(parts) - set(PARTS))
     if unknown:
         raise ConfigError(f"unknown study part(s) {unknown}; choose from {list(PARTS)}")
+
+
+def run_parts(
+    dsg: Design,
+    parts: Sequence[str],
+    *,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """The validation experiments ``parts`` of a design, in :data:`PARTS` order.
+
+    Every part has its own seeds, so a part's results do not depend on which other parts run
+    before it, or in which process (the demo runs some of them side by side).
+
+    Parameters
+    ----------
+    dsg : Design
+        The design (:func:`~helixopt.studies.design_workflow.design_study`).
+    parts : sequence of str
+        Which of :data:`PARTS` to run (``"design"`` is ignored: the design is done).
+    progress : callable, optional
+        Called with a short message at each stage.
+
+    Returns
+    -------
+    dict
+        ``metrics`` (part → metrics), ``records`` (name → TrajectoryRecord) and ``extras``
+        (what the report draws besides: the obstacles, the transfer's maps).
+    """
+    check_parts(parts)
+    cfg = dsg.config
     say = progress or (lambda _m: None)
-    t0 = time.perf_counter()
-    dsg = design_study(cfg, progress=say)
-    metrics: dict[str, Any] = {"design": dsg.summary()}
+    metrics: dict[str, Any] = {}
     records: dict[str, TrajectoryRecord] = {}
-    extras: dict[str, Any] = {"design": dsg}
+    extras: dict[str, Any] = {}
     if "steps" in parts:
         say("step tests (Fig. 9)")
         res = run_step_tests(dsg)
@@ -108,6 +153,36 @@ def run_study(
         metrics["transfer"] = {k: v for k, v in res.items() if k not in ("records", "maps")}
         records.update(res["records"])
         extras["transfer"] = res
+    return {"metrics": metrics, "records": records, "extras": extras}
+
+
+def finish_study(dsg: Design, runs: Sequence[Mapping[str, Any]], *, t0: float) -> dict[str, Any]:
+    """A study's result from its design and the :func:`run_parts` results of its parts.
+
+    Parameters
+    ----------
+    dsg : Design
+        The design.
+    runs : sequence of Mapping
+        :func:`run_parts` results of disjoint sets of parts.
+    t0 : float
+        ``time.perf_counter()`` when the study started (for ``wall_time_s``).
+
+    Returns
+    -------
+    dict
+        As :func:`run_study`: the metrics in :data:`PARTS` order, then ``targets`` and
+        ``wall_time_s``.
+    """
+    merged: dict[str, Any] = {}
+    records: dict[str, TrajectoryRecord] = {}
+    extras: dict[str, Any] = {"design": dsg}
+    for run in runs:
+        merged.update(run["metrics"])
+        records.update(run["records"])
+        extras.update(run.get("extras", {}))
+    metrics: dict[str, Any] = {"design": dsg.summary()}
+    metrics.update({p: merged[p] for p in PARTS if p in merged})
     metrics["targets"] = targets(metrics, dsg)
     metrics["wall_time_s"] = time.perf_counter() - t0
     return {"metrics": jsonable(metrics), "records": records, "extras": extras}

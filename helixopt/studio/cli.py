@@ -56,6 +56,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    from helixopt.studio import kernel_warmup
+
+    kernel_warmup.start()  # the compiled kernels load (a first run: compile) while we import
     from helixopt.studio.demo import demo, headline_table
 
     metrics = demo(Path(args.out), fast=args.fast, progress=not args.quiet, three_d=args.three_d)

@@ -15,8 +15,8 @@ import multiprocessing
 import os
 import sys
 import threading
-from collections.abc import Mapping
-from concurrent.futures import Future, ProcessPoolExecutor
+import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +30,10 @@ from helixopt.datadriven.grid_search import (
 )
 from helixopt.lab.bench import bench_workflow
 from helixopt.studies.config import StudyConfig
+from helixopt.studies.design_workflow import design_study
 from helixopt.studies.experiment_cards import ExperimentCard
-from helixopt.studies.study import progress_printer, run_study
+from helixopt.studies.study import PARTS, finish_study, progress_printer, run_parts, run_study
+from helixopt.studio import kernel_warmup
 from helixopt.studio.report import format_cell, study_report
 
 __all__ = [
@@ -86,6 +88,19 @@ def write_outputs(
 def write_metrics(metrics: Mapping[str, Any], out_dir: str | Path) -> Path:
     """Write ``metrics.json`` into ``out_dir`` (atomically)."""
     return write_text_atomic(Path(out_dir) / "metrics.json", dumps(metrics, indent=2) + "\n")
+
+
+def _with_blas_threads(threads: int, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` with BLAS limited to ``threads`` threads in this process.
+
+    The demo's two parts run side by side, one process each: with OpenBLAS's default of one
+    thread per CPU in both, four busy BLAS threads share two CPUs and each part slows by a
+    third (measured: 18.8 s against 16.0 s for the whole demo). Each part gets its share.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=threads, user_api="blas"):
+        return fn(*args, **kwargs)
 
 
 def lab_part(cfg: StudyConfig, out_dir: str | Path, progress: bool, n_jobs: int) -> dict[str, Any]:
@@ -162,46 +177,69 @@ def three_d_part(progress: bool) -> dict[str, Any]:
     )
 
 
-def warm_simulator_kernels() -> None:
-    """Compile, or load from numba's disk cache, the simulator's kernels the demo runs: the
-    averaged plant, the path projection and the camera's noise (a tiny run of each)."""
-    import numpy as np
-
-    from helixopt.control.paths import ReferencePath
-    from helixopt.sim.plant import Plant
-    from helixopt.sim.sensor_noise import rounded_gaussian_parts
-
-    Plant("TS").apply_currents(np.zeros((4, 8)), 1e-3)
-    line = ReferencePath(np.array([[0.0, 0.0], [1e-4, 0.0], [2e-4, 1e-4]]))
-    line.nearest((5e-5, 1e-6))
-    line.nearest((5e-5, 1e-6), hint=5e-5, window=1e-4)
-    rounded_gaussian_parts(np.random.default_rng(0), 2.0, (4, 4))
+#: The study's parts that the demo runs in a third process (forked once the design is done),
+#: beside the rest of the study and the lab workflow: the two longest (~4.5 s of ~6 s).
+SIDE_PARTS = ("corners",)
 
 
-def warm_allocation_kernels() -> None:
-    """Compile, or load from numba's disk cache, the allocation kernels (the runtime's)."""
-    from helixopt.solvers.allocator import load_kernels
+def _lab_parts(
+    blas: int, cfg: StudyConfig, out_dir: Path, progress: bool, n_jobs: int, three_d: bool
+) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """The demo's second process: the lab workflow, then the 3-D section if asked."""
+    lab = _with_blas_threads(blas, lab_part, cfg, out_dir, progress, n_jobs)
+    part3d = _with_blas_threads(blas, three_d_part, progress) if three_d else None
+    return lab, part3d
 
-    load_kernels()
+
+def _side_parts(blas: int, dsg: Any, say: Callable[[str], None]) -> dict[str, Any]:
+    """The demo's third process: :data:`SIDE_PARTS` of the design it inherited (a fork)."""
+    run = _with_blas_threads(blas, run_parts, dsg, SIDE_PARTS, progress=say)
+    return {"metrics": run["metrics"], "records": run["records"]}  # (the maps stay here)
 
 
-def _warm_kernels(cpus: int) -> None:
-    """Have every compiled kernel of the demo in this process before its second process forks.
+class _Child:
+    """``fn(*args)`` in a child process, its result (or its error) sent back through a pipe."""
 
-    On a first run numba compiles them (~28 s of CPU, then cached on disk): the simulator's in
-    a helper process while this one compiles the allocation's, so the compile takes the longer
-    of the two, not their sum, and the lab workflow's process, forked after, compiles nothing.
-    With the cache warm each loads in about a second.
-    """
-    if cpus < 2:
-        warm_allocation_kernels()
-        warm_simulator_kernels()
-        return
-    with ProcessPoolExecutor(max_workers=1, mp_context=_process_context()) as pool:
-        sim = pool.submit(warm_simulator_kernels)
-        warm_allocation_kernels()
-        sim.result()
-    warm_simulator_kernels()  # from the cache the helper wrote
+    def __init__(self, ctx: Any, fn: Callable[..., Any], *args: Any) -> None:
+        """Start ``fn(*args)`` in a process of ``ctx`` (a multiprocessing context)."""
+        receive, send = ctx.Pipe(duplex=False)
+        self._conn = receive
+        self._proc = ctx.Process(target=_child_main, args=(send, fn, args), name="helixopt-demo")
+        self._proc.start()
+        send.close()
+
+    def result(self) -> Any:
+        """Wait for the child's result; re-raise its error."""
+        try:
+            status, value = self._conn.recv()
+        except EOFError:
+            self._proc.join()
+            raise RuntimeError(
+                f"a demo process ended without its result (exit code {self._proc.exitcode})"
+            ) from None
+        self._proc.join()
+        if status == "error":
+            raise value
+        return value
+
+    def close(self) -> None:
+        """Stop the child if it still runs (the parent failed) and release the pipe."""
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join()
+        self._conn.close()
+
+
+def _child_main(conn: Any, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+    try:
+        out: tuple[str, Any] = ("ok", fn(*args))
+    except BaseException as exc:  # sent to the parent, which raises it
+        out = ("error", exc)
+    try:
+        conn.send(out)
+    except Exception as exc:  # an error that does not pickle: its text
+        conn.send(("error", RuntimeError(f"in a demo process: {out[1]!r} ({exc})")))
+    conn.close()
 
 
 def demo(
@@ -212,9 +250,11 @@ def demo(
 
     The two parts are independent (the lab workflow reads only its own files), so with two or
     more CPUs the lab workflow runs in a second process while this one runs the study and
-    writes its report; each part's grid searches get half the CPUs (``HELIXOPT_N_JOBS``
-    workers each, if set). The metrics are those of running the parts one after the other,
-    bit for bit (every part has its own seeds).
+    writes its report, and once the design is done a third process (a fork, where the
+    platform has one) runs the study's :data:`SIDE_PARTS`. Each part's grid searches get half
+    the CPUs (``HELIXOPT_N_JOBS`` workers each, if set), and so does its BLAS. The metrics are
+    those of running everything one after the other, bit for bit (every part has its own
+    seeds).
 
     Parameters
     ----------
@@ -240,25 +280,39 @@ def demo(
     # each part's grid-search workers: HELIXOPT_N_JOBS if set, else half the CPUs
     jobs = default_n_jobs() if os.environ.get(N_JOBS_ENV, "").strip() else max(1, cpus // 2)
     say("compiled kernels: loading (a first run compiles them, once)")
-    _warm_kernels(cpus)
+    kernel_warmup.start(cpus)  # (already started by the command line: nothing here)
+    kernel_warmup.finish()
+    blas = max(1, cpus // 2)  # each part's BLAS threads, side by side or one after the other
     if cpus < 2:  # one CPU: one part after the other
         with default_jobs(1):
-            result = run_study(cfg, progress=say)
-        result["metrics"]["lab_workflow"] = lab_part(cfg, lab_dir, progress, 1)
+            result = _with_blas_threads(blas, run_study, cfg, progress=say)
+        result["metrics"]["lab_workflow"] = _with_blas_threads(
+            blas, lab_part, cfg, lab_dir, progress, 1
+        )
         if three_d:
-            result["metrics"]["three_d"] = three_d_part(progress)
+            result["metrics"]["three_d"] = _with_blas_threads(blas, three_d_part, progress)
         path = write_outputs(result, out_dir, title=DEMO_TITLE)
     else:
-        with ProcessPoolExecutor(max_workers=1, mp_context=_process_context()) as pool:
-            # the lab workflow through files: the same bench, crossed as a lab's rig would be
-            future: Future[dict[str, Any]] = pool.submit(lab_part, cfg, lab_dir, progress, jobs)
-            part3d = pool.submit(three_d_part, progress) if three_d else None
+        t0 = time.perf_counter()
+        # the lab workflow through files: the same bench, crossed as a lab's rig would be
+        lab = _Child(_process_context(), _lab_parts, blas, cfg, lab_dir, progress, jobs, three_d)
+        try:
             with default_jobs(jobs):
-                result = run_study(cfg, progress=say)
+                dsg = _with_blas_threads(blas, design_study, cfg, progress=say)
+                side = None
+                if _process_context().get_start_method() == "fork":  # the child gets the design
+                    side = _Child(_process_context(), _side_parts, blas, dsg, say)
+                mine = [p for p in PARTS if side is None or p not in SIDE_PARTS]
+                runs = [_with_blas_threads(blas, run_parts, dsg, mine, progress=say)]
+                if side is not None:
+                    runs.append(side.result())
+            result = finish_study(dsg, runs, t0=t0)
             path = write_outputs(result, out_dir, title=DEMO_TITLE, metrics=False)
-            result["metrics"]["lab_workflow"] = future.result()
-            if part3d is not None:
-                result["metrics"]["three_d"] = part3d.result()
+            result["metrics"]["lab_workflow"], part3d = lab.result()
+        finally:
+            lab.close()
+        if part3d is not None:
+            result["metrics"]["three_d"] = part3d
         write_metrics(result["metrics"], out_dir)
     if progress:
         print(f"wrote {path}")
