@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -246,7 +247,9 @@ def progress_printer(enabled: bool) -> Callable[[str], None]:
     t0 = time.perf_counter()
 
     def say(message: str) -> None:
-        if enabled:
-            print(f"[{time.perf_counter() - t0:7.1f} s] {message}", flush=True)
+        if enabled:  # one write per line: the demo's processes share the terminal, and a
+            # line written in two pieces (print's text, then its newline) can be split by another's
+            sys.stdout.write(f"[{time.perf_counter() - t0:7.1f} s] {message}\n")
+            sys.stdout.flush()
 
     return say

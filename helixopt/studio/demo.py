@@ -237,6 +237,8 @@ def _child_main(conn: Any, fn: Callable[..., Any], args: tuple[Any, ...]) -> Non
         out = ("error", exc)
     try:
         conn.send(out)
+    except OSError:  # the parent is gone (it failed, or was interrupted): nobody to tell
+        pass
     except Exception as exc:  # an error that does not pickle: its text
         conn.send(("error", RuntimeError(f"in a demo process: {out[1]!r} ({exc})")))
     conn.close()
