@@ -13,8 +13,10 @@ This module imports nothing heavy, so that the command line can start the helper
 from __future__ import annotations
 
 import multiprocessing
+import os
 import sys
 import threading
+from pathlib import Path
 from typing import Any
 
 __all__ = [
@@ -67,6 +69,26 @@ def _simulator_then_exact_allocation() -> None:
 _TASKS = (_fixed_allocation, _simulator_then_exact_allocation)
 
 
+def _cache_writable() -> bool:
+    """Whether numba can cache the kernels on disk, as far as can be told without importing it:
+    ``NUMBA_CACHE_DIR`` set and writable, else the package's ``__pycache__`` folders (or the
+    package folder, to create them), else the per-user cache (``~/.cache``)."""
+
+    def writable(folder: Path) -> bool:
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent  # the nearest folder that exists must let us create it
+        return os.access(folder, os.W_OK)
+
+    env = os.environ.get("NUMBA_CACHE_DIR", "").strip()
+    if env:
+        return writable(Path(env))
+    package = Path(__file__).resolve().parents[1]
+    sources = [package / "solvers" / "__pycache__", package / "sim" / "__pycache__"]
+    if all(writable(folder) for folder in sources):
+        return True
+    return writable(Path.home() / ".cache" / "numba")
+
+
 #: The helpers started by :func:`start` and not yet joined by :func:`finish`.
 _HELPERS: list[Any] = []
 
@@ -75,8 +97,9 @@ def start(cpus: int | None = None) -> bool:
     """Fork the helper processes that compile the demo's kernels into the disk cache.
 
     Nothing happens when helpers already run (the command line starts them before it imports
-    the demo; the demo calls this again), with fewer than two CPUs, or where this process
-    cannot fork safely (not Linux, or other threads running).
+    the demo; the demo calls this again), with fewer than two CPUs, where this process cannot
+    fork safely (not Linux, or other threads running), or where numba has no writable disk
+    cache (what the helpers compiled could not reach this process).
 
     Parameters
     ----------
@@ -95,6 +118,8 @@ def start(cpus: int | None = None) -> bool:
 
         cpus = int(cpu_count())
     if cpus < 2 or sys.platform != "linux" or threading.active_count() != 1:
+        return False
+    if not _cache_writable():
         return False
     sys.stdout.flush()  # a fork must not inherit unwritten output
     sys.stderr.flush()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -47,3 +49,28 @@ def test_warmup_helpers_run_once(monkeypatch: pytest.MonkeyPatch) -> None:
     assert len(kernel_warmup._HELPERS) == 2
     kernel_warmup.finish()
     assert kernel_warmup._HELPERS == [] and ran == ["a", "s"]
+
+
+def test_no_helper_without_a_writable_cache(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    asked: list[str] = []
+
+    def read_only(path: object, mode: int) -> bool:
+        asked.append(str(path))
+        return False
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "numba"))
+    monkeypatch.setattr(kernel_warmup.os, "access", read_only)
+    assert kernel_warmup._cache_writable() is False
+    assert asked == [str(tmp_path)]  # the nearest existing folder of NUMBA_CACHE_DIR
+    monkeypatch.setattr(kernel_warmup.threading, "active_count", lambda: 1)
+    monkeypatch.setattr(kernel_warmup.sys, "platform", "linux")
+    assert kernel_warmup.start(2) is False and kernel_warmup._HELPERS == []
+
+
+def test_a_cache_folder_to_create_counts_as_writable(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "new" / "cache"))
+    assert kernel_warmup._cache_writable() is True
