@@ -65,8 +65,11 @@ def _simulator_then_exact_allocation() -> None:
     compile_kernels(("exact",))
 
 
-#: The helpers' tasks: the two halves of the compile, about equal on a first run.
-_TASKS = (_fixed_allocation, _simulator_then_exact_allocation)
+#: The helpers' tasks by name: the two halves of the compile (on a first run ~8 s and ~6 s).
+_TASKS: dict[str, Any] = {
+    "allocation": _fixed_allocation,
+    "simulator": _simulator_then_exact_allocation,
+}
 
 
 def _cache_writable() -> bool:
@@ -89,8 +92,8 @@ def _cache_writable() -> bool:
     return writable(Path.home() / ".cache" / "numba")
 
 
-#: The helpers started by :func:`start` and not yet joined by :func:`finish`.
-_HELPERS: list[Any] = []
+#: The helpers started by :func:`start` and not yet joined by :func:`finish`: name → process.
+_HELPERS: dict[str, Any] = {}
 
 
 def start(cpus: int | None = None) -> bool:
@@ -124,21 +127,27 @@ def start(cpus: int | None = None) -> bool:
     sys.stdout.flush()  # a fork must not inherit unwritten output
     sys.stderr.flush()
     ctx = multiprocessing.get_context("fork")
-    for task in _TASKS:
-        proc = ctx.Process(target=task, name="helixopt-jit-warmup", daemon=True)
+    for name, task in _TASKS.items():
+        proc = ctx.Process(target=task, name=f"helixopt-jit-{name}", daemon=True)
         proc.start()
-        _HELPERS.append(proc)
+        _HELPERS[name] = proc
     return True
 
 
 def finish() -> None:
     """Wait for the helpers of :func:`start`, then load every kernel of the demo here.
 
-    What the helpers did not leave in the cache (a helper that failed, a cache that cannot be
-    written, no helpers at all) is compiled here, so the demo's kernels are always loaded on
-    return.
+    The simulator's helper ends first: its kernels load here (and numba starts up in this
+    process, about a second) while the allocation's helper still compiles, then the
+    allocation's. What the helpers did not leave in the cache (a helper that failed, a cache
+    that cannot be written, no helpers at all) is compiled here, so the demo's kernels are
+    always loaded on return.
     """
-    while _HELPERS:
-        _HELPERS.pop().join()
-    warm_allocation_kernels()
-    warm_simulator_kernels()
+    helpers = dict(_HELPERS)
+    _HELPERS.clear()
+    loads = (("simulator", warm_simulator_kernels), ("allocation", warm_allocation_kernels))
+    for name, load in loads:
+        proc = helpers.get(name)
+        if proc is not None:
+            proc.join()
+        load()

@@ -36,9 +36,13 @@ def test_warmup_starts_no_helper_on_one_cpu_and_finish_loads_everything() -> Non
     np.testing.assert_allclose(alloc(B), alloc.solve(B).currents, atol=1e-6)
 
 
+def _nothing() -> None:
+    pass
+
+
 def test_warmup_helpers_run_once(monkeypatch: pytest.MonkeyPatch) -> None:
     ran: list[str] = []
-    monkeypatch.setattr(kernel_warmup, "_TASKS", (lambda: None, lambda: None))
+    monkeypatch.setattr(kernel_warmup, "_TASKS", {"allocation": _nothing, "simulator": _nothing})
     monkeypatch.setattr(kernel_warmup, "warm_allocation_kernels", lambda: ran.append("a"))
     monkeypatch.setattr(kernel_warmup, "warm_simulator_kernels", lambda: ran.append("s"))
     monkeypatch.setattr(kernel_warmup.threading, "active_count", lambda: 1)
@@ -48,7 +52,7 @@ def test_warmup_helpers_run_once(monkeypatch: pytest.MonkeyPatch) -> None:
     assert kernel_warmup.start(2) is True  # the command line started them: none more
     assert len(kernel_warmup._HELPERS) == 2
     kernel_warmup.finish()
-    assert kernel_warmup._HELPERS == [] and ran == ["a", "s"]
+    assert kernel_warmup._HELPERS == {} and ran == ["s", "a"]  # the shorter helper's first
 
 
 def test_no_helper_without_a_writable_cache(
@@ -66,7 +70,7 @@ def test_no_helper_without_a_writable_cache(
     assert asked == [str(tmp_path)]  # the nearest existing folder of NUMBA_CACHE_DIR
     monkeypatch.setattr(kernel_warmup.threading, "active_count", lambda: 1)
     monkeypatch.setattr(kernel_warmup.sys, "platform", "linux")
-    assert kernel_warmup.start(2) is False and kernel_warmup._HELPERS == []
+    assert kernel_warmup.start(2) is False and kernel_warmup._HELPERS == {}
 
 
 def test_a_cache_folder_to_create_counts_as_writable(
