@@ -51,7 +51,7 @@ from helixopt.hardware.robot import Robot
 from helixopt.hardware.system import CoilSystem
 from helixopt.lab.card import _coils
 from helixopt.runtime.bundle3d import RuntimeConfig3D
-from helixopt.runtime.config import settings_from_card
+from helixopt.runtime.config import CARD_KEYS, settings_from_card
 from helixopt.sim.loop3d import LoopConfig3D
 from helixopt.sim.plant3d import Fluid, robot_in
 from helixopt.studies.three_d import Study3D
@@ -60,26 +60,17 @@ from helixopt.vision.camera_calibration import StereoCalibration, cameras_from_t
 __all__ = ["CARD_KEYS_3D", "DATA_KEYS_3D", "Acquisition3D", "LabCard3D", "as_lab_card3d"]
 
 #: How a 3-D card's ``[runtime]`` table writes each :class:`RuntimeConfig3D` setting:
-#: ``field -> (card key, kind)``, the kind a dimension (a quantity with its unit) or
-#: ``"number"``, ``"integer"``, ``"string"``, ``"boolean"``.
-CARD_KEYS_3D: dict[str, tuple[str, str]] = {
-    "control_rate": ("control_rate", "frequency"),
-    "field_rate": ("field_rate", "frequency"),
-    "field_magnitude": ("field", "magnetic_flux_density"),
-    "speed": ("speed", "speed"),
-    "guidance_gain": ("guidance_gain", "number"),
+#: ``field -> (card key, kind)``. The settings the 2-D runtime has too are written as its
+#: card writes them (:data:`~helixopt.runtime.config.CARD_KEYS`); the rest are the 3-D
+#: runtime's own.
+_OWN_KEYS_3D = {
     "direction_window": ("direction_window", "time"),
     "zero_gradient": ("zero_gradient", "boolean"),
-    "finish_tolerance": ("finish_tolerance", "length"),
-    "search_window": ("search_window", "length"),
     "lookahead": ("lookahead", "time"),
-    "allocation_policy": ("allocation_policy", "string"),
-    "stale_after_s": ("stale_after", "time"),
-    "frozen_frames": ("frozen_frames", "integer"),
-    "gate_speed_factor": ("gate_speed_factor", "number"),
-    "gate_position_noise": ("gate_position_noise", "length"),
-    "gate_sigma": ("gate_sigma", "number"),
-    "reacquire_frames": ("reacquire_frames", "integer"),
+}
+CARD_KEYS_3D: dict[str, tuple[str, str]] = {
+    f.name: CARD_KEYS.get(f.name) or _OWN_KEYS_3D[f.name]
+    for f in dataclasses.fields(RuntimeConfig3D)
 }
 
 #: The ``[data]`` keys of a 3-D lab card.
