@@ -37,8 +37,12 @@ __all__ = [
     "RUN_LOG_FORMAT_VERSION",
     "RUN_LOG_REQUIRED",
     "RUN_LOG_STATUS",
+    "TICK_STATUSES",
     "TRACK_FOUND",
     "RunLog",
+    "check_coil_columns",
+    "check_frame_positions",
+    "check_tick_statuses",
     "coil_columns",
     "read_schedule",
     "read_trajectory",
@@ -62,6 +66,9 @@ RUN_LOG_REQUIRED = (
 )
 #: Optional text columns of a run log (format version 2): the fault policy's per-tick verdict.
 RUN_LOG_STATUS = ("status", "reason")
+#: The values of a run log's ``status`` column: what a control tick did with its camera
+#: position (the 2-D and the 3-D runtime's :data:`helixopt.runtime.heading.STATUSES`).
+TICK_STATUSES = ("ok", "no_frame", "rejected", "stale")
 
 #: The run log's format name and the newest ``format_version`` read (and written by
 #: :mod:`helixopt.runtime.log`).
@@ -84,14 +91,23 @@ def coil_columns(table: DataTable) -> list[str]:
     return [f"i{k}_A" for k in ks]
 
 
-def _check_coils(table: DataTable, n_coils: int | None) -> list[str]:
+def check_coil_columns(table: DataTable, n_coils: int | None, where: str = "") -> list[str]:
+    """The current columns ``i0_A …`` of a schedule or run log, checked against ``n_coils``
+    (``where``, if given, starts each message).
+
+    Raises
+    ------
+    ConfigError
+        No current column, or another number of coils than the coil system's.
+    """
+    head = f"{where}: " if where else ""
     cols = coil_columns(table)
     if not cols:
-        raise ConfigError(f"{table.path} has no current columns i0_A … i{{N-1}}_A")
+        raise ConfigError(f"{head}{table.path} has no current columns i0_A … i{{N-1}}_A")
     if n_coils is not None and len(cols) != int(n_coils):
         raise ConfigError(
-            f"{table.path} has currents for {len(cols)} coils (i0_A … i{len(cols) - 1}_A) but "
-            f"the coil system has {n_coils}; it was made for another rig"
+            f"{head}{table.path} has currents for {len(cols)} coils (i0_A … "
+            f"i{len(cols) - 1}_A) but the coil system has {n_coils}; it was made for another rig"
         )
     return cols
 
@@ -105,6 +121,52 @@ def _increasing(t: np.ndarray, table: DataTable, name: str = "t_s") -> None:
         )
 
 
+def check_tick_statuses(table: DataTable, where: str = "") -> np.ndarray | None:
+    """A run log's ``status`` column, each value one of :data:`TICK_STATUSES` (None: no column;
+    ``where``, if given, starts the message).
+
+    Raises
+    ------
+    ConfigError
+        Another value, naming it and its row.
+    """
+    if "status" not in table:
+        return None
+    status = table.strings("status")
+    bad = np.flatnonzero(~np.isin(status, TICK_STATUSES))
+    if bad.size:
+        raise ConfigError(
+            f"{where + ': ' if where else ''}{table.path}: column 'status' holds "
+            f"{status[bad[0]]!r} at data row "
+            f"{int(bad[0]) + 1}; expected one of {', '.join(TICK_STATUSES)}"
+        )
+    return status
+
+
+def check_frame_positions(
+    table: DataTable, columns: dict[str, np.ndarray], names: tuple[str, ...], where: str = ""
+) -> None:
+    """A run log's ``frame`` column holds 0 or 1, and its position ``names`` are finite on
+    every frame (a tick with an accepted camera position; ``where``, if given, starts the
+    message).
+
+    Raises
+    ------
+    ConfigError
+        Naming the column and, for a NaN position, its row.
+    """
+    head = f"{where}: {table.path}" if where else str(table.path)
+    frames = columns["frame"]
+    if not np.all(np.isin(frames, (0.0, 1.0))):
+        raise ConfigError(f"{head}: column 'frame' must hold 0 or 1")
+    for name in names:
+        bad = np.flatnonzero((frames == 1) & ~np.isfinite(columns[name]))
+        if bad.size:
+            raise ConfigError(
+                f"{head}: column {name!r} is NaN at data row {int(bad[0]) + 1}, a frame"
+            )
+
+
 def read_schedule(
     path: str | Path, *, n_coils: int | None = None, where: str = ""
 ) -> tuple[dict[str, np.ndarray], DataTable]:
@@ -114,7 +176,7 @@ def read_schedule(
         where=where,
         required=("t_s", "set", "record", "axis_angle_rad", "frequency_Hz", "field_T"),
     )
-    cur = _check_coils(tab, n_coils)
+    cur = check_coil_columns(tab, n_coils)
     out = {"t_s": tab.column("t_s", dimension="time")}
     _increasing(out["t_s"], tab)
     for name in ("set", "record"):
@@ -236,33 +298,17 @@ def read_run_log(path: str | Path, *, n_coils: int | None = None, where: str = "
     are optional (:attr:`RunLog.status`).
     """
     tab = read_table(path, where=where, required=RUN_LOG_REQUIRED)
-    cur = _check_coils(tab, n_coils)
+    cur = check_coil_columns(tab, n_coils)
     may_be_nan = {"x_m", "y_m", "heading_rad", "distance_m"}
-    stale = np.zeros(tab.n_rows, dtype=bool)
-    if "status" in tab:
-        status = tab.strings("status")
-        bad = np.flatnonzero(~np.isin(status, ("ok", "no_frame", "rejected", "stale")))
-        if bad.size:
-            raise ConfigError(
-                f"{tab.path}: column 'status' holds {status[bad[0]]!r} at data row "
-                f"{int(bad[0]) + 1}; expected ok, no_frame, rejected or stale"
-            )
-        stale = status == "stale"
+    status = check_tick_statuses(tab)
+    stale = np.zeros(tab.n_rows, dtype=bool) if status is None else status == "stale"
     cols = {}
     for name in RUN_LOG_REQUIRED:
         if name in _STALE_NAN and stale.any():
             cols[name] = _nan_on(tab, name, stale)
         else:
             cols[name] = tab.column(name, nan="keep" if name in may_be_nan else "raise")
-    frames = cols["frame"]
-    if not np.all(np.isin(frames, (0.0, 1.0))):
-        raise ConfigError(f"{tab.path}: column 'frame' must hold 0 or 1")
-    for name in ("x_m", "y_m"):
-        bad = np.flatnonzero((frames == 1) & ~np.isfinite(cols[name]))
-        if bad.size:
-            raise ConfigError(
-                f"{tab.path}: column {name!r} is NaN at data row {int(bad[0]) + 1}, a frame"
-            )
+    check_frame_positions(tab, cols, ("x_m", "y_m"))
     _increasing(cols["t_s"], tab)
     currents = np.column_stack([tab.column(c) for c in cur])
     return RunLog(cols, currents, _header(Path(path), tab.sha256), tab)

@@ -26,6 +26,7 @@ import numpy as np
 
 from helixopt.core.checks import positive, positive_int
 from helixopt.core.exceptions import ConfigError
+from helixopt.datadriven.logs import TICK_STATUSES
 
 __all__ = [
     "ESTIMATORS",
@@ -56,8 +57,9 @@ _MIN_DIFFS = 20
 _EDGE_S = 1e-9
 
 
-#: What a control tick did with its camera position (:attr:`helixopt.runtime.StepOutput.status`).
-STATUSES = ("ok", "no_frame", "rejected", "stale")
+#: What a control tick did with its camera position (:attr:`helixopt.runtime.StepOutput.status`),
+#: as the run log's ``status`` column holds it.
+STATUSES = TICK_STATUSES
 
 
 def _check_estimator(estimator: str) -> str:

@@ -19,8 +19,13 @@ from helixopt.control.guidance3d import Path3D
 from helixopt.core.datafiles import DataTable, manifest_path, read_table
 from helixopt.core.exceptions import ConfigError
 from helixopt.core.jsonio import read_manifest
-from helixopt.datadriven.logs import RUN_LOG_FORMAT, RUN_LOG_FORMAT_VERSION, coil_columns
-from helixopt.runtime.heading import STATUSES
+from helixopt.datadriven.logs import (
+    RUN_LOG_FORMAT,
+    RUN_LOG_FORMAT_VERSION,
+    check_coil_columns,
+    check_frame_positions,
+    check_tick_statuses,
+)
 from helixopt.runtime.runtime3d import LOG_COLUMNS_3D
 
 __all__ = ["RunLog3D", "read_run_log3d", "read_path3d", "log_dimension"]
@@ -111,11 +116,7 @@ def read_run_log3d(path: str | Path, *, n_coils: int | None = None, where: str =
             f"{head}{p}: lacks the column(s) {', '.join(missing)}"
             + ("; it is a 2-D run log (x_m, y_m, heading_rad)" if two_d else "")
         )
-    cur = coil_columns(tab)
-    if n_coils is not None and len(cur) != int(n_coils):
-        raise ConfigError(
-            f"{head}{p}: currents for {len(cur)} coils, the coil system has {n_coils}"
-        )
+    cur = check_coil_columns(tab, n_coils, where)
     cols = {
         name: tab.column(name, nan="keep" if name in _MAY_BE_NAN else "raise")
         for name in LOG_COLUMNS_3D
@@ -123,21 +124,8 @@ def read_run_log3d(path: str | Path, *, n_coils: int | None = None, where: str =
     for name in ("set", "homing"):
         if name in tab:
             cols[name] = tab.column(name).astype(np.int64)
-    if "status" in tab:
-        status = tab.strings("status")
-        bad = np.flatnonzero(~np.isin(status, STATUSES))
-        if bad.size:
-            raise ConfigError(
-                f"{head}{p}: column 'status' holds {status[bad[0]]!r} at data row "
-                f"{int(bad[0]) + 1}; expected one of {', '.join(STATUSES)}"
-            )
-    frames = cols["frame"]
-    if not np.all(np.isin(frames, (0.0, 1.0))):
-        raise ConfigError(f"{head}{p}: column 'frame' must hold 0 or 1")
-    for name in ("x_m", "y_m", "z_m"):
-        bad = np.flatnonzero((frames == 1) & ~np.isfinite(cols[name]))
-        if bad.size:
-            raise ConfigError(f"{head}{p}: column {name!r} is NaN at data row {int(bad[0]) + 1}")
+    check_tick_statuses(tab, where)
+    check_frame_positions(tab, cols, ("x_m", "y_m", "z_m"), where)
     t = cols["t_s"]
     bad = np.flatnonzero(np.diff(t) < 0)
     if bad.size:
