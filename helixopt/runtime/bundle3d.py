@@ -289,7 +289,8 @@ class Bundle3D:
         return build_controller3d(self.manifest, self._parts)
 
     def describe(self) -> str:
-        """A short text of what the bundle runs (the 3-D ``helixopt inspect``)."""
+        """A short text of what the bundle runs, its certificates and fault settings (the 3-D
+        ``helixopt inspect``)."""
         m, coils = self.manifest, self._parts.coils
         r, ff, fb = m["runtime"], m["feedforward"], m["feedback"]
         rob = m["robot"]
@@ -312,6 +313,13 @@ class Bundle3D:
             for k in _LOOPS:
                 theta = [round(v, 4) for v in fb[k]["theta"]]
                 lines.append(f"feedback     {k:<9} VRFT theta = {theta}, authority ±{lim} rad")
+        for k, c in (m["certificate"] or {}).items():
+            lines.append(f"certificate  {k:<9} {c.get('headline', '')}")
+        lines.append(
+            f"faults       stale after {r['stale_after_s']:g} s, frozen after "
+            f"{r['frozen_frames']} frames, outlier gate {r['gate_sigma']:g} sigma of "
+            f"{r['gate_position_noise'] * 1e6:g} um, allocation policy {r['allocation_policy']}"
+        )
         return "\n".join(lines)
 
     def write(self, folder: str | Path) -> Path:

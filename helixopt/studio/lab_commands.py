@@ -38,18 +38,7 @@ def inspect_bundle(folder: str | Path) -> str:
     if bundle_dimension(folder) == 3:
         from helixopt.runtime.bundle3d import load_bundle3d
 
-        b = load_bundle3d(folder)
-        m = b.manifest
-        lines = [b.describe()]
-        for k, c in (m["certificate"] or {}).items():
-            lines.append(f"certificate  {k:<9} {c.get('headline', '')}")
-        r = m["runtime"]
-        lines.append(
-            f"faults       stale after {r['stale_after_s']:g} s, frozen after "
-            f"{r['frozen_frames']} frames, outlier gate {r['gate_sigma']:g} sigma of "
-            f"{r['gate_position_noise'] * 1e6:g} um, allocation policy {r['allocation_policy']}"
-        )
-        return "\n".join(lines)
+        return load_bundle3d(folder).describe()
     from helixopt.runtime.bundle import load_bundle
 
     return load_bundle(folder).describe()
