@@ -178,7 +178,8 @@ def three_d_part(progress: bool) -> dict[str, Any]:
 
 
 #: The study's parts that the demo runs in a third process (forked once the design is done),
-#: beside the rest of the study and the lab workflow: the two longest (~4.5 s of ~6 s).
+#: beside the rest of the study and the lab workflow: the corner experiment, the longest
+#: (~2.5 s of the ~6 s of parts).
 SIDE_PARTS = ("corners",)
 
 
@@ -288,15 +289,16 @@ def demo(
     if cpus < 2:  # one CPU: one part after the other
         with default_jobs(1):
             result = _with_blas_threads(blas, run_study, cfg, progress=say)
-        result["metrics"]["lab_workflow"] = _with_blas_threads(
-            blas, lab_part, cfg, lab_dir, progress, 1
-        )
-        if three_d:
-            result["metrics"]["three_d"] = _with_blas_threads(blas, three_d_part, progress)
-        path = write_outputs(result, out_dir, title=DEMO_TITLE)
+        path = write_outputs(result, out_dir, title=DEMO_TITLE, metrics=False)
+        lab, part3d = _lab_parts(blas, cfg, lab_dir, progress, 1, three_d)
     else:
-        result, path = _side_by_side(cfg, out_dir, say, progress, jobs, blas, three_d)
-        write_metrics(result["metrics"], out_dir)
+        result, path, (lab, part3d) = _side_by_side(
+            cfg, out_dir, lab_dir, say, progress, jobs, blas, three_d
+        )
+    result["metrics"]["lab_workflow"] = lab
+    if part3d is not None:
+        result["metrics"]["three_d"] = part3d
+    write_metrics(result["metrics"], out_dir)
     if progress:
         print(f"wrote {path}")
     return result["metrics"]
@@ -305,41 +307,39 @@ def demo(
 def _side_by_side(
     cfg: StudyConfig,
     out_dir: str | Path,
+    lab_dir: Path,
     say: Callable[[str], None],
     progress: bool,
     jobs: int,
     blas: int,
     three_d: bool,
-) -> tuple[dict[str, Any], Path]:
+) -> tuple[dict[str, Any], Path, tuple[dict[str, Any], dict[str, Any] | None]]:
     """The demo's parts in three processes: the lab workflow (and the 3-D section) in one, the
     study's :data:`SIDE_PARTS` in one forked once the design is done, the rest here.
 
-    Returns the study's result, the lab workflow's metrics in it, and the report's path.
+    Returns the study's result, the report's path and what :func:`_lab_parts` returned.
     """
     t0 = time.perf_counter()
     # the lab workflow through files: the same bench, crossed as a lab's rig would be
-    lab_dir = Path(out_dir) / "lab_workflow"
     lab = _Child(_process_context(), _lab_parts, blas, cfg, lab_dir, progress, jobs, three_d)
     side: _Child | None = None
     try:
         with default_jobs(jobs):
             dsg = _with_blas_threads(blas, design_study, cfg, progress=say)
-            if _process_context().get_start_method() == "fork":  # the child gets the design
-                side = _Child(_process_context(), _side_parts, blas, dsg, say)
+            ctx = _process_context()
+            if ctx.get_start_method() == "fork":  # the child inherits the design
+                side = _Child(ctx, _side_parts, blas, dsg, say)
             mine = [p for p in PARTS if side is None or p not in SIDE_PARTS]
             runs = [_with_blas_threads(blas, run_parts, dsg, mine, progress=say)]
             if side is not None:
                 runs.append(side.result())
         result = finish_study(dsg, runs, t0=t0)
         path = write_outputs(result, out_dir, title=DEMO_TITLE, metrics=False)
-        result["metrics"]["lab_workflow"], part3d = lab.result()
+        return result, path, lab.result()
     finally:  # (a part failed: stop the others rather than leave them running)
         if side is not None:
             side.close()
         lab.close()
-    if part3d is not None:
-        result["metrics"]["three_d"] = part3d
-    return result, path
 
 
 def _process_context() -> multiprocessing.context.BaseContext:
